@@ -1,0 +1,4 @@
+"""One module per `dualpose` subcommand; each has add_parser(sub) and sets `run`."""
+from . import info, package
+
+MODULES = (info, package)

@@ -1,0 +1,5 @@
+"""The one error type users see: its message names the problem and the fix."""
+
+
+class DualPoseError(Exception):
+    pass

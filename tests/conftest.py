@@ -1,0 +1,49 @@
+"""Headless test harness: real bpy, isolated user folders, real mocap data."""
+import os
+import pathlib
+import sys
+import tempfile
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+
+# Blender's user folders must point into a temporary home before bpy loads.
+_HOME = pathlib.Path(tempfile.mkdtemp(prefix="dualpose-home-"))
+os.environ["HOME"] = str(_HOME)
+for key, sub in (("BLENDER_USER_CONFIG", "config"), ("BLENDER_USER_SCRIPTS", "scripts"),
+                 ("BLENDER_USER_DATAFILES", "datafiles"), ("BLENDER_USER_EXTENSIONS", "extensions"),
+                 ("BLENDER_USER_RESOURCES", "resources")):
+    os.environ[key] = str(_HOME / sub)
+    (_HOME / sub).mkdir(parents=True, exist_ok=True)
+
+import pytest  # noqa: E402
+
+
+def mocap_root():
+    env = os.environ.get("DUALPOSE_MOCAP")
+    return pathlib.Path(env) if env else ROOT.parent / "shared" / "mocap"
+
+
+@pytest.fixture(scope="session")
+def mocap():
+    """The shared mocap folder; a failure instead of a skip when CI=true."""
+    root = mocap_root()
+    if not root.is_dir():
+        msg = f"mocap data not found at {root}; set DUALPOSE_MOCAP"
+        if os.environ.get("CI") == "true":
+            pytest.fail(msg)
+        pytest.skip(msg)
+    return root
+
+
+@pytest.fixture
+def scene():
+    """A factory-settings, empty scene for each test."""
+    import bpy
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    yield bpy.context.scene
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+
+
+@pytest.fixture(scope="session")
+def python():
+    return sys.executable

@@ -1,0 +1,83 @@
+"""The built zip installs into an isolated user repository, enables, and
+disables/re-enables without leaving anything behind."""
+import pathlib
+import subprocess
+import sys
+
+import bpy
+import pytest
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+MODULE = "bl_ext.user_default.dualpose"
+
+
+def blender_ext():
+    return pathlib.Path(bpy.utils.system_resource("SCRIPTS")) / "addons_core/bl_pkg/cli/blender_ext.py"
+
+
+@pytest.fixture(scope="module")
+def zip_path(tmp_path_factory):
+    out = tmp_path_factory.mktemp("dist")
+    subprocess.run([sys.executable, str(blender_ext()), "build", "--source-dir", str(ROOT),
+                    "--output-dir", str(out)], check=True, capture_output=True)
+    (path,) = out.glob("dualpose-*.zip")
+    return path
+
+
+def test_manifest_validates():
+    proc = subprocess.run([sys.executable, str(blender_ext()), "validate", str(ROOT)],
+                          capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+
+
+def test_zip_leaves_out_dev_files(zip_path):
+    import zipfile
+    names = zipfile.ZipFile(zip_path).namelist()
+    assert "blender_manifest.toml" in names and "addon/__init__.py" in names
+    assert any(n.startswith("wheels/pyserial-") for n in names)
+    for banned in ("tests/", "docs/", ".ci/", ".venv/", "dist/"):
+        assert not any(n.startswith(banned) for n in names), banned
+
+
+def _state():
+    timers = bpy.app.timers.is_registered
+    handlers = {name: len(getattr(bpy.app.handlers, name)) for name in dir(bpy.app.handlers)
+                if not name.startswith("_") and isinstance(getattr(bpy.app.handlers, name), list)}
+    classes = {name for name in dir(bpy.types) if name.startswith(("DUALPOSE", "DualPose"))}
+    return timers, handlers, classes
+
+
+def test_install_enable_disable(scene, zip_path):
+    _, handlers_before, classes_before = _state()
+    assert not classes_before
+    result = bpy.ops.extensions.package_install_files(
+        filepath=str(zip_path), repo="user_default", enable_on_install=True)
+    assert result == {"FINISHED"}
+    try:
+        assert MODULE in bpy.context.preferences.addons
+        prefs = bpy.context.preferences.addons[MODULE].preferences
+        assert prefs.bl_rna.identifier == "DualPosePreferences"
+        assert "cpu" in [i.identifier for i in prefs.bl_rna.properties["device"].enum_items] or prefs.device
+        assert hasattr(bpy.types, "DUALPOSE_PT_main")
+        assert bpy.types.DUALPOSE_PT_main.bl_category == "DualPose"
+        assert hasattr(bpy.ops.dualpose, "install_torch")
+        _, handlers_on, classes_on = _state()
+
+        bpy.ops.preferences.addon_disable(module=MODULE)
+        _, handlers_off, classes_off = _state()
+        assert not classes_off, classes_off
+        assert handlers_off == handlers_before
+
+        bpy.ops.preferences.addon_enable(module=MODULE)
+        _, handlers_again, classes_again = _state()
+        assert classes_again == classes_on
+        assert handlers_again == handlers_on
+    finally:
+        if MODULE in bpy.context.preferences.addons:
+            bpy.ops.preferences.addon_disable(module=MODULE)
+        bpy.ops.extensions.package_uninstall(repo_index=_user_repo_index(), pkg_id="dualpose")
+
+
+def _user_repo_index():
+    repos = bpy.context.preferences.extensions.repos
+    return next(i for i, r in enumerate(repos) if r.module == "user_default")

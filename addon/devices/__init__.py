@@ -1,0 +1,1 @@
+"""Serial IMU protocols, timing and a device emulator; pure Python, never imports bpy."""

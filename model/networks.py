@@ -1,0 +1,313 @@
+"""Stacked dual-attention pose network (paper §4), its baselines and helpers.
+
+Every tensor is batch-first. A window is `[B, S, N, F]`: S frames, N IMUs,
+F features per IMU. Every model returns `[B, 1 + future, J, 6]`: the 6D
+rotation (Zhou et al.) of each joint's local rotation, relative to its parent
+(joint 0: the root's global orientation). Index 0 is the window's last frame;
+1..future are the frames after it.
+"""
+import math
+
+import torch
+import torch.nn.functional as fn
+from torch import nn
+
+IDENTITY_6D = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0)
+
+DEFAULTS = {
+    "arch": "dual", "layers": 3, "sensors": 6, "frames": 50, "features": 15,
+    "joints": 22, "future": 30, "hidden": 256, "ffn": 2, "tail": 4, "basis": 10, "rnn": 512,
+}
+ARCHS = ("dual", "seq", "birnn")
+
+
+def model_config(**overrides):
+    """A complete config: a plain dict of primitives, fit for a checkpoint."""
+    unknown = set(overrides) - set(DEFAULTS)
+    if unknown:
+        raise ValueError(f"unknown model config keys: {sorted(unknown)}")
+    config = {**DEFAULTS, **overrides}
+    if config["arch"] not in ARCHS:
+        raise ValueError(f"arch must be one of {ARCHS}, not {config['arch']!r}")
+    if config["layers"] < 1:
+        raise ValueError("layers must be at least 1")
+    return config
+
+
+def build_model(config):
+    """The network a config (from `model_config` or a checkpoint) describes."""
+    config = model_config(**config)
+    keys = dict(config)
+    arch = keys.pop("arch")
+    if arch == "birnn":
+        del keys["layers"], keys["ffn"]
+        return BiRNN(**keys)
+    del keys["rnn"]
+    return PoseNet(arch=arch, **keys)
+
+
+def positional_encoding(frames, width):
+    """Sinusoidal encoding [frames, width] of Vaswani et al."""
+    pos = torch.arange(frames, dtype=torch.float32)[:, None]
+    rate = torch.exp(torch.arange(0, width, 2, dtype=torch.float32) * (-math.log(10000.0) / width))
+    pe = torch.zeros(frames, width)
+    pe[:, 0::2] = torch.sin(pos * rate)
+    pe[:, 1::2] = torch.cos(pos * rate)[:, : width // 2]
+    return pe
+
+
+class PositionalEncoding(nn.Module):
+    """Adds the sinusoidal encoding over the S axis of a [B, S, N, F] window.
+
+    The net applies it to the sequential branch's input only (paper §4.4).
+    """
+
+    def __init__(self, frames, sensors, features):
+        super().__init__()
+        pe = positional_encoding(frames, sensors * features).view(frames, sensors, features)
+        # Not persistent: it is a pure function of the config, so checkpoints stay small.
+        self.register_buffer("pe", pe, persistent=False)
+
+    def forward(self, x):
+        return x + self.pe
+
+
+class SelfAttention(nn.Module):
+    """One branch, Eqs. 6-21: I + softmax(Q Kᵀ / √d) V with Q, K, V = I W.
+
+    Single head, d = token width (Eqs. 12-13), no bias and no output projection,
+    as the equations have none. Q, K and V come from one fused matmul.
+
+    Without autograd (inference) it uses Q Kᵀ = I (W_Q W_Kᵀ) Iᵀ: one [d, 2d]
+    product instead of [d, 3d], which matters because the IMU branch's
+    750 x 2250 weights are read from memory on every call. The folded weight
+    is cached and rebuilt whenever the parameter changes (its version counter:
+    optimiser steps and load_state_dict bump it; a write through `.data` does
+    not, so call `forget_folds(model)` after one).
+    """
+
+    def __init__(self, width):
+        super().__init__()
+        self.width = width
+        # Stored as [d, 3d] (in, out) so that x @ w needs no transpose: MKL runs the
+        # 6 x 750 by 750 x 2250 IMU product ~1.5x faster this way than F.linear.
+        bound = 1.0 / math.sqrt(width)  # nn.Linear's default init
+        self.qkv = nn.Parameter(torch.empty(width, 3 * width).uniform_(-bound, bound))
+        self._fold = (None, None)
+
+    def forward(self, x):  # [B, T, d] -> [B, T, d]
+        if torch.is_grad_enabled():
+            q, k, v = torch.matmul(x, self.qkv).chunk(3, dim=-1)
+        else:
+            q, v = torch.matmul(x, self.folded()).chunk(2, dim=-1)
+            k = x
+        # SDPA's default scale is 1/sqrt(q.size(-1)) = 1/sqrt(d) (Eqs. 16-17); it
+        # beat an explicit matmul-softmax-matmul ~2x at these sizes on CPU.
+        return x + fn.scaled_dot_product_attention(q, k, v)
+
+    def folded(self):
+        """[W_Q W_Kᵀ | W_V], cached per parameter version."""
+        w = self.qkv
+        key = (-1 if w.is_inference() else w._version, w.data_ptr())  # inference tensors have no version
+        if self._fold[0] != key:
+            with torch.no_grad():
+                wq, wk, wv = self.qkv.detach().chunk(3, dim=1)
+                self._fold = (key, torch.cat((wq @ wk.T, wv), 1))
+        return self._fold[1]
+
+    def _apply(self, *args, **kwargs):  # .to(), .double(), ...: new storage, drop the fold
+        self._fold = (None, None)
+        return super()._apply(*args, **kwargs)
+
+    def macs(self, tokens):
+        return 3 * tokens * self.width ** 2 + 2 * tokens ** 2 * self.width
+
+
+def forget_folds(model):
+    """Drop cached inference weights (needed only after writes through `.data`)."""
+    for m in model.modules():
+        if isinstance(m, SelfAttention):
+            m._fold = (None, None)
+
+
+class FeedForward(nn.Module):
+    """Post-norm transformer tail of a block: LN(h + FFN(h)), per frame.
+
+    ReLU as in Vaswani et al.: GELU alone cost 5-10x more per call on this CPU.
+    """
+
+    def __init__(self, width, mult):
+        super().__init__()
+        self.up = nn.Linear(width, mult * width)
+        self.down = nn.Linear(mult * width, width)
+        self.norm = nn.LayerNorm(width)
+
+    def forward(self, h):  # [B, S, d]
+        return self.norm(h + self.down(fn.relu(self.up(h))))
+
+    def macs(self, tokens):
+        return 2 * tokens * self.up.in_features * self.up.out_features
+
+
+class DualAttentionBlock(nn.Module):
+    """Paper Eqs. 4-24 plus Fig. 3's norms and feed-forward (post-norm).
+
+    forward(x_seq, x_imu) takes the two inputs apart so that the first block can
+    get the positional encoding on its sequential input only; later blocks pass
+    one tensor (x_imu defaults to x_seq). Both are [B, S, N, F]; so is the output.
+    """
+
+    def __init__(self, frames, sensors, features, ffn=2):
+        super().__init__()
+        self.shape = (frames, sensors, features)
+        self.seq = SelfAttention(sensors * features)   # tokens: frames, d_seq = N·F
+        self.imu = SelfAttention(frames * features)    # tokens: IMUs, d_imu = S·F
+        self.norm = nn.LayerNorm(sensors * features)   # over each frame's N·F values
+        self.ffn = FeedForward(sensors * features, ffn)
+
+    def forward(self, x_seq, x_imu=None):
+        x_imu = x_seq if x_imu is None else x_imu
+        b, s, n, f = x_seq.shape
+        a = self.seq(x_seq.reshape(b, s, n * f))                      # Eqs. 4, 6-8, 14, 16, 18, 20
+        i = self.imu(x_imu.transpose(1, 2).reshape(b, n, s * f))       # Eqs. 5, 9-11, 15, 17, 19, 21
+        # Eqs. 22-24: both to S x N x F and summed (the add reads the transposed view, no copy).
+        h = a.view(b, s, n, f) + i.view(b, n, s, f).transpose(1, 2)
+        h = self.norm(h.reshape(b, s, n * f))                         # Fig. 3's first LN
+        return self.ffn(h).view(b, s, n, f)
+
+    def macs(self):
+        s, n, _ = self.shape
+        return self.seq.macs(s) + self.imu.macs(n) + self.ffn.macs(s)
+
+
+class SequentialAttentionBlock(nn.Module):
+    """The "sequential attention only" baseline: the block without its IMU branch."""
+
+    def __init__(self, frames, sensors, features, ffn=2):
+        super().__init__()
+        self.shape = (frames, sensors, features)
+        self.seq = SelfAttention(sensors * features)
+        self.norm = nn.LayerNorm(sensors * features)
+        self.ffn = FeedForward(sensors * features, ffn)
+
+    def forward(self, x_seq, x_imu=None):  # x_imu: unused, for a common signature
+        b, s, n, f = x_seq.shape
+        h = self.norm(self.seq(x_seq.reshape(b, s, n * f)))
+        return self.ffn(h).view(b, s, n, f)
+
+    def macs(self):
+        s = self.shape[0]
+        return self.seq.macs(s) + self.ffn.macs(s)
+
+
+def future_basis(future, basis):
+    """[1 + future, 1 + K] map from (current pose, K coefficients) to frames.
+
+    Row 0 is the current frame; row t adds the offset sum_k B[t, k] c_k to it.
+    B holds the first K orthonormal DCT-II vectors over the future frames
+    (smooth trajectories, as in Mao et al. 2019); K = 0 or K >= future means
+    one free offset per frame (B = identity).
+    """
+    if basis <= 0 or basis >= future:
+        dct = torch.eye(future)
+    else:
+        t = torch.arange(future, dtype=torch.float32)[:, None] + 0.5
+        k = torch.arange(basis, dtype=torch.float32)[None]
+        dct = torch.cos(math.pi * t * k / future) * math.sqrt(2.0 / future)
+        dct[:, 0] = 1.0 / math.sqrt(future)
+    m = torch.zeros(1 + future, 1 + dct.shape[1])
+    m[:, 0] = 1.0
+    m[1:, 1:] = dct
+    return m
+
+
+class PoseHead(nn.Module):
+    """Small fully connected head shared by every net.
+
+    Reads the last `tail` frames' features (attention has already mixed the whole
+    window into each of them), one hidden ReLU layer, then the current frame's
+    6D pose and K coefficients of the future frames' offsets from it (see
+    `future_basis`). Starts near identity rotations.
+    """
+
+    def __init__(self, width, joints, future, hidden, tail, basis):
+        super().__init__()
+        self.joints, self.tail = joints, tail
+        m = future_basis(future, basis)
+        self.register_buffer("expand", m, persistent=False)  # a function of the config
+        self.fc1 = nn.Linear(tail * width, hidden)
+        self.fc2 = nn.Linear(hidden, m.shape[1] * joints * 6)
+        with torch.no_grad():
+            self.fc2.weight.mul_(0.01)  # small, not zero: gradients reach fc1 from step one
+            self.fc2.bias.zero_()
+            self.fc2.bias[: joints * 6] = torch.tensor(IDENTITY_6D).repeat(joints)
+
+    def forward(self, h):  # [B, S, D] -> [B, 1 + future, J, 6]
+        c = self.fc2(fn.relu(self.fc1(h[:, -self.tail:].flatten(1))))
+        y = torch.matmul(self.expand, c.view(h.shape[0], self.expand.shape[1], -1))
+        return y.view(h.shape[0], self.expand.shape[0], self.joints, 6)
+
+    def macs(self):
+        rows, cols = self.expand.shape
+        return (self.fc1.in_features * self.fc1.out_features + self.fc2.in_features * self.fc2.out_features
+                + rows * cols * self.joints * 6)
+
+
+class PoseNet(nn.Module):
+    """Positional encoding, `layers` stacked attention blocks, fully connected head."""
+
+    def __init__(self, arch="dual", layers=3, sensors=6, frames=50, features=15, joints=22,
+                 future=30, hidden=256, ffn=2, tail=4, basis=10):
+        super().__init__()
+        block = {"dual": DualAttentionBlock, "seq": SequentialAttentionBlock}[arch]
+        self.sensors, self.frames, self.features = sensors, frames, features
+        self.pe = PositionalEncoding(frames, sensors, features)
+        self.blocks = nn.ModuleList(block(frames, sensors, features, ffn) for _ in range(layers))
+        self.head = PoseHead(sensors * features, joints, future, hidden, min(tail, frames), basis)
+
+    def forward(self, x):  # [B, S, N, F]
+        h = self.blocks[0](self.pe(x), x)  # PE on the sequential input only (§4.4)
+        for blk in self.blocks[1:]:
+            h = blk(h)
+        return self.head(h.flatten(2))
+
+    def macs(self):
+        return sum(b.macs() for b in self.blocks) + self.head.macs()
+
+
+class BiRNN(nn.Module):
+    """DIP-style baseline [HKA*18]: input dense layer, 2-layer bidirectional LSTM
+    with `rnn` units per direction, then the same head as PoseNet.
+
+    It sees the same past-only window as the attention nets (DIP also looked a
+    few frames ahead; here every model is causal so they compare fairly).
+    """
+
+    def __init__(self, sensors=6, frames=50, features=15, joints=22, future=30, hidden=256,
+                 tail=4, basis=10, rnn=512):
+        super().__init__()
+        self.sensors, self.frames, self.features = sensors, frames, features
+        self.embed = nn.Linear(sensors * features, rnn)
+        self.lstm = nn.LSTM(rnn, rnn, num_layers=2, bidirectional=True, batch_first=True)
+        self.head = PoseHead(2 * rnn, joints, future, hidden, min(tail, frames), basis)
+
+    def forward(self, x):  # [B, S, N, F]
+        h, _ = self.lstm(fn.relu(self.embed(x.flatten(2))))
+        return self.head(h)
+
+    def macs(self):
+        r, s = self.lstm.hidden_size, self.frames
+        lstm = s * 2 * 4 * r * ((r + r) + (2 * r + r))  # 2 layers x 2 directions x 4 gates
+        return s * self.embed.in_features * r + lstm + self.head.macs()
+
+
+def count_flops(model, sensors=None):
+    """Analytic cost of one forward at batch 1: matmul MACs (FLOPs = 2·MACs).
+
+    Norms, softmax and activations are left out (under 1% here).
+    """
+    if sensors is not None and sensors != model.sensors:
+        raise ValueError(f"model was built for {model.sensors} sensors, not {sensors}")
+    macs = model.macs()
+    params = sum(p.numel() for p in model.parameters())
+    return {"macs": macs, "flops": 2 * macs, "params": params}

@@ -1,0 +1,200 @@
+"""The dual-attention network against the paper's equations, and its helpers."""
+import math
+
+import pytest
+import torch
+from dualpose.model.bench import benchmark_inference
+from dualpose.model.networks import (
+    IDENTITY_6D,
+    DualAttentionBlock,
+    PoseNet,
+    build_model,
+    count_flops,
+    model_config,
+)
+from dualpose.model.streaming import StreamingPredictor
+
+
+def _randomise_norms(block):
+    with torch.no_grad():
+        for m in block.modules():
+            if isinstance(m, torch.nn.LayerNorm):
+                m.weight.uniform_(0.5, 1.5)
+                m.bias.uniform_(-0.5, 0.5)
+
+
+def _reference_block(block, x_seq, x_imu):
+    """Eqs. 4-24 written out with explicit matmuls, then LN, FFN + residual, LN."""
+    b, s, n, f = x_seq.shape
+    i_seq = x_seq.reshape(b, s, n * f)                          # Eq. 4
+    i_imu = x_imu.permute(0, 2, 1, 3).reshape(b, n, s * f)      # Eq. 5
+    wq_s, wk_s, wv_s = block.seq.qkv.chunk(3, dim=1)
+    wq_i, wk_i, wv_i = block.imu.qkv.chunk(3, dim=1)
+    q_s, k_s, v_s = i_seq @ wq_s, i_seq @ wk_s, i_seq @ wv_s    # Eqs. 6-8
+    q_i, k_i, v_i = i_imu @ wq_i, i_imu @ wk_i, i_imu @ wv_i    # Eqs. 9-11
+    d_seq, d_imu = n * f, s * f                                 # Eqs. 12-13
+    score_s = q_s @ k_s.transpose(1, 2)                         # Eq. 14
+    score_i = q_i @ k_i.transpose(1, 2)                         # Eq. 15
+    ar_s = torch.softmax(score_s / math.sqrt(d_seq), dim=-1)    # Eq. 16
+    ar_i = torch.softmax(score_i / math.sqrt(d_imu), dim=-1)    # Eq. 17
+    out_s = ar_s @ v_s + i_seq                                  # Eqs. 18, 20
+    out_i = ar_i @ v_i + i_imu                                  # Eqs. 19, 21
+    out_s2 = out_s.reshape(b, s, n, f)                          # Eq. 22
+    out_i2 = out_i.reshape(b, n, s, f).permute(0, 2, 1, 3)      # Eq. 23
+    att = (out_s2 + out_i2).reshape(b, s, n * f)                # Eq. 24
+
+    def ln(h, norm):
+        mu = h.mean(-1, keepdim=True)
+        var = h.var(-1, unbiased=False, keepdim=True)
+        return (h - mu) / torch.sqrt(var + norm.eps) * norm.weight + norm.bias
+
+    h = ln(att, block.norm)
+    ffn = block.ffn
+    z = torch.relu(h @ ffn.up.weight.T + ffn.up.bias) @ ffn.down.weight.T + ffn.down.bias
+    return ln(h + z, ffn.norm).reshape(b, s, n, f)
+
+
+@pytest.mark.parametrize("grad", [True, False], ids=["training-path", "inference-path"])
+def test_dual_block_matches_equations(grad):
+    torch.manual_seed(0)
+    s, n, f = 5, 3, 4
+    block = DualAttentionBlock(s, n, f).double()
+    _randomise_norms(block)
+    x_seq = torch.randn(2, s, n, f, dtype=torch.float64)
+    x_imu = torch.randn(2, s, n, f, dtype=torch.float64)
+    with torch.no_grad():
+        want = _reference_block(block, x_seq, x_imu)
+    with torch.set_grad_enabled(grad):
+        got = block(x_seq, x_imu)
+    torch.testing.assert_close(got, want, rtol=1e-10, atol=1e-10)
+    # Later blocks: one tensor feeds both branches.
+    with torch.set_grad_enabled(grad):
+        torch.testing.assert_close(block(x_seq), block(x_seq, x_seq), rtol=0, atol=0)
+
+
+def test_inference_fold_follows_weight_updates():
+    torch.manual_seed(1)
+    net = build_model(model_config(layers=2, frames=8, future=4, hidden=32))
+    x = torch.randn(3, 8, 6, 15)
+    opt = torch.optim.Adam(net.parameters(), lr=1e-2)
+    for _ in range(2):
+        with torch.no_grad():
+            folded = net(x)
+        torch.testing.assert_close(folded, net(x).detach(), rtol=1e-5, atol=1e-5)
+        net(x).square().mean().backward()
+        opt.step()
+        opt.zero_grad()
+    net.load_state_dict(build_model(model_config(layers=2, frames=8, future=4, hidden=32)).state_dict())
+    with torch.inference_mode():
+        folded = net(x)
+    torch.testing.assert_close(folded, net(x).detach(), rtol=1e-5, atol=1e-5)
+
+
+def test_positional_encoding_reaches_only_the_sequential_branch():
+    torch.manual_seed(2)
+    net = PoseNet("dual", layers=2, sensors=3, frames=5, features=4, future=2, hidden=16)
+    seen = {}
+    first = net.blocks[0]
+    first.seq.register_forward_hook(lambda m, i, o: seen.__setitem__("seq_in", i[0].clone()))
+    first.imu.register_forward_hook(lambda m, i, o: seen.__setitem__("imu_in", i[0].clone()))
+    x = torch.randn(2, 5, 3, 4)
+    with torch.no_grad():
+        out0 = net(x)
+        seq0, imu0 = seen["seq_in"], seen["imu_in"]
+        net.pe.pe.add_(torch.randn_like(net.pe.pe))
+        out1 = net(x)
+    assert not torch.allclose(seen["seq_in"], seq0)      # PE feeds the sequential branch
+    assert torch.equal(seen["imu_in"], imu0)             # and never the IMU branch
+    assert torch.equal(imu0, x.transpose(1, 2).reshape(2, 3, 20))
+    assert not torch.allclose(out0, out1)
+    # With the sequential branch switched off, the PE has no effect at all.
+    first.seq = _Zero()
+    with torch.no_grad():
+        before = net(x)
+        net.pe.pe.add_(torch.randn_like(net.pe.pe))
+        assert torch.equal(net(x), before)
+
+
+class _Zero(torch.nn.Module):
+    def forward(self, x):
+        return torch.zeros_like(x)
+
+
+@pytest.mark.parametrize("sensors", [6, 8, 10, 12])
+def test_output_shapes(sensors):
+    torch.manual_seed(3)
+    x = torch.randn(2, 50, sensors, 15)
+    cases = [("dual", 1), ("dual", 3), ("dual", 6), ("seq", 1), ("seq", 3), ("seq", 6), ("birnn", 2)]
+    with torch.inference_mode():
+        for arch, layers in cases:
+            net = build_model(model_config(arch=arch, layers=layers, sensors=sensors))
+            assert net(x).shape == (2, 31, 22, 6), (arch, layers)
+
+
+def test_identity_at_initialisation():
+    torch.manual_seed(4)
+    identity = torch.tensor(IDENTITY_6D)
+    for arch in ("dual", "seq", "birnn"):
+        net = build_model(model_config(arch=arch, layers=1, frames=20))
+        with torch.no_grad():
+            out = net(torch.randn(3, 20, 6, 15))
+        assert (out - identity).abs().max() < 0.05, arch
+
+
+def test_streaming_equals_offline():
+    torch.manual_seed(5)
+    net = build_model(model_config(layers=3, frames=12, future=6))
+    take = torch.randn(30, 6, 15)
+    live = StreamingPredictor(net, frames=12)
+    for _ in range(2):
+        outs = [live.push(frame) for frame in take]
+        assert all(o is None for o in outs[:11])
+        with torch.inference_mode():
+            windows = take.unfold(0, 12, 1).permute(0, 3, 1, 2)  # [19, 12, 6, 15]
+            batched = net(windows)
+            for t in range(11, 30):
+                single = net(take[t - 11:t + 1].unsqueeze(0))[0]
+                assert torch.equal(outs[t], single)              # exactly the offline call
+                torch.testing.assert_close(outs[t], batched[t - 11], rtol=0, atol=1e-5)
+        live.reset()
+    with pytest.raises(ValueError):
+        live.push(torch.zeros(5, 15))
+
+
+def test_small_net_learns():
+    torch.manual_seed(6)
+    net = build_model(model_config(layers=1, frames=10, future=4, hidden=64))
+    x = torch.randn(8, 10, 6, 15)
+    y = torch.randn(8, 5, 22, 6) * 0.3 + torch.tensor(IDENTITY_6D)
+    opt = torch.optim.Adam(net.parameters(), lr=1e-3)
+    losses = []
+    for _ in range(300):
+        loss = (net(x) - y).square().mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+    assert losses[-1] < 0.3 * losses[0], (losses[0], losses[-1])
+
+
+def test_config_and_costs():
+    config = model_config(arch="seq", layers=6)
+    assert all(isinstance(v, (int, str)) for v in config.values())
+    net = build_model(config)
+    assert len(net.blocks) == 6
+    cost = count_flops(net, 6)
+    assert cost["flops"] == 2 * cost["macs"] > 0
+    assert cost["params"] == sum(p.numel() for p in net.parameters())
+    with pytest.raises(ValueError):
+        model_config(arch="lstm")
+    with pytest.raises(ValueError):
+        model_config(width=3)
+    with pytest.raises(ValueError):
+        count_flops(net, 8)
+
+
+def test_benchmark_reports_times():
+    net = build_model(model_config(arch="seq", layers=1, frames=10))
+    result = benchmark_inference(net, 6, runs=5, threads=1)
+    assert set(result) == {"median_ms", "p90_ms", "threads"}
+    assert 0 < result["median_ms"] <= result["p90_ms"]

@@ -12,13 +12,14 @@ import torch
 import torch.nn.functional as fn
 from torch import nn
 
+from .options import ARCHS
+
 IDENTITY_6D = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0)
 
 DEFAULTS = {
     "arch": "dual", "layers": 3, "sensors": 6, "frames": 50, "features": 15,
     "joints": 22, "future": 30, "hidden": 256, "ffn": 2, "tail": 4, "basis": 10, "rnn": 512,
 }
-ARCHS = ("dual", "seq", "birnn")
 
 
 def model_config(**overrides):

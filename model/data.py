@@ -1,0 +1,140 @@
+"""Dataset clips -> training windows; the subject-grouped split; heading normalisation."""
+import pathlib
+import random
+import re
+
+import torch
+
+from . import fk, skeleton
+from .errors import DualPoseError
+
+FORMAT_VERSION = 1
+WINDOW, FUTURE = 50, 30
+
+
+def load_clip(path):
+    try:
+        clip = torch.load(path, weights_only=True)
+    except Exception as exc:
+        raise DualPoseError(f"{path}: not a DualPose dataset file ({type(exc).__name__}); "
+                            "make it with `dualpose synth`") from None
+    if not isinstance(clip, dict) or clip.get("format_version") != FORMAT_VERSION:
+        found = clip.get("format_version") if isinstance(clip, dict) else "?"
+        raise DualPoseError(f"{path}: dataset format_version {found}, this DualPose reads "
+                            f"{FORMAT_VERSION}: synthesize it again")
+    return clip
+
+
+def clip_files(dirs):
+    files = []
+    for d in dirs:
+        d = pathlib.Path(d)
+        if d.is_file():
+            files.append(d)
+        elif d.is_dir():
+            files.extend(sorted(d.rglob("*.pt")))
+        else:
+            raise DualPoseError(f"data folder not found: {d}")
+    if not files:
+        raise DualPoseError(f"no .pt clips in {', '.join(map(str, dirs))}: run `dualpose synth` first")
+    return files
+
+
+def subject_of(source):
+    """Group key so every clip of one performer lands on one side of the split.
+
+    CMU trials are named SS_TT (or SSS_TT for iClone): both copies of 02_01 share
+    subject 2. acLSTM dance/martial files are one performer per style.
+    """
+    stem = pathlib.Path(str(source.get("file", ""))).stem
+    m = re.match(r"^0*(\d+)_\d+", stem)
+    if m:
+        return f"cmu{int(m.group(1))}"
+    m = re.match(r"^([a-z]+)_\d+$", stem)
+    if m:
+        return m.group(1)
+    return stem
+
+
+def split_by_subject(clips, val_fraction=0.1, seed=0):
+    """Indices (train, val): whole subjects go to validation until it holds >= val_fraction of frames."""
+    groups = {}
+    for i, c in enumerate(clips):
+        groups.setdefault(subject_of(c["source"]), []).append(i)
+    keys = sorted(groups)
+    random.Random(seed).shuffle(keys)
+    total = sum(c["imu"].shape[0] for c in clips)
+    val, frames = [], 0
+    for k in keys:
+        if frames >= val_fraction * total or len(val) and len(keys) - keys.index(k) <= 1:
+            break
+        val.extend(groups[k])
+        frames += sum(clips[i]["imu"].shape[0] for i in groups[k])
+    train = [i for i in range(len(clips)) if i not in set(val)]
+    if not train or not val:
+        raise DualPoseError("need clips of at least two subjects to split train/validation by subject")
+    return train, val
+
+
+def heading(rot):
+    """Yaw-only rotation H [..., 3, 3] of a pelvis sensor: its canonical left axis, flattened."""
+    left = rot[..., :, 0]
+    x, y = left[..., 0], left[..., 1]
+    n = torch.sqrt(x * x + y * y).clamp(min=1e-6)
+    c, s = x / n, y / n
+    zero, one = torch.zeros_like(c), torch.ones_like(c)
+    return torch.stack((c, -s, zero, s, c, zero, zero, zero, one), -1).reshape(c.shape + (3, 3))
+
+
+def to_heading_frame(x, pelvis):
+    """Rotate a window [B, S, N, 15] into the heading of its last frame's pelvis sensor.
+
+    Rotations and world accelerations turn by H^T; angular velocity is in the
+    sensor frame and stays. Returns (window, H [B, 3, 3]).
+    """
+    b, s, n, _ = x.shape
+    h = heading(x[:, -1, pelvis, :9].reshape(b, 3, 3))
+    ht = h.transpose(-1, -2)[:, None, None]
+    rot = ht @ x[..., :9].reshape(b, s, n, 3, 3)
+    acc = (ht @ x[..., 9:12].unsqueeze(-1)).squeeze(-1)
+    return torch.cat((rot.reshape(b, s, n, 9), acc, x[..., 12:]), -1), h
+
+
+class Windows:
+    """All (clip, frame) windows of a set of clips: 50 frames in, 1 + 30 frames of targets."""
+
+    def __init__(self, clips, sites, stride=1):
+        self.imu, self.rot, self.pos = [], [], []
+        self.index = []
+        for ci, c in enumerate(clips):
+            order = [c["sites"].index(s) for s in sites]
+            self.imu.append(c["imu"][:, order].float())
+            self.rot.append(c["rotations"].float())
+            self.pos.append(fk.canonical_fk(c["rotations"].float())[0])
+            t = c["imu"].shape[0]
+            self.index.extend((ci, f) for f in range(WINDOW - 1, t - FUTURE, stride))
+
+    def __len__(self):
+        return len(self.index)
+
+    def batch(self, ids):
+        """(imu [B, 50, N, 15], rot [B, 31, J, 3, 3], pos [B, 31, J, 3], prev pos [B, J, 3])."""
+        x, r, p, prev = [], [], [], []
+        for i in ids:
+            ci, f = self.index[i]
+            x.append(self.imu[ci][f - WINDOW + 1:f + 1])
+            r.append(self.rot[ci][f:f + FUTURE + 1])
+            p.append(self.pos[ci][f:f + FUTURE + 1])
+            prev.append(self.pos[ci][f - 1])
+        return torch.stack(x), torch.stack(r), torch.stack(p), torch.stack(prev)
+
+
+def check_sites(clips, sites):
+    for c in clips:
+        missing = [s for s in sites if s not in c["sites"]]
+        if missing:
+            raise DualPoseError(f"clip {c['source'].get('file')} has no sensor on {missing}: synthesize it "
+                                f"with a layout of {len(sites)} sensors")
+
+
+JOINTS = len(skeleton.JOINTS)

@@ -1,0 +1,19 @@
+"""Training options, shared by `dualpose train` and `python -m dualpose.model.train` (no torch import)."""
+
+ARCHS = ("dual", "seq", "birnn")
+
+
+def add_train_arguments(p):
+    p.add_argument("--data", nargs="+", required=True, metavar="DIR", help="dataset folders (.pt clips)")
+    p.add_argument("--arch", choices=ARCHS, default="dual")
+    p.add_argument("--layers", type=int, choices=(1, 3, 6), default=3)
+    p.add_argument("--sensors", type=int, choices=(6, 8, 10, 12), default=6)
+    p.add_argument("--out", required=True, help="checkpoint to write")
+    p.add_argument("--device", default="cpu", help="cpu, cuda or mps")
+    p.add_argument("--epochs", type=int, default=30)
+    p.add_argument("--batch", type=int, default=64)
+    p.add_argument("--epoch-windows", type=int, default=20000, help="windows drawn per epoch")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=None, help="CPU threads for torch")
+    p.add_argument("--resume", action="store_true", help="continue from OUT.last if it exists")
+    p.add_argument("--no-heading", action="store_true", help="do not normalise inputs to the pelvis heading")

@@ -1,0 +1,49 @@
+"""The deployable model: input normalisation + network + output in the world frame.
+
+Raw IMU windows go in (as synthesis and live produce them); local 6D rotations
+come out with the root orientation in the world frame, so bake, live and eval
+share one call.
+"""
+import torch
+from torch import nn
+
+from . import data, networks
+from .rotations import matrix_from_sixd, sixd_from_matrix
+
+
+class PoseModel(nn.Module):
+    def __init__(self, config, sites, mean=None, std=None, heading=True):
+        super().__init__()
+        self.config, self.sites, self.use_heading = dict(config), list(sites), bool(heading)
+        self.net = networks.build_model(config)
+        n, f = config["sensors"], config["features"]
+        self.sensors, self.frames, self.features = n, config["frames"], f
+        self.register_buffer("mean", torch.zeros(n, f) if mean is None else mean.float())
+        self.register_buffer("std", torch.ones(n, f) if std is None else std.float())
+        self.pelvis = self.sites.index("pelvis") if "pelvis" in self.sites else 0
+
+    def normalise(self, x):
+        h = None
+        if self.use_heading:
+            x, h = data.to_heading_frame(x, self.pelvis)
+        return (x - self.mean) / self.std, h
+
+    def forward(self, x):
+        """x [B, 50, N, 15] raw -> [B, 31, J, 6]."""
+        z, h = self.normalise(x)
+        out = self.net(z)
+        if h is None:
+            return out
+        root = h[:, None] @ matrix_from_sixd(out[:, :, 0])
+        return torch.cat((sixd_from_matrix(root).unsqueeze(2), out[:, :, 1:]), 2)
+
+
+def feature_stats(windows, sites, heading=True, sample=4096, seed=0):
+    """Per-sensor, per-feature mean and std of normalised inputs over training windows."""
+    g = torch.Generator().manual_seed(seed)
+    ids = torch.randperm(len(windows), generator=g)[:sample].tolist()
+    x = windows.batch(ids)[0]
+    if heading:
+        x, _ = data.to_heading_frame(x, sites.index("pelvis") if "pelvis" in sites else 0)
+    flat = x.reshape(-1, x.shape[2], x.shape[3])
+    return flat.mean(0), flat.std(0).clamp(min=1e-3)

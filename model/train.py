@@ -1,0 +1,175 @@
+"""Training (Eqs. 25-26): MSE on joint positions through FK, Adam, lr * 0.98^epoch,
+early stopping on validation. Runs alone, under torchrun (DDP), or as a child
+process of Blender's Train Model operator (`python -m dualpose.model.train`).
+"""
+import argparse
+import json
+import math
+import os
+import random
+import subprocess
+import sys
+import time
+
+import torch
+
+from . import checkpoint, data, fk, networks, skeleton
+from .errors import DualPoseError
+from .options import add_train_arguments
+from .posemodel import PoseModel, feature_stats
+from .rotations import matrix_from_sixd
+
+ROT_WEIGHT = 0.1   # a small 6D term on top of Eq. 25 steadies the root and twist (docs/model.md)
+
+
+def pose_loss(out, rot, pos):
+    """out [B, 31, J, 6]; targets: local rotations [B, 31, J, 3, 3], root-relative positions [B, 31, J, 3]."""
+    mats = matrix_from_sixd(out)
+    pred = fk.canonical_fk(mats)[0]
+    pos_loss = ((pred - pos) ** 2).sum(-1).mean()
+    rot_loss = ((mats - rot) ** 2).sum((-1, -2)).mean()
+    return pos_loss + ROT_WEIGHT * rot_loss, pos_loss
+
+
+def git_commit():
+    try:
+        root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+        return subprocess.run(["git", "-C", root, "rev-parse", "--short", "HEAD"], capture_output=True,
+                              text=True, timeout=5).stdout.strip() or None
+    except OSError:
+        return None
+
+
+def _dist():
+    """(rank, world size), initialising torch.distributed under torchrun."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world > 1 and not torch.distributed.is_initialized():
+        gpu = torch.cuda.is_available() and os.environ.get("DUALPOSE_BACKEND") != "gloo"
+        backend = "nccl" if gpu else "gloo"
+        torch.distributed.init_process_group(backend)
+    return int(os.environ.get("RANK", "0")), world
+
+
+def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64, device="cpu", seed=0,
+          epoch_windows=20000, stride=2, patience=4, resume=None, progress=None, threads=None, heading=True):
+    rank, world = _dist()
+    if threads:
+        torch.set_num_threads(threads)
+    torch.manual_seed(seed)
+    random.seed(seed)
+    sites = list(skeleton.layout(sensors))
+    files = data.clip_files(data_dirs)
+    clips = [data.load_clip(f) for f in files]
+    clips = [c for c in clips if c["imu"].shape[0] >= data.WINDOW + data.FUTURE]
+    data.check_sites(clips, sites)
+    train_ids, val_ids = data.split_by_subject(clips, seed=seed)
+    train_set = data.Windows([clips[i] for i in train_ids], sites, stride=1)
+    val_set = data.Windows([clips[i] for i in val_ids], sites, stride=5)
+    mean, std = feature_stats(train_set, sites, heading=heading)
+    config = networks.model_config(arch=arch, layers=layers, sensors=sensors)
+    model = PoseModel(config, sites, mean, std, heading=heading).to(device)
+    opt = torch.optim.Adam(model.parameters(), lr=1e-3)
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda e: 0.98 ** e)
+    start, best, history = 0, math.inf, []
+    if resume and os.path.exists(resume):
+        ckpt = checkpoint.read(resume)
+        model.load_state_dict(ckpt["state_dict"])
+        if "optimizer" in ckpt:
+            opt.load_state_dict(ckpt["optimizer"])
+        start = int(ckpt.get("epoch", -1)) + 1
+        best = ckpt["meta"].get("best_val", math.inf)
+        history = list(ckpt["meta"].get("history", []))
+        sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda e: 0.98 ** e, last_epoch=start - 1)
+    net = model
+    if world > 1:
+        net = torch.nn.parallel.DistributedDataParallel(model)
+    meta = {
+        "data": [str(d) for d in data_dirs], "clips_train": [str(files[i]) for i in train_ids],
+        "clips_val": [str(files[i]) for i in val_ids], "commit": git_commit(), "seed": seed,
+        "train_windows": len(train_set), "val_windows": len(val_set),
+        "licences": sorted({str(c["source"].get("licence")) for c in clips}),
+    }
+    bad, t0 = 0, time.perf_counter()
+    per_epoch = min(epoch_windows, len(train_set)) // (batch * world)
+    for epoch in range(start, epochs):
+        g = torch.Generator().manual_seed(seed * 1000 + epoch)
+        order = torch.randperm(len(train_set), generator=g)[: per_epoch * batch * world].tolist()
+        model.train()
+        total = 0.0
+        for step in range(per_epoch):
+            lo = (step * world + rank) * batch
+            x, rot, pos, _ = train_set.batch(order[lo:lo + batch])
+            loss, pos_loss = pose_loss(net(x.to(device)), rot.to(device), pos.to(device))
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            total += float(pos_loss)
+            if progress and rank == 0:
+                progress(epoch, step + 1, per_epoch, total / (step + 1), None)
+        sched.step()
+        val = validate(model, val_set, device, batch)
+        history.append({"epoch": epoch, "train": total / max(per_epoch, 1), "val": val,
+                        "seconds": round(time.perf_counter() - t0, 1)})
+        if progress and rank == 0:
+            progress(epoch, per_epoch, per_epoch, total / max(per_epoch, 1), val)
+        improved = val < best
+        if improved:
+            best, bad = val, 0
+        else:
+            bad += 1
+        if rank == 0:
+            meta.update(best_val=best, history=history, epochs=epoch + 1)
+            checkpoint.save(out + ".last", model, meta, opt, epoch)
+            if improved:
+                checkpoint.save(out, model, meta)
+        if bad >= patience:
+            break
+    if rank == 0 and not os.path.exists(out):
+        checkpoint.save(out, model, meta)
+    return {"out": out, "best_val": best, "history": history, "train_windows": len(train_set),
+            "val_windows": len(val_set), "seconds": round(time.perf_counter() - t0, 1), "world": world}
+
+
+@torch.no_grad()
+def validate(model, windows, device, batch=256):
+    """Mean squared joint-position error (m^2) over validation windows (Eq. 25)."""
+    model.eval()
+    total, n = 0.0, 0
+    for lo in range(0, len(windows), batch):
+        x, rot, pos, _ = windows.batch(range(lo, min(lo + batch, len(windows))))
+        _, pos_loss = pose_loss(model(x.to(device)), rot.to(device), pos.to(device))
+        total += float(pos_loss) * x.shape[0]
+        n += x.shape[0]
+    return total / max(n, 1)
+
+
+def run(args, progress=None):
+    if args.device.startswith("cuda") and not torch.cuda.is_available():
+        raise DualPoseError("--device cuda, but torch sees no CUDA GPU: use --device cpu")
+    return train(args.data, args.out, arch=args.arch, layers=args.layers, sensors=args.sensors,
+                 epochs=args.epochs, batch=args.batch, device=args.device, seed=args.seed,
+                 epoch_windows=args.epoch_windows, resume=args.out + ".last" if args.resume else None,
+                 progress=progress, threads=args.threads, heading=not args.no_heading)
+
+
+def _line_progress(epoch, step, steps, train_loss, val_loss):
+    """One JSON line per update, which the Blender operator parses."""
+    print(json.dumps({"epoch": epoch, "step": step, "steps": steps, "train": train_loss, "val": val_loss}),
+          flush=True)
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(prog="python -m dualpose.model.train")
+    add_train_arguments(p)
+    args = p.parse_args(argv)
+    try:
+        summary = run(args, progress=_line_progress)
+    except DualPoseError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    print(json.dumps({"done": True, **{k: v for k, v in summary.items() if k != "history"}}), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,84 @@
+"""The paper's IMU equations against hand-computed motion."""
+import math
+
+import torch
+from dualpose.model import augment, imu, resample, rotations
+
+
+def spin(omega, fps, frames, axis=2):
+    t = torch.arange(frames, dtype=torch.float64) / fps
+    e = torch.zeros(frames, 1, 3, dtype=torch.float64)
+    e[..., axis] = (omega * t)[:, None]
+    return rotations.euler_to_matrix(e, "XYZ")
+
+
+def test_constant_spin_gives_exact_angular_velocity():
+    r = spin(2.5, 60.0, 40)
+    w = imu.angular_velocity(r, 1 / 60)
+    assert w.shape == (38, 1, 3)
+    assert torch.allclose(w, torch.tensor([0.0, 0.0, 2.5], dtype=torch.float64).expand_as(w), atol=1e-9)
+
+
+def test_fast_spin_near_pi_between_samples():
+    # 0.9*pi per two frames: axis_angle must stay exact close to pi.
+    r = spin(0.9 * math.pi * 30, 60.0, 10, axis=0)
+    w = imu.angular_velocity(r, 1 / 60)
+    assert torch.allclose(w[..., 0], torch.full_like(w[..., 0], 0.9 * math.pi * 30), atol=1e-6)
+
+
+def test_spin_in_sensor_frame():
+    # A sensor tilted 90 deg about X, spinning about world Z, sees the spin about its -Y... its own axis.
+    tilt = rotations.euler_to_matrix(torch.tensor([[math.pi / 2, 0.0, 0.0]], dtype=torch.float64))
+    r = spin(1.0, 60.0, 5) @ tilt
+    w = imu.angular_velocity(r, 1 / 60)
+    expected = tilt[0].T @ torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64)
+    assert torch.allclose(w[0, 0], expected, atol=1e-9)
+
+
+def test_parabola_gives_exact_acceleration():
+    fps, a = 60.0, torch.tensor([1.5, -2.0, 9.0], dtype=torch.float64)
+    t = torch.arange(30, dtype=torch.float64) / fps
+    v0 = torch.tensor([0.3, 0.1, -0.2], dtype=torch.float64)
+    p = (v0 * t[:, None] + 0.5 * a * t[:, None] ** 2)[:, None]
+    acc = imu.acceleration(p, 1 / fps)
+    assert torch.allclose(acc, a.expand_as(acc), atol=1e-8)
+
+
+def test_static_pose_gives_zeros_and_rotation():
+    r = rotations.euler_to_matrix(torch.tensor([0.3, -0.2, 1.1], dtype=torch.float64)).expand(10, 2, 3, 3)
+    p = torch.tensor([0.1, 0.2, 1.0], dtype=torch.float64).expand(10, 2, 3)
+    f = imu.features(r, p, 60.0)
+    assert f.shape == (8, 2, 15)
+    assert torch.allclose(f[..., 9:], torch.zeros(8, 2, 6, dtype=torch.float64), atol=1e-9)
+    assert torch.allclose(f[0, 0, :9], r[0, 0].reshape(9))   # row-major world-from-sensor
+
+
+def test_120hz_keeps_every_second_frame_before_differences():
+    r = spin(3.0, 120.0, 241)
+    p = torch.zeros(241, 1, 3, dtype=torch.float64)
+    r60, p60 = resample.resample(r, p, 120.0)
+    assert r60.shape[0] == 121 and torch.equal(r60, r[::2])
+    w = imu.angular_velocity(r60, 1 / 60)
+    assert torch.allclose(w[..., 2], torch.full_like(w[..., 2], 3.0), atol=1e-9)
+
+
+def test_30hz_is_interpolated_with_slerp():
+    r = spin(2.0, 30.0, 31)
+    t = torch.arange(31, dtype=torch.float64) / 30
+    p = torch.stack((t, t * 0, t * 0), -1)[:, None]
+    r60, p60 = resample.resample(r, p, 30.0)
+    assert r60.shape[0] == 61
+    expected = spin(2.0, 60.0, 61)
+    assert torch.allclose(r60, expected, atol=1e-9)
+    assert torch.allclose(p60[:, 0, 0], torch.arange(61, dtype=torch.float64) / 60, atol=1e-12)
+
+
+def test_augmentation_is_reproducible_and_keeps_rotations_valid():
+    r = spin(1.0, 60.0, 50).expand(50, 6, 3, 3)
+    f = torch.cat((r.reshape(50, 6, 9), torch.zeros(50, 6, 6, dtype=torch.float64)), -1)
+    a, b = augment.corrupt(f, seed=3), augment.corrupt(f, seed=3)
+    assert torch.equal(a, b) and not torch.equal(a, augment.corrupt(f, seed=4))
+    rot = a[..., :9].reshape(50, 6, 3, 3)
+    eye = torch.eye(3, dtype=torch.float64).expand_as(rot)
+    assert torch.allclose(rot @ rot.transpose(-1, -2), eye, atol=1e-9)
+    assert a[..., 9:].abs().mean() > 0.01

@@ -18,23 +18,28 @@ def compose_basis(loc, rot, scale):
     return m
 
 
-def armature_pose(rest, parents, basis):
+def armature_pose(rest, parents, basis, world=None):
     """Blender's pose matrices in armature space.
 
     rest [B, 4, 4] bone rest matrices (armature space, `bone.matrix_local`),
     parents: parent index per bone, -1 for roots, parents before children,
-    basis [T, B, 4, 4] per-frame local transforms (loc/rot/scale channels).
+    basis [T, B, 4, 4] per-frame local transforms (loc/rot/scale channels),
+    world [4, 4]: the object's matrix, folded into the roots (then the result is world space).
     pose_b = pose_parent @ rest_parent^-1 @ rest_b @ basis_b
     """
-    rel = rest.clone()
-    for b, par in enumerate(parents):
-        if par >= 0:
-            rel[b] = torch.linalg.inv(rest[par]) @ rest[b]
-    out = [None] * len(parents)
-    for b, par in enumerate(parents):
-        local = rel[b] @ basis[:, b]
-        out[b] = local if par < 0 else out[par] @ local
-    return torch.stack(out, 1)
+    inv = torch.linalg.inv(rest)
+    top = rest if world is None else world @ rest
+    rel = torch.stack([top[b] if par < 0 else inv[par] @ rest[b] for b, par in enumerate(parents)])
+    local = rel @ basis
+    # Bones of equal depth have their parents already done: one matmul per depth level.
+    depth = []
+    for par in parents:
+        depth.append(0 if par < 0 else depth[par] + 1)
+    out = local.clone()
+    for level in range(1, max(depth) + 1):
+        idx = [b for b, d in enumerate(depth) if d == level]
+        out[:, idx] = out[:, [parents[b] for b in idx]] @ local[:, idx]
+    return out
 
 
 def canonical_offsets(dtype=torch.float32):

@@ -24,7 +24,7 @@ def sensor_world_rest(rt, rest_head, sites, scale=1.0):
             end = rest_head[j] + rt.C[j] @ torch.tensor(skeleton.LEAF_DIRECTIONS.get(
                 skeleton.JOINTS[j], (0.0, 0.0, 1.0)), dtype=rest_head.dtype) * 0.15 * scale
         along, out_dist = skeleton.SITE_PLACEMENT[site]
-        outward = rt.B @ torch.tensor(skeleton.SITE_OUTWARD[site], dtype=rest_head.dtype)
+        outward = rt.C[j] @ torch.tensor(skeleton.SITE_OUTWARD[site], dtype=rest_head.dtype)
         m = torch.eye(4, dtype=rest_head.dtype)
         m[:3, :3] = rt.C[j]
         m[:3, 3] = rest_head[j] + along * (end - rest_head[j]) + out_dist * scale * outward

@@ -79,24 +79,23 @@ def matrix_from_axis_angle(r):
     return quat_to_matrix(torch.cat((torch.cos(half), r * scale), -1))
 
 
-def _axis_matrix(axis, angle):
-    c, s = torch.cos(angle), torch.sin(angle)
-    one, zero = torch.ones_like(angle), torch.zeros_like(angle)
-    rows = {
-        "X": (one, zero, zero, zero, c, -s, zero, s, c),
-        "Y": (c, zero, s, zero, one, zero, -s, zero, c),
-        "Z": (c, -s, zero, s, c, zero, zero, zero, one),
-    }[axis]
-    return torch.stack(rows, -1).reshape(angle.shape + (3, 3))
+def euler_to_quat(e, order="XYZ"):
+    """Blender Euler convention: order 'XYZ' applies X first (q = qz qy qx)."""
+    half = e * 0.5
+    c, s = torch.cos(half), torch.sin(half)
+    zero = torch.zeros_like(c[..., 0])
+    q = None
+    for axis in order:
+        k = "XYZ".index(axis)
+        parts = [c[..., k], zero, zero, zero]
+        parts[1 + k] = s[..., k]
+        qa = torch.stack(parts, -1)
+        q = qa if q is None else quat_mul(qa, q)
+    return q
 
 
 def euler_to_matrix(e, order="XYZ"):
-    """Blender Euler convention: order 'XYZ' applies X first, so R = Rz Ry Rx."""
-    r = None
-    for axis in order:
-        m = _axis_matrix(axis, e[..., "XYZ".index(axis)])
-        r = m if r is None else m @ r
-    return r
+    return quat_to_matrix(euler_to_quat(e, order))
 
 
 def matrix_to_euler_zyx(m):

@@ -105,13 +105,13 @@ def layout(n):
         raise ValueError(f"no {n}-sensor layout; choose one of {sorted(LAYOUTS)}")
     return LAYOUTS[n]
 
-# Which way from the bone axis a site's sensor sits, in the canonical body
-# frame (left +X, facing -Y, up +Z): sacrum, forehead, top of forearm, shin...
+# Which way from the bone axis a site's sensor sits, in its segment's canonical
+# T-pose frame (left +X, facing -Y, up +Z), perpendicular to the segment: sacrum, forehead, shin...
 SITE_OUTWARD = {
     "pelvis": (0.0, 1.0, 0.0), "head": (0.0, -1.0, 0.0), "chest": (0.0, -1.0, 0.0),
     "left_wrist": (0.0, 0.0, 1.0), "right_wrist": (0.0, 0.0, 1.0),
     "left_ankle": (0.0, -1.0, 0.0), "right_ankle": (0.0, -1.0, 0.0),
-    "left_upper_arm": (1.0, 0.0, 0.0), "right_upper_arm": (-1.0, 0.0, 0.0),
+    "left_upper_arm": (0.0, 0.0, 1.0), "right_upper_arm": (0.0, 0.0, 1.0),
     "left_thigh": (0.0, -1.0, 0.0), "right_thigh": (0.0, -1.0, 0.0),
     "left_shoulder": (0.0, 0.0, 1.0), "right_shoulder": (0.0, 0.0, 1.0),
 }

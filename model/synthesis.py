@@ -10,28 +10,34 @@ from . import imu, resample, retarget
 FORMAT_VERSION = 1
 
 
-def reference_frame_jump(rot):
-    """True when frame 0 is a reference pose (a T-pose frame cgspeed/Daz files
-    put first): its change to frame 1 dwarfs the typical frame-to-frame change."""
+def leading_reference_frames(rot, limit=10):
+    """How many leading frames are a reference pose, not motion.
+
+    cgspeed files open with a T-pose frame; Daz-friendly files with a reference
+    pose that blends into the motion over a few frames. Both show as
+    frame-to-frame changes far above the clip's typical change.
+    """
     if rot.shape[0] < 8:
-        return False
+        return 0
     d = (rot[1:] - rot[:-1]).flatten(2).norm(dim=-1).amax(-1)
-    typical = d[1:min(60, d.shape[0])].median()
-    return bool(d[0] > 8 * typical.clamp(min=1e-3) and d[0] > 0.15)
+    threshold = max(3 * float(d[limit:limit + 120].median() if d.shape[0] > limit + 8 else d.median()), 0.15)
+    count = 0
+    while count < min(limit, d.shape[0]) and d[count] > threshold:
+        count += 1
+    return count
 
 
 def synthesize(bone_world, fps, sensor_bone, sensor_offset, joint_bone, mapped, rest_rot, rest_head,
-               drop_first=None):
+               drop_leading=None):
     """bone_world [T, B, 4, 4] world transforms (metres) of the bones used;
     sensor_bone [N] and joint_bone [J] index into B; sensor_offset [N, 4, 4]
     in bone space; mapped/rest_rot/rest_head describe the canonical joints.
-    drop_first: True/False, or None to detect a reference first frame.
+    drop_leading: frames to drop, or None to detect leading reference frames.
     """
     bone_world = bone_world.to(torch.float64)
-    if drop_first is None:
-        drop_first = reference_frame_jump(bone_world[:, :, :3, :3])
-    if drop_first:
-        bone_world = bone_world[1:]
+    if drop_leading is None:
+        drop_leading = leading_reference_frames(bone_world[:, :, :3, :3])
+    bone_world = bone_world[int(drop_leading):]
     if bone_world.shape[0] < 3:
         raise ValueError(f"the clip has {bone_world.shape[0]} frames; IMU synthesis needs at least 3")
     if not torch.isfinite(bone_world).all():
@@ -55,6 +61,6 @@ def synthesize(bone_world, fps, sensor_bone, sensor_offset, joint_bone, mapped, 
         "rotations": imu.interior(retarget.to_local(glob)).float(),
         "root": imu.interior(root).float(),
         "fps": int(resample.RATE),
-        "dropped_first_frame": bool(drop_first),
+        "dropped_frames": int(drop_leading),
         "format_version": FORMAT_VERSION,
     }

@@ -3,7 +3,6 @@ import pickle
 
 import pytest
 import torch
-
 from dualpose.model import checkpoint, networks, skeleton
 from dualpose.model.errors import DualPoseError
 from dualpose.model.posemodel import PoseModel

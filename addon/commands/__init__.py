@@ -1,4 +1,4 @@
 """One module per `dualpose` subcommand; each has add_parser(sub) and sets `run`."""
-from . import info, package
+from . import info, package, synth, train
 
-MODULES = (info, package)
+MODULES = (info, package, synth, train)

@@ -1,0 +1,184 @@
+"""Placement and synthesis on real mocap, checked against Blender's own evaluation."""
+import bpy
+import pytest
+import torch
+from dualpose.addon import dataset, mocap, rig, sampling, sensors, synth
+from dualpose.addon.binding import Binding
+from dualpose.model import skeleton
+from dualpose.model.errors import DualPoseError
+from mathutils import Matrix
+
+
+@pytest.fixture(scope="module", autouse=True)
+def registered():
+    import dualpose
+    dualpose.register()
+    yield
+    dualpose.unregister()
+
+
+def load(mocap_dir, rel):
+    obj, fps = mocap.import_bvh(mocap_dir / rel)
+    return obj, fps
+
+
+@pytest.mark.parametrize("rel", ["cmu_cgspeed_mb/02_01.bvh", "cmu_iclone_cc3/002_01.bvh",
+                                 "cmu_daz21_humanrobotgym/62_01.bvh"])
+def test_torch_path_equals_blender_path(scene, mocap, rel):
+    obj, fps = load(mocap, rel)
+    sensors.place(obj, 6)
+    fast = synth.synthesize(obj, fps=fps, method="fast")
+    ref = synth.synthesize(obj, fps=fps, method="blender")
+    assert fast["imu"].shape == ref["imu"].shape and fast["imu"].shape[1:] == (6, 15)
+    # Positions and rotations agree to 1e-4 m / 1e-4 rad; the IMU differences amplify float32 rounding.
+    assert (fast["joints"] - ref["joints"]).abs().max() < 1e-4
+    assert (fast["rotations"] - ref["rotations"]).abs().max() < 1e-4
+    assert (fast["root"] - ref["root"]).abs().max() < 1e-4
+    assert (fast["imu"][..., :9] - ref["imu"][..., :9]).abs().max() < 1e-4
+    assert (fast["imu"][..., 9:] - ref["imu"][..., 9:]).abs().max() < 0.05
+
+
+def test_sensor_pose_equals_the_empty(scene, mocap):
+    obj, _ = load(mocap, "cmu_cgspeed_mb/02_01.bvh")
+    sensors.place(obj, 6)
+    names = [s.bone for s in obj.dualpose.sensors]
+    world = sampling.sample_blender(obj, names, [40])[0]
+    scene.frame_set(40)
+    for i, s in enumerate(obj.dualpose.sensors):
+        computed = world[i] @ rig.to_tensor(sensors.offset_matrix(s))
+        assert torch.allclose(computed, rig.to_tensor(s.empty.matrix_world), atol=1e-5), s.site
+
+
+def test_placement_sits_on_the_surface_with_canonical_orientation(scene, mocap):
+    obj, _ = load(mocap, "cmu_iclone_cc3/001_08.bvh")
+    placed = sensors.place(obj, 6)
+    assert [s.site for s in placed] == list(skeleton.layout(6))
+    assert all(s.empty.name.startswith("IMU.") and s.empty.parent_bone == s.bone for s in placed)
+    b = Binding(obj)
+    scene.frame_set(1)
+    for s in placed:
+        bone = obj.pose.bones[s.bone]
+        head = obj.matrix_world @ bone.head
+        tail = obj.matrix_world @ bone.tail
+        p = s.empty.matrix_world.translation
+        axis = (tail - head).normalized()
+        off_axis = ((p - head) - axis * (p - head).dot(axis)).length
+        assert off_axis > 0.02, s.site   # outside the bone, on the skin
+    assert b.retarget.B.shape == (3, 3)
+
+
+def test_layouts_and_moving_an_empty_updates_its_offset(scene, mocap):
+    obj, _ = load(mocap, "cmu_cgspeed_mb/02_01.bvh")
+    for n in (8, 10, 12):
+        assert [s.site for s in sensors.place(obj, n)] == list(skeleton.layout(n))
+    sensors.place(obj, 6)
+    s = obj.dualpose.sensors[0]
+    before = Matrix(s.offset)
+    s.empty.location.x += 0.05
+    sensors.sync_offsets(obj)
+    after = Matrix(s.offset)
+    assert abs((after.translation - before.translation).length - 0.05) < 1e-5
+
+
+def test_sensors_survive_save_and_reload(scene, mocap, tmp_path):
+    obj, _ = load(mocap, "cmu_cgspeed_mb/02_01.bvh")
+    sensors.place(obj, 6)
+    obj.dualpose.sensors[1].port = "/dev/ttyUSB1"
+    offsets = [Matrix(s.offset).copy() for s in obj.dualpose.sensors]
+    path = tmp_path / "s.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(path))
+    bpy.ops.wm.open_mainfile(filepath=str(path))
+    obj = next(o for o in bpy.data.objects if o.type == "ARMATURE")
+    assert [s.site for s in obj.dualpose.sensors] == list(skeleton.layout(6))
+    assert obj.dualpose.sensors[1].port == "/dev/ttyUSB1"
+    assert all(Matrix(s.offset) == m for s, m in zip(obj.dualpose.sensors, offsets, strict=True))
+    assert all(s.empty is not None for s in obj.dualpose.sensors)
+
+
+def test_remove_deletes_empties(scene, mocap):
+    obj, _ = load(mocap, "cmu_cgspeed_mb/02_01.bvh")
+    sensors.place(obj, 6)
+    sensors.remove(obj)
+    assert len(obj.dualpose.sensors) == 0
+    assert not [o for o in bpy.data.objects if o.name.startswith("IMU.")]
+
+
+def test_reference_first_frame_dropped_and_units_in_metres(scene, mocap):
+    obj, fps = load(mocap, "cmu_cgspeed_mb/01_01.bvh")
+    sensors.place(obj, 6)
+    clip = synth.synthesize(obj, fps=fps)
+    assert clip["dropped_frames"] == 1
+    assert 0.7 < float(clip["joints"][:, 0, 2].median()) < 1.2   # pelvis height in metres
+    # Without the T-pose frame there is no huge acceleration spike at the start.
+    assert float(clip["imu"][:3, :, 9:12].norm(dim=-1).max()) < 60
+
+
+def test_dataset_round_trips_weights_only(scene, mocap, tmp_path):
+    obj, fps = load(mocap, "cmu_cgspeed_mb/02_01.bvh")
+    sensors.place(obj, 6)
+    clip = synth.synthesize(obj, fps=fps, source={"file": "x/02_01.bvh", "licence": "CMU"})
+    path = dataset.save_clip(clip, tmp_path)
+    back = torch.load(path, weights_only=True)
+    assert set(back) == set(dataset.KEYS)
+    assert torch.equal(back["imu"], clip["imu"]) and back["imu"].dtype == torch.float32
+    assert back["sites"] == list(skeleton.layout(6)) and back["fps"] == 60
+    assert back["joints"].shape == (clip["imu"].shape[0], 22, 3)
+    assert back["rotations"].shape == (clip["imu"].shape[0], 22, 3, 3)
+
+
+def _snapshot():
+    return sorted((o.name, tuple(map(tuple, o.matrix_world))) for o in bpy.data.objects), len(bpy.data.actions)
+
+
+def test_non_armature_and_non_humanoid_rejected_untouched(scene):
+    bpy.ops.mesh.primitive_cube_add()
+    before = _snapshot()
+    with pytest.raises(DualPoseError, match="not an armature"):
+        sensors.place(bpy.context.active_object)
+    bpy.ops.object.armature_add()
+    arm = bpy.context.active_object
+    before = _snapshot()
+    with pytest.raises(ValueError, match="not a humanoid"):
+        sensors.place(arm)
+    assert _snapshot() == before
+
+
+def test_bad_animation_inputs(scene, mocap):
+    obj, fps = load(mocap, "cmu_cgspeed_mb/02_01.bvh")
+    sensors.place(obj, 6)
+    action = obj.animation_data.action
+    obj.animation_data.action = None
+    with pytest.raises(DualPoseError, match="no animation"):
+        synth.synthesize(obj)
+    short = bpy.data.actions.new("short")
+    obj.animation_data.action = short
+    fc = short.fcurve_ensure_for_datablock(obj, 'pose.bones["Hips"].location', index=0)
+    fc.keyframe_points.add(2)
+    fc.keyframe_points.foreach_set("co", [1, 0.0, 2, 0.1])
+    with pytest.raises(DualPoseError, match="at least 3"):
+        synth.synthesize(obj)
+    obj.animation_data.action = action
+    from dualpose.addon import animdata
+    curve = animdata.fcurves(obj, action)[4]
+    curve.keyframe_points[10].co.y = float("nan")
+    with pytest.raises(ValueError, match="NaN"):
+        synth.synthesize(obj, method="fast")
+    curve.keyframe_points[10].co.y = 0.0
+    obj.scale = (1, -1, 1)
+    with pytest.raises(DualPoseError, match="negative scale"):
+        synth.synthesize(obj)
+
+
+def test_missing_sites_listed(scene, mocap):
+    obj, _ = load(mocap, "cmu_cgspeed_mb/02_01.bvh")
+    bpy.context.view_layer.objects.active = obj
+    bpy.ops.object.mode_set(mode="EDIT")
+    for side in ("Left", "Right"):   # cut both arms off
+        for name in (f"{side}Shoulder", f"{side}Arm", f"{side}ForeArm", f"{side}Hand"):
+            obj.data.edit_bones.remove(obj.data.edit_bones[name])
+    bpy.ops.object.mode_set(mode="OBJECT")
+    with pytest.raises(ValueError) as err:
+        sensors.place(obj, 6)
+    assert "wrist" in str(err.value) or "elbow" in str(err.value) or "humanoid" in str(err.value)
+    assert "by hand" in str(err.value)
+    assert len(obj.dualpose.sensors) == 0

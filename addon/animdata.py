@@ -43,17 +43,32 @@ def key_values(fcurve):
 
 
 def sample(fcurve, frames):
-    """Values [T] at the integer frames `frames` (a range): straight from the keys when
-    there is one key on each of those frames, else by evaluating the curve."""
+    """Values [T] at the integer frames `frames` (consecutive): straight from the keys
+    when the curve has one key on every frame of its range, else by evaluating it."""
     n = len(fcurve.keyframe_points)
-    if n == len(frames):
+    if n >= len(frames):
         co = array("f", bytes(8 * n))
         fcurve.keyframe_points.foreach_get("co", co)
         keys = torch.frombuffer(co, dtype=torch.float32).view(n, 2)
         x = keys[:, 0]
-        if abs(float(x[0]) - frames[0]) < 1e-3 and float((x[1:] - x[:-1] - 1).abs().max()) < 1e-3:
-            return keys[:, 1]
+        lo = int(round(float(x[0])))
+        first = frames[0] - lo
+        if first >= 0 and first + len(frames) <= n and float((x[1:] - x[:-1] - 1).abs().max()) < 1e-3 \
+                and abs(float(x[0]) - lo) < 1e-3:
+            return keys[first:first + len(frames), 1]
     return torch.tensor([fcurve.evaluate(f) for f in frames])
+
+
+def ensure_fcurve(obj, action, data_path, index, group=None):
+    """The F-curve for obj's channel in action (created in obj's slot), grouped like Blender's own keys."""
+    ensure = action.fcurve_ensure_for_datablock
+    if group and "group_name" in type(action).bl_rna.functions["fcurve_ensure_for_datablock"].parameters:
+        return ensure(obj, data_path, index=index, group_name=group)   # 5.0
+    fc = ensure(obj, data_path, index=index)
+    if group and fc.group is None:   # 4.5: group through the slot's channelbag
+        bag = anim_utils.action_get_channelbag_for_slot(action, slot_for(obj, action))
+        fc.group = bag.groups.get(group) or bag.groups.new(group)
+    return fc
 
 
 def write_keys(obj, action, data_path, index, frames, values, interpolation="LINEAR", group=None):
@@ -61,7 +76,7 @@ def write_keys(obj, action, data_path, index, frames, values, interpolation="LIN
 
     Keys outside that range keep their frame, value, interpolation and handles.
     """
-    fc = action.fcurve_ensure_for_datablock(obj, data_path, index=index, group_name=group or "")
+    fc = ensure_fcurve(obj, action, data_path, index, group)
     points = fc.keyframe_points
     lo, hi = frames[0] - 1e-4, frames[-1] + 1e-4
     for i in reversed(range(len(points))):   # few keys fall inside the range

@@ -6,11 +6,13 @@ from . import animdata, rig, sampling, sensors
 from .binding import Binding
 
 
-def synthesize(obj, action=None, fps=None, method="auto", progress=None, source=None):
+def synthesize(obj, action=None, fps=None, method="auto", progress=None, source=None, frames=None,
+               drop_leading=None):
     """A clip dict (see docs/dataset.md) for the armature's action.
 
     method: "fast" (F-curves + torch FK), "blender" (depsgraph), or "auto"
     (fast unless constraints, drivers or NLA need Blender's evaluation).
+    frames: the scene frames to sample (default: the action's range).
     """
     rig.require_armature(obj)
     rig.check_scale(obj)
@@ -20,7 +22,7 @@ def synthesize(obj, action=None, fps=None, method="auto", progress=None, source=
     sites, sensor_bones, offsets = sensors.sensor_table(obj)
     joint_bones = [b for b in binding.bones if b]
     names = list(dict.fromkeys(sensor_bones + joint_bones))
-    frames = rig.frame_range(obj, action)
+    frames = list(frames) if frames is not None else rig.frame_range(obj, action)
     fps = fps or obj.users_scene[0].render.fps / obj.users_scene[0].render.fps_base
     if method == "auto":
         method = "blender" if rig.has_constraints_or_drivers(obj) or animdata.action_of(obj) != action else "fast"
@@ -33,7 +35,7 @@ def synthesize(obj, action=None, fps=None, method="auto", progress=None, source=
     index = {n: i for i, n in enumerate(names)}
     joint_idx = [index[b] if b else index[joint_bones[0]] for b in binding.bones]
     clip = synthesis.synthesize(world, fps, [index[b] for b in sensor_bones], offsets, joint_idx,
-                                binding.mapped, binding.rest_rot, binding.rest_head)
+                                binding.mapped, binding.rest_rot, binding.rest_head, drop_leading)
     clip.update(sites=sites, source=dict(source or {}, rig=obj.name, action=action.name, fps=float(fps),
                                          method=method, frames=len(frames)))
     clip["sample_seconds"] = sample_s

@@ -63,13 +63,15 @@ def split_by_subject(clips, val_fraction=0.1, seed=0):
         groups.setdefault(subject_of(c["source"]), []).append(i)
     keys = sorted(groups)
     random.Random(seed).shuffle(keys)
-    total = sum(c["imu"].shape[0] for c in clips)
+    size = {k: sum(clips[i]["imu"].shape[0] for i in groups[k]) for k in keys}
+    total = sum(size.values())
     val, frames = [], 0
-    for k in keys:
-        if frames >= val_fraction * total or len(val) and len(keys) - keys.index(k) <= 1:
+    for k in keys:   # whole subjects, skipping any that would overshoot by half again
+        if frames >= val_fraction * total:
             break
-        val.extend(groups[k])
-        frames += sum(clips[i]["imu"].shape[0] for i in groups[k])
+        if frames + size[k] <= 1.5 * val_fraction * total and len(val) + len(groups[k]) < len(clips):
+            val.extend(groups[k])
+            frames += size[k]
     train = [i for i in range(len(clips)) if i not in set(val)]
     if not train or not val:
         raise DualPoseError("need clips of at least two subjects to split train/validation by subject")

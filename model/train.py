@@ -103,7 +103,7 @@ def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64,
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
-            total += float(pos_loss)
+            total += pos_loss.item()
             if progress and rank == 0:
                 progress(epoch, step + 1, per_epoch, total / (step + 1), None)
         sched.step()

@@ -24,7 +24,14 @@ def add_parser(sub):
     p.set_defaults(run=run_eval)
 
 
+_last = [0.0]
+
+
 def _progress_line(epoch, step, steps, train_loss, val_loss):
+    import time
+    if val_loss is None and time.monotonic() - _last[0] < 0.5:
+        return
+    _last[0] = time.monotonic()
     val = f" val {val_loss * 1e4:.2f}" if val_loss is not None else ""
     sys.stderr.write(f"\repoch {epoch + 1} [{step}/{steps}] train {train_loss * 1e4:.2f}{val} (x1e-4 m^2)")
     if val_loss is not None:

@@ -1,0 +1,46 @@
+"""`dualpose bake`: predicted future frames written as keyframes, saved to a .blend."""
+import bpy
+
+from ...model.errors import DualPoseError
+from .. import bake, mocap, models, sensors
+from .common import add_json_flag, existing_file
+
+
+def add_parser(sub):
+    p = sub.add_parser("bake", help="bake the model's predicted frames as keyframes")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--blend", metavar="IN.blend", help="a .blend holding the armature")
+    src.add_argument("--bvh", metavar="FILE", help="a BVH to import and bake onto")
+    p.add_argument("--armature", help="armature object name (with --blend)")
+    p.add_argument("--model", help="checkpoint (default: the bundled one)")
+    p.add_argument("--frame", type=int, required=True, help="bake after this frame (needs 50 IMU frames before it)")
+    p.add_argument("--frames", type=int, default=30, help="how many predicted frames (1..30)")
+    p.add_argument("--mode", choices=bake.MODES, default="new-action",
+                   help="new-action keeps the user's action untouched; insert/replace write into it")
+    p.add_argument("--interpolation", choices=("CONSTANT", "LINEAR", "BEZIER"), default="LINEAR")
+    p.add_argument("--out", required=True, metavar="OUT.blend", help="where to save the result")
+    add_json_flag(p)
+    p.set_defaults(run=run)
+
+
+def run(args):
+    model = models.load_model(args.model)
+    if args.bvh:
+        bpy.ops.wm.read_factory_settings(use_empty=True)
+        obj, fps = mocap.import_bvh(args.bvh)
+        bpy.context.scene.render.fps = int(round(fps))
+    else:
+        bpy.ops.wm.open_mainfile(filepath=str(existing_file(args.blend)))
+        obj = bpy.data.objects.get(args.armature or "")
+        if obj is None:
+            names = [o.name for o in bpy.data.objects if o.type == "ARMATURE"]
+            raise DualPoseError(f"no armature '{args.armature}' in {args.blend}; armatures there: {names}")
+    if not obj.dualpose.sensors:
+        sensors.place(obj, len(model.sites))
+    summary = bake.bake(obj, model, args.frame, args.frames, args.mode, args.interpolation)
+    bpy.ops.wm.save_as_mainfile(filepath=str(args.out))
+    summary["blend"] = str(args.out)
+    if not args.json:
+        print(f"baked {summary['frames_baked']} frames ({summary['first_frame']}..{summary['last_frame']}) "
+              f"on {summary['bones']} bones into '{summary['action']}' -> {args.out}")
+    return summary

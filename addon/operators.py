@@ -82,4 +82,32 @@ class DUALPOSE_OT_synthesize(bpy.types.Operator):
         return {"FINISHED"}
 
 
-CLASSES = (DUALPOSE_OT_place_imus, DUALPOSE_OT_remove_imus, DUALPOSE_OT_synthesize)
+class DUALPOSE_OT_edit_bone_map(bpy.types.Operator):
+    """List every canonical joint with its detected bone, to assign or correct bones by hand"""
+    bl_idname = "dualpose.edit_bone_map"
+    bl_label = "Assign Bones by Hand"
+    bl_options = {"REGISTER", "UNDO"}
+
+    @classmethod
+    def poll(cls, context):
+        obj = context.active_object
+        return obj is not None and obj.type == "ARMATURE"
+
+    def execute(self, context):
+        from ..model import bonemap, skeleton
+        from . import rig
+        obj = context.active_object
+        try:
+            found = bonemap.detect(rig.bone_tuples(obj))
+        except bonemap.BoneMapError:
+            found = {}
+        current = {e.joint: e.bone for e in obj.dualpose.bone_map}
+        obj.dualpose.bone_map.clear()
+        for joint in skeleton.JOINTS:
+            entry = obj.dualpose.bone_map.add()
+            entry.joint = joint
+            entry.bone = current.get(joint) or found.get(joint) or ""
+        return {"FINISHED"}
+
+
+CLASSES = (DUALPOSE_OT_place_imus, DUALPOSE_OT_remove_imus, DUALPOSE_OT_synthesize, DUALPOSE_OT_edit_bone_map)

@@ -72,6 +72,8 @@ def split_by_subject(clips, val_fraction=0.1, seed=0):
         if frames + size[k] <= 1.5 * val_fraction * total and len(val) + len(groups[k]) < len(clips):
             val.extend(groups[k])
             frames += size[k]
+    if not val and len(keys) > 1:   # every subject is big: hold out the smallest
+        val = list(groups[min(keys, key=size.get)])
     train = [i for i in range(len(clips)) if i not in set(val)]
     if not train or not val:
         raise DualPoseError("need clips of at least two subjects to split train/validation by subject")

@@ -17,3 +17,5 @@ def add_train_arguments(p):
     p.add_argument("--threads", type=int, default=None, help="CPU threads for torch")
     p.add_argument("--resume", action="store_true", help="continue from OUT.last if it exists")
     p.add_argument("--no-heading", action="store_true", help="do not normalise inputs to the pelvis heading")
+    p.add_argument("--no-mirror", action="store_true", help="do not mirror half of each batch left/right")
+    p.add_argument("--patience", type=int, default=4, help="early stopping: epochs without a better validation")

@@ -13,7 +13,7 @@ import time
 
 import torch
 
-from . import checkpoint, data, fk, networks, skeleton
+from . import checkpoint, data, fk, mirror, networks, skeleton
 from .errors import DualPoseError
 from .options import add_train_arguments
 from .posemodel import PoseModel, feature_stats
@@ -51,7 +51,8 @@ def _dist():
 
 
 def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64, device="cpu", seed=0,
-          epoch_windows=20000, stride=2, patience=4, resume=None, progress=None, threads=None, heading=True):
+          epoch_windows=20000, patience=4, resume=None, progress=None, threads=None, heading=True, mirrored=True,
+          return_model=False):
     rank, world = _dist()
     if threads:
         torch.set_num_threads(threads)
@@ -65,6 +66,9 @@ def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64,
     train_ids, val_ids = data.split_by_subject(clips, seed=seed)
     train_set = data.Windows([clips[i] for i in train_ids], sites, stride=1)
     val_set = data.Windows([clips[i] for i in val_ids], sites, stride=5)
+    if len(train_set) == 0 or len(val_set) == 0:
+        raise DualPoseError("too little data: training and validation each need clips of at least "
+                            f"{data.WINDOW + data.FUTURE} frames at 60 Hz")
     mean, std = feature_stats(train_set, sites, heading=heading)
     config = networks.model_config(arch=arch, layers=layers, sensors=sensors)
     model = PoseModel(config, sites, mean, std, heading=heading).to(device)
@@ -88,6 +92,7 @@ def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64,
         "clips_val": [str(files[i]) for i in val_ids], "commit": git_commit(), "seed": seed,
         "train_windows": len(train_set), "val_windows": len(val_set),
         "licences": sorted({str(c["source"].get("licence")) for c in clips}),
+        "augmentation": {"mirror": mirrored}, "heading": heading,
     }
     bad, t0 = 0, time.perf_counter()
     per_epoch = min(epoch_windows, len(train_set)) // (batch * world)
@@ -99,6 +104,10 @@ def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64,
         for step in range(per_epoch):
             lo = (step * world + rank) * batch
             x, rot, pos, _ = train_set.batch(order[lo:lo + batch])
+            if mirrored:   # half of each batch reflected left/right: twice the motion variety
+                flip = torch.rand(x.shape[0], generator=g) < 0.5
+                x[flip], rot[flip] = mirror.mirror(x[flip], rot[flip], sites)
+                pos[flip] = fk.canonical_fk(rot[flip])[0]
             loss, pos_loss = pose_loss(net(x.to(device)), rot.to(device), pos.to(device))
             opt.zero_grad(set_to_none=True)
             loss.backward()
@@ -126,8 +135,9 @@ def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64,
             break
     if rank == 0 and not os.path.exists(out):
         checkpoint.save(out, model, meta)
-    return {"out": out, "best_val": best, "history": history, "train_windows": len(train_set),
-            "val_windows": len(val_set), "seconds": round(time.perf_counter() - t0, 1), "world": world}
+    summary = {"out": out, "best_val": best, "history": history, "train_windows": len(train_set),
+               "val_windows": len(val_set), "seconds": round(time.perf_counter() - t0, 1), "world": world}
+    return (summary, model) if return_model else summary
 
 
 @torch.no_grad()
@@ -148,8 +158,8 @@ def run(args, progress=None):
         raise DualPoseError("--device cuda, but torch sees no CUDA GPU: use --device cpu")
     return train(args.data, args.out, arch=args.arch, layers=args.layers, sensors=args.sensors,
                  epochs=args.epochs, batch=args.batch, device=args.device, seed=args.seed,
-                 epoch_windows=args.epoch_windows, resume=args.out + ".last" if args.resume else None,
-                 progress=progress, threads=args.threads, heading=not args.no_heading)
+                 epoch_windows=args.epoch_windows, patience=args.patience, resume=args.out + ".last" if args.resume else None,
+                 progress=progress, threads=args.threads, heading=not args.no_heading, mirrored=not args.no_mirror)
 
 
 def _line_progress(epoch, step, steps, train_loss, val_loss):

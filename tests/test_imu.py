@@ -82,3 +82,29 @@ def test_augmentation_is_reproducible_and_keeps_rotations_valid():
     eye = torch.eye(3, dtype=torch.float64).expand_as(rot)
     assert torch.allclose(rot @ rot.transpose(-1, -2), eye, atol=1e-9)
     assert a[..., 9:].abs().mean() > 0.01
+
+
+def test_mirroring_is_consistent_with_the_equations_and_fk():
+    from dualpose.model import fk, mirror, skeleton
+    from dualpose.model import imu as imu_eq
+    torch.manual_seed(0)
+    # A random smooth motion of two sensors: mirroring the trajectories then applying
+    # Eqs. 1-3 equals mirroring the features.
+    t = torch.linspace(0, 1, 20, dtype=torch.float64)[:, None, None]
+    axis = torch.randn(1, 2, 3, dtype=torch.float64)
+    r = rotations.matrix_from_axis_angle(axis * t * 3)
+    p = torch.randn(1, 2, 3, dtype=torch.float64) * t ** 2
+    m = torch.diag(torch.tensor([-1.0, 1.0, 1.0], dtype=torch.float64))
+    f = imu_eq.features(r, p, 60.0)
+    f_m = imu_eq.features(m @ r @ m, p * m.diagonal(), 60.0)
+    sites = ["left_wrist", "right_wrist"]
+    rot = torch.eye(3, dtype=torch.float64).expand(1, 1, 22, 3, 3).clone()
+    x_m, _ = mirror.mirror(f.unsqueeze(0), rot, sites)
+    assert torch.allclose(x_m[0], f_m[:, [1, 0]], atol=1e-9)
+    # FK of mirrored rotations is the mirrored skeleton.
+    local = rotations.matrix_from_axis_angle(torch.randn(1, 1, 22, 3, dtype=torch.float64) * 0.5)
+    _, rot_m = mirror.mirror(torch.zeros(1, 1, 1, 15, dtype=torch.float64), local, ["pelvis"])
+    pos = fk.canonical_fk(local, offsets=fk.canonical_offsets(torch.float64))[0]
+    pos_m = fk.canonical_fk(rot_m, offsets=fk.canonical_offsets(torch.float64))[0]
+    perm = mirror.permutation(skeleton.JOINTS)
+    assert torch.allclose(pos_m, (pos * m.diagonal())[..., perm, :], atol=1e-6)

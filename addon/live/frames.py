@@ -1,0 +1,58 @@
+"""The model's input frame [N, 15] per 60 Hz tick, from each sensor's latest calibrated sample.
+
+Per sensor, as synthesis makes them (model/imu.py): the virtual sensor's world rotation R_MB
+(9, row-major), free acceleration in the world (m/s², gravity removed) and angular velocity
+in the virtual sensor frame (rad/s): from the gyro where there is one, else from the change
+of orientation since the previous tick (a backward difference: a central one, like
+synthesis, would cost a frame of latency).
+"""
+import math
+
+import torch
+
+from ...model.rotations import axis_angle_from_matrix, quat_to_matrix
+
+FEATURES = 15
+
+
+def finite_sample(raw):
+    """True when every number of a RawSample is finite and its quaternion has a usable norm.
+    Anything else is dropped (and counted) before it can reach a frame."""
+    values = tuple(raw.quat) + tuple(raw.acc) + tuple(raw.gyro or ())
+    if len(raw.quat) != 4 or len(raw.acc) != 3 or not all(math.isfinite(v) for v in values):
+        return False
+    return sum(c * c for c in raw.quat) > 1e-6
+
+
+class FrameBuilder:
+    def __init__(self, calibration, rate=60.0):
+        self.calibration = calibration
+        self.dt = 1.0 / rate
+        self.prev = None  # R_MB of the previous tick, for gyro-less sensors
+
+    def reset(self):
+        self.prev = None
+
+    def build(self, samples):
+        """samples: one RawSample per sensor (held ones repeat) -> (frame [N, 15], R_MB [N, 3, 3])."""
+        cal = self.calibration
+        quat = torch.tensor([s.quat for s in samples], dtype=torch.float32)
+        acc = torch.tensor([s.acc for s in samples], dtype=torch.float32)
+        has_gyro = [s.gyro is not None for s in samples]
+        r_is = quat_to_matrix(quat)
+        rot = cal.orientation(r_is)
+        free = cal.free_acc(r_is, acc)
+        if all(has_gyro):
+            omega = cal.body_gyro(torch.tensor([s.gyro for s in samples], dtype=torch.float32))
+        else:
+            omega = self._from_orientation(rot)
+            if any(has_gyro):
+                gyro = torch.tensor([s.gyro or (0.0, 0.0, 0.0) for s in samples], dtype=torch.float32)
+                omega = torch.where(torch.tensor(has_gyro)[:, None], cal.body_gyro(gyro), omega)
+        self.prev = rot
+        return torch.cat((rot.reshape(-1, 9), free, omega), -1), rot
+
+    def _from_orientation(self, rot):
+        if self.prev is None:
+            return torch.zeros(rot.shape[0], 3, dtype=rot.dtype)
+        return axis_angle_from_matrix(self.prev.transpose(-1, -2) @ rot) / self.dt

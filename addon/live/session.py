@@ -1,0 +1,257 @@
+"""The per-tick step of live mode, with no bpy and no threads: (state, packets) -> pose.
+
+``LiveSession.step(now, items)`` takes what the reader threads queued (Packets and
+PortEvents), groups samples into ticks (ticks.py), builds each tick's [N, 15] frame
+(frames.py), runs the predictor and returns the pose to show: canonical local rotations
+[J, 3, 3] ``ahead`` frames into the predicted future (latency compensation, 0..30), plus
+the predicted frames for a ghost. The caller applies it and then calls ``applied(t)``,
+which measures latency from each tick's completion to that moment (inference included).
+"""
+import collections
+from dataclasses import dataclass
+
+import torch
+
+from ...model.rotations import matrix_from_sixd, matrix_to_quat
+from . import frames
+from .calibration import Calibration, CalibrationError
+from .protocols import PortEvent
+from .ticks import TickAssembler
+
+LATENCY_WINDOW = 100_000  # latencies kept for the percentiles (bounded: memory stays flat)
+
+
+@dataclass
+class Pose:
+    index: int  # tick index
+    time: float  # arrival of the tick's newest sample
+    complete: float
+    local: torch.Tensor  # [J, 3, 3] canonical local rotations, `ahead` frames ahead
+    ghost: torch.Tensor = None  # [future, J, 3, 3] predicted frames, when asked for
+
+
+class Stats:
+    def __init__(self, sites):
+        self.sites = list(sites)
+        self.received = [0] * len(sites)
+        self.applied = 0
+        self.invalid = 0  # NaN/inf samples, dropped before use
+        self.stale_events = 0
+        self.port_losses = 0
+        self.reconnects = 0
+        self.warmup = 0  # ticks before the model's window filled
+        self.calibrating = 0  # ticks spent in a calibration hold
+        self.gaps = 0  # sensor-ticks filled with the previous sample
+        self.waiting = 0  # ticks before every sensor had sent once (nothing to hold for the others)
+        self.latency = collections.deque(maxlen=LATENCY_WINDOW)
+        self.recent = collections.deque(maxlen=600)  # the last 10 s, cheap enough for a panel redraw
+
+    def percentile(self, p, recent=False):
+        xs = sorted(self.recent if recent else self.latency)
+        return xs[min(len(xs) - 1, int(p / 100 * len(xs)))] if xs else None
+
+
+class LiveSession:
+    def __init__(self, predictor, sites, calibration=None, rate=60.0, ahead=0, ghost=False,
+                 seq_bits=None, recorder=None, stale_after=0.1):
+        self.predictor = predictor
+        self.sites = list(sites)
+        self.n = len(self.sites)
+        self.future = getattr(predictor, "future", 30)
+        self.calibration = calibration or Calibration.identity(self.n)
+        self.builder = frames.FrameBuilder(self.calibration, rate)
+        self.ticks = TickAssembler(self.n, rate, stale_after, seq_bits=seq_bits)
+        self.ahead = 0
+        self.set_ahead(ahead)
+        self.ghost = ghost
+        self.stats = Stats(self.sites)
+        self.recorder = recorder
+        self.messages = collections.deque(maxlen=50)  # (time, kind, text) for the UI and CLI
+        self.failure = None  # a calibration that failed: its message
+        self._hold = None
+        self._pending = []  # completion times of ticks not yet applied
+
+    # --- settings ---
+    def set_ahead(self, k):
+        self.ahead = max(0, min(int(k), self.future))
+
+    @property
+    def calibrated(self):
+        return self.calibration.calibrated
+
+    @property
+    def calibrating(self):
+        return self._hold is not None
+
+    def set_calibration(self, cal, now=None):
+        self.calibration = cal
+        self.builder = frames.FrameBuilder(cal, 1.0 / self.builder.dt)
+        self.predictor.reset()  # its window holds frames of the old calibration
+        if self.recorder is not None and now is not None:
+            self.recorder.calibration(now, cal.state())
+
+    def calibrate(self, now=None, pose="tpose", hold=2.0, countdown=0.0, heading="mean", yaw_only=False):
+        """Start a calibration: after ``countdown`` s, ``hold`` s of samples are averaged.
+        now=None: the countdown starts with the first sample (a CLI run, a replay's hold).
+        yaw_only: a yaw reset (each sensor's heading re-aligned, mounts kept) from a short hold."""
+        from .calibration import HEADINGS, pose_locals
+        pose_locals(pose)  # a bad pose name is an error now, not in 2 s
+        if heading not in HEADINGS:
+            raise ValueError(f"heading must be one of {HEADINGS}, not {heading!r}")
+        self._hold = {"countdown": countdown, "length": hold, "start": None, "end": None, "pose": pose,
+                      "heading": heading, "yaw_only": yaw_only, "quats": [[] for _ in range(self.n)],
+                      "accs": [[] for _ in range(self.n)]}
+        if now is not None:
+            self._start_hold(now)
+        self.failure = None
+        self._say(now or 0.0, "calibrating", f"hold the {pose} in {countdown:g} s, for {hold:g} s")
+
+    def _start_hold(self, now):
+        h = self._hold
+        h["start"] = now + h["countdown"]
+        h["end"] = h["start"] + h["length"]
+
+    def hold_left(self, now):
+        """(phase, seconds left) of a running calibration, or None."""
+        if self._hold is None:
+            return None
+        if self._hold["start"] is None:
+            return "waiting", self._hold["countdown"] + self._hold["length"]
+        if now < self._hold["start"]:
+            return "countdown", self._hold["start"] - now
+        return "hold", max(0.0, self._hold["end"] - now)
+
+    # --- the step ---
+    def step(self, now, items=()):
+        """Ingest queued items, run every tick that is complete; the last tick's Pose or None."""
+        for item in items:
+            if isinstance(item, PortEvent):
+                self._port_event(item)
+            else:
+                self._ingest(item.sensor, item.sample, item.arrival)
+        self._finish_hold(now)
+        pose = None
+        for tick in self.ticks.poll(now):
+            pose = self._process(tick) or pose
+        for ev in self.ticks.take_events():
+            if ev.stale:
+                self.stats.stale_events += 1
+            self._say(ev.time, "stale" if ev.stale else "fresh",
+                      f"{self.sites[ev.sensor]} sensor {'went quiet' if ev.stale else 'is back'}"
+                      f" ({ev.gap * 1000:.0f} ms since its last sample)")
+        return pose
+
+    def applied(self, t):
+        """The pose of the last step is on screen at time t: record latencies."""
+        for c in self._pending:
+            self.stats.latency.append(t - c)
+            self.stats.recent.append(t - c)
+        self._pending.clear()
+        if self.recorder is not None:
+            self.recorder.maybe_flush(t)
+
+    # --- internals ---
+    def _say(self, t, kind, text):
+        self.messages.append((t, kind, text))
+        if self.recorder is not None:
+            self.recorder.event(t, kind, text)
+
+    def _port_event(self, ev):
+        if ev.kind == "lost":
+            self.stats.port_losses += 1
+        elif ev.kind == "reconnected":
+            self.stats.reconnects += 1
+            for s in ev.sensors:
+                self.ticks.reset_sensor(s)
+        self._say(ev.time, ev.kind, ev.message)
+
+    def _ingest(self, s, raw, arrival):
+        if not frames.finite_sample(raw):
+            self.stats.invalid += 1
+            return
+        self.stats.received[s] += 1
+        if self.recorder is not None:
+            self.recorder.raw(s, arrival, raw)
+        hold = self._hold
+        if hold is not None and hold["start"] is None:
+            self._start_hold(arrival)
+        if hold is not None and hold["start"] <= arrival <= hold["end"]:
+            hold["quats"][s].append(raw.quat)
+            hold["accs"][s].append(raw.acc)
+        device = raw.t_us * 1e-6 if raw.t_us is not None else None
+        self.ticks.push(s, raw, arrival, device)
+
+    def _finish_hold(self, now):
+        hold = self._hold
+        if hold is None or hold["end"] is None or now < hold["end"]:
+            return
+        self._hold = None
+        quats = [torch.tensor(q, dtype=torch.float64).reshape(-1, 4) for q in hold["quats"]]
+        try:
+            if hold["yaw_only"]:
+                if not self.calibrated:
+                    raise CalibrationError("yaw reset: calibrate first (a yaw reset keeps the mounts)")
+                if any(len(q) == 0 for q in quats):
+                    raise CalibrationError("yaw reset: a sensor sent nothing during the hold")
+                cal = self.calibration.reset_yaw(self.sites, quats, hold["pose"])
+            else:
+                cal = Calibration.from_hold(self.sites, quats,
+                                            [torch.tensor(a, dtype=torch.float64).reshape(-1, 3)
+                                             for a in hold["accs"]], hold["pose"], hold["heading"])
+        except CalibrationError as exc:
+            self.failure = str(exc)
+            self._say(now, "error", self.failure)
+            return
+        self.set_calibration(cal, now)
+        what = "yaw reset" if hold["yaw_only"] else f"calibrated ({hold['pose']}, heading {hold['heading']})"
+        self._say(now, "calibrated", what)
+
+    def _process(self, tick):
+        if any(s is None for s in tick.samples):
+            self.stats.waiting += 1  # a sensor has not sent anything yet: nothing to hold for it
+            return None
+        if self._hold is not None and (self._hold["start"] is None or tick.time >= self._hold["start"]):
+            self.stats.calibrating += 1
+            return None
+        self.stats.gaps += tick.fresh.count(False)
+        frame, _ = self.builder.build(tick.samples)
+        out = self.predictor.push(frame)
+        if out is None:
+            self.stats.warmup += 1
+            if self.recorder is not None:
+                self.recorder.frame(tick.index, tick.time, frame, tick.fresh, None)
+            return None
+        local = matrix_from_sixd(out[self.ahead].float())
+        ghost = matrix_from_sixd(out[1:].float()) if self.ghost else None
+        self.stats.applied += 1
+        self._pending.append(tick.complete)
+        if self.recorder is not None:
+            self.recorder.frame(tick.index, tick.time, frame, tick.fresh, matrix_to_quat(local))
+        return Pose(tick.index, tick.time, tick.complete, local, ghost)
+
+    # --- report ---
+    def summary(self, recent=False):
+        """The CLI's JSON: exactly these keys. recent: latency over the last 10 s only (panel)."""
+        p50, p99 = self.stats.percentile(50, recent), self.stats.percentile(99, recent)
+        return {
+            "frames_received": dict(zip(self.sites, self.stats.received, strict=True)),
+            "frames_applied": self.stats.applied,
+            "frames_dropped": self.dropped(),
+            "stale_events": self.stats.stale_events,
+            "latency_ms": {"p50": None if p50 is None else round(p50 * 1e3, 3),
+                           "p99": None if p99 is None else round(p99 * 1e3, 3)},
+            "calibrated": self.calibrated,
+        }
+
+    def dropped(self):
+        """Samples DualPose received but discarded: invalid, backlog overflow, realignment.
+        (Decimating a faster-than-60 Hz sensor is rate conversion, reported in details().)"""
+        return self.stats.invalid + sum(self.ticks.overflow) + sum(self.ticks.realigned)
+
+    def details(self):
+        s, t = self.stats, self.ticks
+        return {"invalid": s.invalid, "overflow": sum(t.overflow), "realigned": sum(t.realigned),
+                "resampled": sum(t.resampled), "lost_by_device": sum(t.lost), "gaps": s.gaps,
+                "warmup": s.warmup, "calibrating": s.calibrating, "waiting": s.waiting,
+                "port_losses": s.port_losses,
+                "reconnects": s.reconnects, "ticks": t.index}

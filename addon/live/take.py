@@ -1,0 +1,219 @@
+"""The raw take file: what the sensors sent and what was shown, written as it happens.
+
+While recording, chunks go to a journal ``TAKE.jsonl`` (one JSON object per line, written
+and fsync'd about every second by a writer thread), so a crash or an unplug loses at most
+the last second. ``close()`` turns the journal into ``TAKE`` (a torch.save dict, read with
+``weights_only=True``) and deletes the journal; ``load()`` reads either, so a take whose
+session died is recovered from its journal. Format: docs/live.md ("Take file").
+
+Journal lines, each with "k" (kind):
+  head   format_version, sites, fps, protocol
+  raw    sensor, time, quat, acc, gyro, has_gyro, seq, t_us   (arrays, see _enc)
+  frames index, time, imu, gap, posed, pose
+  cal    time, heading, mount, pose
+  event  time, kind, message
+Arrays are {"dtype", "shape", "b64"}: base64 of the little-endian values.
+"""
+import array
+import base64
+import json
+import os
+import pathlib
+import queue
+import threading
+
+import torch
+
+FORMAT_VERSION = 1
+_CODES = {torch.float32: ("f4", "f"), torch.float64: ("f8", "d"), torch.int64: ("i8", "q"),
+          torch.bool: ("b1", "b")}
+_DTYPES = {"f4": torch.float32, "f8": torch.float64, "i8": torch.int64, "b1": torch.bool}
+
+
+def _enc(values, dtype, shape):
+    name, code = _CODES[dtype]
+    a = array.array(code, values)  # native order: little-endian on every platform Blender runs on
+    return {"dtype": name, "shape": list(shape), "b64": base64.b64encode(a.tobytes()).decode("ascii")}
+
+
+def _dec(d):
+    dtype = _DTYPES[d["dtype"]]
+    raw = bytearray(base64.b64decode(d["b64"]))
+    if not raw:
+        return torch.zeros(d["shape"], dtype=dtype)
+    t = torch.frombuffer(raw, dtype=torch.uint8 if dtype == torch.bool else dtype)
+    return t.to(dtype).reshape(d["shape"]).clone()
+
+
+def journal_path(path):
+    return pathlib.Path(str(path) + ".jsonl")
+
+
+class TakeWriter:
+    """Buffers samples and ticks on the main thread (cheap appends); a writer thread encodes,
+    writes and fsyncs a chunk every ``flush_every`` s."""
+
+    def __init__(self, path, sites, protocol="", fps=60, flush_every=1.0):
+        self.path = pathlib.Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.journal = journal_path(self.path)
+        self.sites, self.n = list(sites), len(sites)
+        self.flush_every = flush_every
+        self._file = open(self.journal, "w", encoding="ascii")
+        self._queue = queue.Queue()
+        self._raw, self._frames, self._other = [], [], []
+        self._last_flush = None
+        self.error = None
+        self._write({"k": "head", "format_version": FORMAT_VERSION, "sites": self.sites, "fps": fps,
+                     "protocol": protocol})
+        self._thread = threading.Thread(target=self._run, name="dualpose-take", daemon=True)
+        self._thread.start()
+
+    # --- main thread ---
+    def raw(self, sensor, arrival, s):
+        self._raw.append((sensor, arrival, s))
+
+    def frame(self, index, time, imu, fresh, pose_quat):
+        """imu [N, 15] tensor, fresh per sensor, pose_quat [J, 4] (or None before the model's first output)."""
+        self._frames.append((index, time, imu, fresh, pose_quat))
+
+    def calibration(self, time, state):
+        self._other.append({"k": "cal", "time": time,
+                            "heading": _enc(state["heading"].reshape(-1).tolist(), torch.float64,
+                                            state["heading"].shape),
+                            "mount": _enc(state["mount"].reshape(-1).tolist(), torch.float64,
+                                          state["mount"].shape),
+                            "pose": state["pose"]})
+
+    def event(self, time, kind, message):
+        self._other.append({"k": "event", "time": time, "kind": kind, "message": message})
+
+    def maybe_flush(self, now):
+        if self._last_flush is None:
+            self._last_flush = now
+        if now - self._last_flush >= self.flush_every:
+            self.flush()
+            self._last_flush = now
+
+    def flush(self):
+        """Hands the buffered chunk to the writer thread."""
+        chunk = (self._raw, self._frames, self._other)
+        self._raw, self._frames, self._other = [], [], []
+        if any(chunk):
+            self._queue.put(chunk)
+
+    def close(self):
+        """Flushes, waits for the writer, and writes the final take file; returns its dict."""
+        self.flush()
+        self._queue.put(None)
+        self._thread.join()
+        self._file.close()
+        if self.error:
+            raise OSError(f"could not write the take journal {self.journal}: {self.error}")
+        take = recover(self.journal)
+        tmp = self.path.with_name(self.path.name + ".tmp")
+        torch.save(take, tmp)
+        os.replace(tmp, self.path)
+        self.journal.unlink()
+        return take
+
+    # --- writer thread ---
+    def _run(self):
+        while True:
+            chunk = self._queue.get()
+            if chunk is None:
+                return
+            try:
+                for line in self._lines(*chunk):
+                    self._file.write(json.dumps(line, separators=(",", ":")) + "\n")
+                self._file.flush()
+                os.fsync(self._file.fileno())
+            except (OSError, ValueError) as exc:  # disk full...: keep the session alive, report at close
+                self.error = str(exc)
+
+    def _write(self, obj):
+        self._file.write(json.dumps(obj) + "\n")
+        self._file.flush()
+        os.fsync(self._file.fileno())
+
+    def _lines(self, raws, frames, other):
+        if raws:
+            m = len(raws)
+            yield {"k": "raw",
+                   "sensor": _enc([r[0] for r in raws], torch.int64, (m,)),
+                   "time": _enc([r[1] for r in raws], torch.float64, (m,)),
+                   "quat": _enc([c for r in raws for c in r[2].quat], torch.float32, (m, 4)),
+                   "acc": _enc([c for r in raws for c in r[2].acc], torch.float32, (m, 3)),
+                   "gyro": _enc([c for r in raws for c in (r[2].gyro or (0.0, 0.0, 0.0))], torch.float32, (m, 3)),
+                   "has_gyro": _enc([r[2].gyro is not None for r in raws], torch.bool, (m,)),
+                   "seq": _enc([-1 if r[2].seq is None else r[2].seq for r in raws], torch.int64, (m,)),
+                   "t_us": _enc([-1 if r[2].t_us is None else r[2].t_us for r in raws], torch.int64, (m,))}
+        if frames:
+            t = len(frames)
+            j = next((f[4].shape[0] for f in frames if f[4] is not None), 22)
+            yield {"k": "frames",
+                   "index": _enc([f[0] for f in frames], torch.int64, (t,)),
+                   "time": _enc([f[1] for f in frames], torch.float64, (t,)),
+                   "imu": _enc(torch.stack([f[2] for f in frames]).reshape(-1).tolist(), torch.float32,
+                               (t, self.n, 15)),
+                   "gap": _enc([not x for f in frames for x in f[3]], torch.bool, (t, self.n)),
+                   "posed": _enc([f[4] is not None for f in frames], torch.bool, (t,)),
+                   "pose": _enc([c for f in frames for c in (f[4].reshape(-1).tolist() if f[4] is not None
+                                                             else [1.0, 0.0, 0.0, 0.0] * j)],
+                                torch.float32, (t, j, 4))}
+        yield from other
+
+
+def recover(journal):
+    """The take dict from a journal (complete lines only: a crash mid-line loses that line)."""
+    head, raws, frames, cals, events = None, [], [], [], []
+    with open(journal, encoding="ascii") as f:
+        for text in f:
+            try:
+                line = json.loads(text)
+            except json.JSONDecodeError:
+                break  # the torn last line of a crashed session
+            k = line.pop("k")
+            if k == "head":
+                head = line
+            elif k == "raw":
+                raws.append({key: _dec(v) for key, v in line.items()})
+            elif k == "frames":
+                frames.append({key: _dec(v) for key, v in line.items()})
+            elif k == "cal":
+                cals.append({"time": line["time"], "heading": _dec(line["heading"]),
+                             "mount": _dec(line["mount"]), "pose": line["pose"]})
+            elif k == "event":
+                events.append(line)
+    if head is None:
+        raise ValueError(f"{journal} is not a DualPose take journal (no head line)")
+    n = len(head["sites"])
+    raw_keys = {"sensor": (torch.int64, ()), "time": (torch.float64, ()), "quat": (torch.float32, (4,)),
+                "acc": (torch.float32, (3,)), "gyro": (torch.float32, (3,)), "has_gyro": (torch.bool, ()),
+                "seq": (torch.int64, ()), "t_us": (torch.int64, ())}
+    frame_keys = {"index": (torch.int64, ()), "time": (torch.float64, ()), "imu": (torch.float32, (n, 15)),
+                  "gap": (torch.bool, (n,)), "posed": (torch.bool, ()), "pose": (torch.float32, (22, 4))}
+
+    def cat(chunks, keys):
+        return {k: torch.cat([c[k] for c in chunks]) if chunks else torch.zeros((0,) + shape, dtype=dt)
+                for k, (dt, shape) in keys.items()}
+
+    fr = cat(frames, frame_keys)
+    return {"format_version": head["format_version"], "sites": head["sites"], "fps": head["fps"],
+            "protocol": head["protocol"], "raw": cat(raws, raw_keys),
+            "imu": fr.pop("imu"), **fr, "calibration": cals, "events": events}
+
+
+def load(path):
+    """A take from its file, or recovered from its journal if the session never closed it."""
+    path = pathlib.Path(path)
+    if path.is_file():
+        take = torch.load(path, weights_only=True)
+    elif journal_path(path).is_file():
+        take = recover(journal_path(path))
+        take["recovered"] = True
+    else:
+        raise FileNotFoundError(f"no take at {path} (nor its journal {journal_path(path).name})")
+    if take.get("format_version") != FORMAT_VERSION:
+        raise ValueError(f"{path}: take format {take.get('format_version')}, this DualPose reads {FORMAT_VERSION}")
+    return take

@@ -1,0 +1,148 @@
+"""Operators for the model: Train (a child process), Show Prediction and Bake."""
+import bpy
+
+from ..model.errors import DualPoseError
+from . import bake, models
+
+
+def _fail(op, exc):
+    op.report({"ERROR"}, str(exc))
+    return {"CANCELLED"}
+
+
+class DualPoseSettings(bpy.types.PropertyGroup):
+    data_dir: bpy.props.StringProperty(name="Data", subtype="DIR_PATH", description="Folder of synthesized clips")
+    model_out: bpy.props.StringProperty(name="Save as", subtype="FILE_PATH", default="//dualpose_model.pt")
+    arch: bpy.props.EnumProperty(name="Network", items=[("dual", "Dual attention", ""),
+                                                          ("seq", "Sequential attention", ""),
+                                                          ("birnn", "BiRNN", "")])
+    layers: bpy.props.EnumProperty(name="Layers", items=[("1", "1", ""), ("3", "3", ""), ("6", "6", "")],
+                                   default="3")
+    epochs: bpy.props.IntProperty(name="Epochs", default=30, min=1)
+    model: bpy.props.StringProperty(name="Model", subtype="FILE_PATH",
+                                    description="Checkpoint for baking (empty: the bundled one)")
+    frames: bpy.props.IntProperty(name="Frames", default=30, min=1, max=30)
+    mode: bpy.props.EnumProperty(name="Mode", items=[(m, m.replace("-", " ").title(), "") for m in bake.MODES])
+    interpolation: bpy.props.EnumProperty(name="Interpolation", items=[
+        ("LINEAR", "Linear", ""), ("BEZIER", "Bezier", ""), ("CONSTANT", "Constant", "")])
+    progress: bpy.props.FloatProperty(name="Progress", subtype="PERCENTAGE", min=0, max=100)
+    status: bpy.props.StringProperty(name="Status")
+
+
+def settings(context):
+    return context.scene.dualpose
+
+
+class DUALPOSE_OT_train(bpy.types.Operator):
+    """Train a network on the clips in Data, in a separate process (Esc cancels)"""
+    bl_idname = "dualpose.train"
+    bl_label = "Train Model"
+
+    _job = None
+    _timer = None
+
+    def execute(self, context):
+        from .train_job import TrainJob
+        s = settings(context)
+        if not s.data_dir:
+            return _fail(self, DualPoseError("set Data to a folder of clips (Synthesize IMU writes them)"))
+        out = bpy.path.abspath(s.model_out)
+        argv = ["--data", bpy.path.abspath(s.data_dir), "--arch", s.arch, "--layers", s.layers,
+                "--out", out, "--epochs", str(s.epochs)]
+        self._job = TrainJob(argv)
+        self._timer = context.window_manager.event_timer_add(0.5, window=context.window)
+        context.window_manager.modal_handler_add(self)
+        context.window_manager.progress_begin(0, 100)
+        s.status = "starting"
+        return {"RUNNING_MODAL"}
+
+    def modal(self, context, event):
+        s = settings(context)
+        if event.type == "ESC":
+            self._job.cancel()
+            return self._end(context, {"WARNING"}, "Training cancelled", {"CANCELLED"})
+        if event.type != "TIMER":
+            return {"PASS_THROUGH"}
+        last, done = self._job.poll()
+        if last and "epoch" in last:
+            total = s.epochs * max(last["steps"], 1)
+            s.progress = 100.0 * (last["epoch"] * last["steps"] + last["step"]) / total
+            val = f", val {last['val'] ** 0.5 * 1000:.0f} mm" if last.get("val") is not None else ""
+            s.status = f"epoch {last['epoch'] + 1}: train {last['train'] ** 0.5 * 1000:.0f} mm{val}"
+            context.window_manager.progress_update(s.progress)
+        if done:
+            if self._job.proc.returncode != 0:
+                return self._end(context, {"ERROR"}, self._job.error(), {"CANCELLED"})
+            s.model = s.model_out
+            return self._end(context, {"INFO"}, f"Model saved to {s.model_out}", {"FINISHED"})
+        return {"PASS_THROUGH"}
+
+    def _end(self, context, level, message, result):
+        context.window_manager.event_timer_remove(self._timer)
+        context.window_manager.progress_end()
+        settings(context).status = message
+        self.report(level, message)
+        return result
+
+
+def _armature_poll(context):
+    obj = context.active_object
+    return obj is not None and obj.type == "ARMATURE" and obj.animation_data is not None
+
+
+class DUALPOSE_OT_show_prediction(bpy.types.Operator):
+    """Draw the predicted paths of head, wrists and ankles after the current frame (nothing is keyed)"""
+    bl_idname = "dualpose.show_prediction"
+    bl_label = "Show Prediction"
+    bl_options = {"REGISTER", "UNDO"}
+
+    @classmethod
+    def poll(cls, context):
+        return _armature_poll(context)
+
+    def execute(self, context):
+        s = settings(context)
+        try:
+            model = models.load_model(bpy.path.abspath(s.model) if s.model else None)
+            bake.show_prediction(context.active_object, model, context.scene.frame_current)
+        except (DualPoseError, ValueError) as exc:
+            return _fail(self, exc)
+        return {"FINISHED"}
+
+
+class DUALPOSE_OT_bake(bpy.types.Operator):
+    """Predict the frames after the current one and key them (undoable)"""
+    bl_idname = "dualpose.bake"
+    bl_label = "Bake Predicted Frames"
+    bl_options = {"REGISTER", "UNDO"}
+
+    @classmethod
+    def poll(cls, context):
+        return _armature_poll(context)
+
+    def execute(self, context):
+        s = settings(context)
+        wm = context.window_manager
+        wm.progress_begin(0, 2)
+        try:
+            model = models.load_model(bpy.path.abspath(s.model) if s.model else None)
+            wm.progress_update(1)
+            summary = bake.bake(context.active_object, model, context.scene.frame_current, s.frames, s.mode,
+                                s.interpolation)
+        except (DualPoseError, ValueError) as exc:
+            return _fail(self, exc)
+        finally:
+            wm.progress_end()
+        self.report({"INFO"}, f"Baked {summary['frames_baked']} frames into '{summary['action']}'")
+        return {"FINISHED"}
+
+
+CLASSES = (DualPoseSettings, DUALPOSE_OT_train, DUALPOSE_OT_show_prediction, DUALPOSE_OT_bake)
+
+
+def register():
+    bpy.types.Scene.dualpose = bpy.props.PointerProperty(type=DualPoseSettings)
+
+
+def unregister():
+    del bpy.types.Scene.dualpose

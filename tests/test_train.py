@@ -1,0 +1,101 @@
+"""Training on real mocap: the validation loss falls, resume works, DDP stays in sync."""
+import json
+import os
+import pathlib
+import subprocess
+import sys
+
+import pytest
+import torch
+from dualpose.model import checkpoint, data, train
+from dualpose.model.posemodel import PoseModel, feature_stats
+
+CLIPS = ["cmu_cgspeed_mb/02_01.bvh", "cmu_iclone_cc3/002_02.bvh", "cmu_daz_przestr/08_01.bvh",
+         "cmu_daz_przestr/08_02.bvh", "cmu_iclone_cc3/005_01.bvh", "cmu_iclone_cc3/005_02.bvh"]
+
+
+@pytest.fixture(scope="module")
+def clips_dir(tmp_path_factory, mocap):
+    import bpy
+    import dualpose
+    from dualpose.addon import dataset, sensors, synth
+    from dualpose.addon import mocap as mocap_io
+    dualpose.register()
+    out = tmp_path_factory.mktemp("clips")
+    try:
+        for rel in CLIPS:
+            bpy.ops.wm.read_factory_settings(use_empty=True)
+            obj, fps = mocap_io.import_bvh(mocap / rel)
+            sensors.place(obj, 6)
+            dataset.save_clip(synth.synthesize(obj, fps=fps, source={"file": rel, "licence": "CMU"}), out)
+    finally:
+        dualpose.unregister()
+    return out
+
+
+def test_split_keeps_subjects_and_both_copies_of_02_01_together():
+    clips = [{"source": {"file": f}, "imu": torch.zeros(100, 6, 15)} for f in
+             ("a/02_01.bvh", "b/002_01.bvh", "a/02_02.bvh", "c/08_01.bvh", "c/08_02.bvh", "d/salsa_04.bvh",
+              "d/salsa_06.bvh", "e/13_01.bvh", "e/13_02.bvh", "f/09_01.bvh")]
+    for seed in range(5):
+        tr, va = data.split_by_subject(clips, seed=seed)
+        side = {i: i in va for i in range(len(clips))}
+        assert side[0] == side[1] == side[2]          # subject 2, both rigs
+        assert side[3] == side[4] and side[5] == side[6] and side[7] == side[8]
+        assert set(tr) | set(va) == set(range(len(clips))) and not set(tr) & set(va)
+
+
+def test_short_training_lowers_validation_loss(clips_dir, tmp_path):
+    torch.manual_seed(0)
+    clips = [data.load_clip(f) for f in data.clip_files([clips_dir])]
+    clips = [c for c in clips if c["imu"].shape[0] >= data.WINDOW + data.FUTURE]
+    tr, va = data.split_by_subject(clips)
+    sites = clips[0]["sites"]
+    train_set = data.Windows([clips[i] for i in tr], sites)
+    val_set = data.Windows([clips[i] for i in va], sites, stride=5)
+    from dualpose.model import networks
+    mean, std = feature_stats(train_set, sites)
+    untrained = PoseModel(networks.model_config(arch="dual", layers=1), sites, mean, std)
+    before = train.validate(untrained, val_set, "cpu")
+    assert len(val_set) > 10 and before > 0
+    out = str(tmp_path / "m.pt")
+    summary = train.train([clips_dir], out, arch="dual", layers=1, epochs=2, batch=32, epoch_windows=1500)
+    assert summary["best_val"] < 0.8 * before
+    model, ckpt = checkpoint.load(out)
+    assert ckpt["meta"]["clips_val"] and set(ckpt["meta"]["clips_val"]).isdisjoint(ckpt["meta"]["clips_train"])
+    # Resume continues from the last epoch instead of starting over.
+    again = train.train([clips_dir], out, arch="dual", layers=1, epochs=3, batch=32, epoch_windows=1500,
+                        resume=out + ".last")
+    assert [h["epoch"] for h in again["history"]] == [0, 1, 2]
+
+
+DDP_SCRIPT = """
+import json, os, sys, torch, torch.distributed as dist
+from dualpose.model import train
+out, clips = sys.argv[1], sys.argv[2]
+summary, model = train.train([clips], out, arch="seq", layers=1, epochs=2, batch=16, epoch_windows=640,
+                             return_model=True)
+flat = torch.cat([p.detach().flatten() for p in model.parameters()])
+rank = dist.get_rank()
+gathered = [torch.zeros_like(flat) for _ in range(dist.get_world_size())]
+dist.all_gather(gathered, flat)
+if rank == 0:
+    print(json.dumps({"same": bool(torch.equal(gathered[0], gathered[1])), "world": summary["world"],
+                      "history": summary["history"]}))
+dist.destroy_process_group()
+"""
+
+
+def test_ddp_two_gloo_processes_stay_in_sync(clips_dir, tmp_path):
+    script = tmp_path / "ddp.py"
+    script.write_text(DDP_SCRIPT)
+    torchrun = pathlib.Path(sys.executable).parent / "torchrun"
+    env = dict(os.environ, DUALPOSE_BACKEND="gloo", OMP_NUM_THREADS="1")
+    proc = subprocess.run([str(torchrun), "--standalone", "--nproc_per_node", "2", str(script),
+                           str(tmp_path / "ddp.pt"), str(clips_dir)], capture_output=True, text=True,
+                          timeout=600, env=env)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    result = json.loads([ln for ln in proc.stdout.splitlines() if ln.startswith("{")][-1])
+    assert result["world"] == 2 and result["same"]
+    assert result["history"][-1]["train"] < result["history"][0]["train"] * 1.05
+    assert result["history"][-1]["val"] < result["history"][0]["val"] or result["history"][0]["val"] < 0.05

@@ -158,7 +158,8 @@ def run(args, progress=None):
         raise DualPoseError("--device cuda, but torch sees no CUDA GPU: use --device cpu")
     return train(args.data, args.out, arch=args.arch, layers=args.layers, sensors=args.sensors,
                  epochs=args.epochs, batch=args.batch, device=args.device, seed=args.seed,
-                 epoch_windows=args.epoch_windows, patience=args.patience, resume=args.out + ".last" if args.resume else None,
+                 epoch_windows=args.epoch_windows, patience=args.patience,
+                 resume=args.out + ".last" if args.resume else None,
                  progress=progress, threads=args.threads, heading=not args.no_heading, mirrored=not args.no_mirror)
 
 

@@ -82,6 +82,7 @@ dist.all_gather(gathered, flat)
 if rank == 0:
     print(json.dumps({"same": bool(torch.equal(gathered[0], gathered[1])), "world": summary["world"],
                       "history": summary["history"]}))
+dist.barrier()
 dist.destroy_process_group()
 """
 

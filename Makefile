@@ -11,7 +11,7 @@ DUALPOSE := $(VENV)/bin/dualpose
 .PHONY: demo test lint test5 venv oslibs bench table clean
 
 demo: $(DUALPOSE)
-	$(DUALPOSE) info && $(DUALPOSE) validate && $(DUALPOSE) build
+	$(DUALPOSE) demo --out out/demo
 
 test: $(DUALPOSE) lint
 	$(VENV)/bin/python -m pytest -q

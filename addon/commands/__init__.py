@@ -1,4 +1,4 @@
 """One module per `dualpose` subcommand; each has add_parser(sub) and sets `run`."""
-from . import bake, bench, info, live, package, replay, synth, table, train
+from . import bake, bench, demo, info, live, package, replay, synth, table, train
 
-MODULES = (info, package, synth, train, table, bake, bench, live, replay)
+MODULES = (info, package, synth, train, table, live, replay, bake, demo, bench)

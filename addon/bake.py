@@ -61,7 +61,7 @@ def predict(model, clip, index):
 def _target_action(obj, mode):
     ad = obj.animation_data or obj.animation_data_create()
     action = ad.action
-    if mode == "new-action" or action is None:
+    if mode == "new-action" or action is None:   # history up to F, then the prediction
         new = action.copy() if action is not None else bpy.data.actions.new(f"{obj.name} baked")
         new.name = f"{action.name if action else obj.name} predicted"
         slot = ad.action_slot
@@ -146,7 +146,7 @@ def bake(obj, model, frame, count=30, mode="new-action", interpolation="LINEAR")
     frames = [frame + step * (i + 1) for i in range(count)]
     root = _root_locations(obj, applier, action, frame, frames)
     channels = write_pose(obj, action, applier, local, frames, root, interpolation,
-                          replace_after=frame if mode == "replace" else None)
+                          replace_after=frame if mode != "insert" else None)
     t2 = time.perf_counter()
     return {"frames_baked": count, "bones": len(applier.pose_bones), "channels": channels, "action": action.name,
             "first_frame": frames[0], "last_frame": frames[-1],

@@ -669,3 +669,55 @@ def test_cli_replay_drives_live(mocap, tmp_path):
                           "--sites", "pelvis,head", "--protocol", "witmotion"], capture_output=True, text=True,
                          timeout=120)
     assert bad.returncode == 1 and "bound to both pelvis and head" in bad.stderr
+
+
+# --- gap filling -------------------------------------------------------------------------------------
+
+class CountingPredictor:
+    """Output k of push n is a rotation of n + k degrees about Z on every joint: easy to tell apart."""
+    future = 30
+
+    def __init__(self):
+        self.pushes = 0
+
+    def push(self, frame):
+        self.pushes += 1
+        from dualpose.model.rotations import sixd_from_matrix
+        angles = torch.tensor([self.pushes + k for k in range(31)], dtype=torch.float64)
+        return sixd_from_matrix(torch.stack([rot(z=float(a)) for a in angles])).unsqueeze(1).expand(31, 22, 6)
+
+
+def test_a_sensor_gap_is_filled_by_prediction_up_to_30_frames(tmp_path):
+    from dualpose.addon.live.take import TakeWriter, load
+    pred = CountingPredictor()
+    writer = TakeWriter(tmp_path / "g.take", SITES)
+    s = session.LiveSession(pred, SITES, recorder=writer)
+    shown = []
+
+    def tick(k, quiet=()):
+        t = k / 60
+        pose = s.step(t + 0.011, [Packet(i, raw(), t) for i in range(6) if i not in quiet])
+        shown.append(pose)
+
+    for k in range(20):
+        tick(k)
+    pushes_before = pred.pushes
+    for k in range(20, 40):          # the left wrist goes quiet for 20 ticks (1/3 s)
+        tick(k, quiet=(2,))
+    for k in range(40, 45):
+        tick(k)
+    # The sensor counts as gone after 100 ms (held samples until then); the rest is filled.
+    assert 12 <= s.stats.filled <= 15
+    filled = [p for p in shown[20:40] if p is not None][-s.stats.filled:]
+    # While filled, the model is not fed held input, and the shown frames walk along its prediction.
+    assert pred.pushes < pushes_before + 20
+    angles = [float(torch.atan2(p.local[0, 1, 0], p.local[0, 0, 0]).rad2deg()) for p in filled]
+    assert all(b - a == pytest.approx(1.0, abs=1e-3) for a, b in zip(angles, angles[1:], strict=False))
+    assert any("filled by prediction" in text for _, _, text in s.messages)
+    for k in range(45, 110):         # a gap of a whole second: only 30 frames are filled
+        tick(k, quiet=(2,))
+    assert s.stats.unfilled > 0 and s.stats.filled <= 30 + len(filled)
+    assert any("not filled" in text for _, _, text in s.messages)
+    writer.close()
+    take = load(tmp_path / "g.take")
+    assert int(take["filled"].sum()) == s.stats.filled and take["gap"][:, 2].any()

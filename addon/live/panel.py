@@ -93,6 +93,9 @@ class DUALPOSE_PT_live(bpy.types.Panel):
                           f"{summary['frames_applied']}, dropped {summary['frames_dropped']}")
         lat = summary["latency_ms"]
         layout.label(text=f"latency p50 {lat['p50']} ms, p99 {lat['p99']} ms")
+        if s.stats.filled or s.stats.unfilled:
+            layout.label(text=f"sensor gaps: {s.stats.filled} frames filled by prediction, "
+                              f"{s.stats.unfilled} not filled", icon="MOD_TIME")
         layout.label(text="Calibrated" if s.calibrated else "Not calibrated",
                      icon="CHECKMARK" if s.calibrated else "ERROR")
         for _t, kind, text in list(s.messages)[-3:]:

@@ -42,6 +42,8 @@ class Stats:
         self.warmup = 0  # ticks before the model's window filled
         self.calibrating = 0  # ticks spent in a calibration hold
         self.gaps = 0  # sensor-ticks filled with the previous sample
+        self.filled = 0  # ticks shown from the prediction while a sensor was stale
+        self.unfilled = 0  # ticks of a stale gap longer than the prediction reaches
         self.waiting = 0  # ticks before every sensor had sent once (nothing to hold for the others)
         self.latency = collections.deque(maxlen=LATENCY_WINDOW)
         self.recent = collections.deque(maxlen=600)  # the last 10 s, cheap enough for a panel redraw
@@ -70,6 +72,8 @@ class LiveSession:
         self.failure = None  # a calibration that failed: its message
         self._hold = None
         self._pending = []  # completion times of ticks not yet applied
+        self._last_out = None  # the model's last output, to bridge a sensor gap
+        self._gap = 0  # ticks into the current gap
 
     # --- settings ---
     def set_ahead(self, k):
@@ -215,7 +219,14 @@ class LiveSession:
             return None
         self.stats.gaps += tick.fresh.count(False)
         frame, _ = self.builder.build(tick.samples)
+        if any(self.ticks.stale):
+            return self._fill(tick, frame)
+        if self._gap:
+            self._say(tick.time, "gap", f"sensor gap over: {min(self._gap, self.future)} frames filled by prediction"
+                      + (f", {self._gap - self.future} not filled" if self._gap > self.future else ""))
+            self._gap = 0
         out = self.predictor.push(frame)
+        self._last_out = out
         if out is None:
             self.stats.warmup += 1
             if self.recorder is not None:
@@ -228,6 +239,26 @@ class LiveSession:
         if self.recorder is not None:
             self.recorder.frame(tick.index, tick.time, frame, tick.fresh, matrix_to_quat(local))
         return Pose(tick.index, tick.time, tick.complete, local, ghost)
+
+    def _fill(self, tick, frame):
+        """A stale sensor: show the last prediction's next frame instead of inventing input,
+        for up to `future` frames; a longer gap is reported and not filled."""
+        self._gap += 1
+        filled = self._last_out is not None and self._gap + self.ahead <= self.future
+        if self._gap == self.future + 1:
+            self._say(tick.time, "gap", f"sensor gap longer than {self.future} frames: not filled")
+        if not filled:
+            self.stats.unfilled += 1
+            if self.recorder is not None:
+                self.recorder.frame(tick.index, tick.time, frame, tick.fresh, None)
+            return None
+        local = matrix_from_sixd(self._last_out[self._gap + self.ahead].float())
+        self.stats.filled += 1
+        self.stats.applied += 1
+        self._pending.append(tick.complete)
+        if self.recorder is not None:
+            self.recorder.frame(tick.index, tick.time, frame, tick.fresh, matrix_to_quat(local), filled=True)
+        return Pose(tick.index, tick.time, tick.complete, local, None)
 
     # --- report ---
     def summary(self, recent=False):
@@ -252,6 +283,7 @@ class LiveSession:
         s, t = self.stats, self.ticks
         return {"invalid": s.invalid, "overflow": sum(t.overflow), "realigned": sum(t.realigned),
                 "resampled": sum(t.resampled), "lost_by_device": sum(t.lost), "gaps": s.gaps,
+                "filled": s.filled, "unfilled": s.unfilled,
                 "warmup": s.warmup, "calibrating": s.calibrating, "waiting": s.waiting,
                 "port_losses": s.port_losses,
                 "reconnects": s.reconnects, "ticks": t.index}

@@ -9,7 +9,7 @@ session died is recovered from its journal. Format: docs/live.md ("Take file").
 Journal lines, each with "k" (kind):
   head   format_version, sites, fps, protocol
   raw    sensor, time, quat, acc, gyro, has_gyro, seq, t_us   (arrays, see _enc)
-  frames index, time, imu, gap, posed, pose
+  frames index, time, imu, gap, posed, filled, pose
   cal    time, heading, mount, pose
   event  time, kind, message
 Arrays are {"dtype", "shape", "b64"}: base64 of the little-endian values.
@@ -73,9 +73,10 @@ class TakeWriter:
     def raw(self, sensor, arrival, s):
         self._raw.append((sensor, arrival, s))
 
-    def frame(self, index, time, imu, fresh, pose_quat):
-        """imu [N, 15] tensor, fresh per sensor, pose_quat [J, 4] (or None before the model's first output)."""
-        self._frames.append((index, time, imu, fresh, pose_quat))
+    def frame(self, index, time, imu, fresh, pose_quat, filled=False):
+        """imu [N, 15] tensor, fresh per sensor, pose_quat [J, 4] (or None before the model's first output);
+        filled: the pose is a predicted frame standing in for a sensor gap."""
+        self._frames.append((index, time, imu, fresh, pose_quat, filled))
 
     def calibration(self, time, state):
         self._other.append({"k": "cal", "time": time,
@@ -158,6 +159,7 @@ class TakeWriter:
                                (t, self.n, 15)),
                    "gap": _enc([not x for f in frames for x in f[3]], torch.bool, (t, self.n)),
                    "posed": _enc([f[4] is not None for f in frames], torch.bool, (t,)),
+                   "filled": _enc([f[5] for f in frames], torch.bool, (t,)),
                    "pose": _enc([c for f in frames for c in (f[4].reshape(-1).tolist() if f[4] is not None
                                                              else [1.0, 0.0, 0.0, 0.0] * j)],
                                 torch.float32, (t, j, 4))}
@@ -192,7 +194,8 @@ def recover(journal):
                 "acc": (torch.float32, (3,)), "gyro": (torch.float32, (3,)), "has_gyro": (torch.bool, ()),
                 "seq": (torch.int64, ()), "t_us": (torch.int64, ())}
     frame_keys = {"index": (torch.int64, ()), "time": (torch.float64, ()), "imu": (torch.float32, (n, 15)),
-                  "gap": (torch.bool, (n,)), "posed": (torch.bool, ()), "pose": (torch.float32, (22, 4))}
+                  "gap": (torch.bool, (n,)), "posed": (torch.bool, ()), "filled": (torch.bool, ()),
+                  "pose": (torch.float32, (22, 4))}
 
     def cat(chunks, keys):
         return {k: torch.cat([c[k] for c in chunks]) if chunks else torch.zeros((0,) + shape, dtype=dt)

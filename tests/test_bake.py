@@ -1,0 +1,157 @@
+"""Baking predicted frames: exact key counts, values equal to the model's output mapped
+onto the rig (checked through Blender's own evaluation), and nothing else touched."""
+import json
+import subprocess
+import sys
+
+import bpy
+import pytest
+import torch
+
+from dualpose.addon import animdata, bake, sensors
+from dualpose.addon import mocap as mocap_io
+from dualpose.addon.binding import Binding
+from dualpose.model import checkpoint, networks, retarget, skeleton
+from dualpose.model.errors import DualPoseError
+from dualpose.model.posemodel import PoseModel
+from dualpose.model.rotations import matrix_from_sixd
+
+
+@pytest.fixture(scope="module", autouse=True)
+def registered():
+    import dualpose
+    dualpose.register()
+    yield
+    dualpose.unregister()
+
+
+@pytest.fixture(scope="module")
+def model_path(tmp_path_factory):
+    torch.manual_seed(0)
+    model = PoseModel(networks.model_config(arch="dual", layers=1), skeleton.layout(6))
+    for p in model.net.parameters():   # an untrained net that still moves: larger weights
+        p.data.mul_(3.0)
+    networks.forget_folds(model)
+    return checkpoint.save(tmp_path_factory.mktemp("m") / "m.pt", model)
+
+
+@pytest.fixture
+def cmu(scene, mocap):
+    obj, fps = mocap_io.import_bvh(mocap / "cmu_cgspeed_mb" / "02_01.bvh")
+    scene.render.fps = int(round(fps))
+    sensors.place(obj, 6)
+    return obj
+
+
+def _keys(obj, action):
+    return {(fc.data_path, fc.array_index): [tuple(k.co) for k in fc.keyframe_points]
+            for fc in animdata.fcurves(obj, action)}
+
+
+def test_bake_keys_equal_the_model_through_blender(cmu, model_path):
+    model, _ = checkpoint.load(model_path)
+    frame = 200
+    user_action = cmu.animation_data.action
+    before = _keys(cmu, user_action)
+    summary = bake.bake(cmu, model, frame, 30, "new-action")
+    assert summary["frames_baked"] == 30 and summary["first_frame"] == 202 and summary["last_frame"] == 260
+    new = cmu.animation_data.action
+    assert new != user_action and new.name == summary["action"]
+    assert _keys(cmu, user_action) == before          # the user's action is untouched
+    # Exactly 30 keys after F on every baked channel.
+    baked = [fc for fc in animdata.fcurves(cmu, new) if fc.group and fc.group.name in
+             {b for b in Binding(cmu).bones if b}]
+    assert baked
+    for fc in baked:
+        assert sum(1 for k in fc.keyframe_points if k.co.x > frame) == 30, fc.data_path
+    # Blender's evaluation of the baked frames gives back the model's rotations.
+    clip, start = bake.history(cmu, user_action, frame)
+    index, step = bake.imu_index(clip, frame, start)
+    expected = retarget.to_global(bake.predict(model, clip, index)[1:])
+    b = Binding(cmu)
+    mapped = [j for j, name in enumerate(b.bones) if name and b.bones.count(name) == 1]
+    for i in (0, 14, 29):
+        bpy.context.scene.frame_set(int(frame + step * (i + 1)))
+        world = torch.stack([torch.tensor([list(r) for r in (cmu.matrix_world @ cmu.pose.bones[b.bones[j]].matrix)
+                                           .to_3x3()], dtype=torch.float64) for j in range(22) if j in mapped])
+        got = world @ b.rest_rot[mapped].transpose(-1, -2) @ b.retarget.C[mapped]
+        assert torch.allclose(got, expected[i, mapped], atol=2e-3), (got - expected[i, mapped]).abs().max()
+
+
+def test_insert_keeps_keys_outside_the_range(cmu, model_path):
+    model, _ = checkpoint.load(model_path)
+    action = cmu.animation_data.action
+    before = _keys(cmu, action)
+    bake.bake(cmu, model, 200, 10, "insert", "BEZIER")
+    assert cmu.animation_data.action == action
+    after = _keys(cmu, action)
+    lo, hi = 201.99, 220.01
+    for key, old in before.items():
+        new = after[key]
+        assert [k for k in old if not lo <= k[0] <= hi] == [k for k in new if not lo <= k[0] <= hi], key
+    fc = next(fc for fc in animdata.fcurves(cmu, action) if fc.data_path.endswith('"LeftArm"].rotation_euler'))
+    inside = [k for k in fc.keyframe_points if lo <= k.co.x <= hi]
+    assert len(inside) == 10 and {k.interpolation for k in inside} == {"BEZIER"}
+
+
+def test_replace_clears_later_keys(cmu, model_path):
+    model, _ = checkpoint.load(model_path)
+    bake.bake(cmu, model, 200, 30, "replace")
+    fc = next(fc for fc in animdata.fcurves(cmu, cmu.animation_data.action)
+              if fc.data_path.endswith('"LeftArm"].rotation_euler'))
+    assert sum(1 for k in fc.keyframe_points if k.co.x > 200) == 30
+
+
+def test_bad_input(cmu, model_path, scene):
+    model, _ = checkpoint.load(model_path)
+    with pytest.raises(DualPoseError, match="history"):
+        bake.bake(cmu, model, 40)
+    with pytest.raises(DualPoseError, match="frames must be"):
+        bake.bake(cmu, model, 200, 31)
+    bpy.ops.object.armature_add()
+    with pytest.raises(ValueError, match="humanoid|armature"):
+        bake.bake(bpy.context.active_object, model, 200)
+    from dualpose.addon import models
+    with pytest.raises(DualPoseError, match="checkpoint not found"):
+        models.load_model("/nonexistent/model.pt")
+
+
+RIGIFY = r"""
+import json, os, sys, bpy, torch
+import dualpose
+dualpose.register()
+from dualpose.addon import animdata, bake, sensors
+from dualpose.model import checkpoint
+bpy.ops.wm.read_factory_settings(use_empty=True)
+bpy.ops.preferences.addon_enable(module="rigify")
+bpy.ops.object.armature_human_metarig_add()
+bpy.ops.pose.rigify_generate()
+rig = next(o for o in bpy.data.objects if o.type == "ARMATURE" and o.name != "metarig")
+bpy.context.view_layer.objects.active = rig
+sensors.place(rig, 6)
+# Some motion: sway the torso control over 120 frames.
+ctrl = rig.pose.bones["torso"]
+for f in (1, 60, 120):
+    ctrl.rotation_euler = (0.0, 0.0, 0.3 * (f % 2))
+    ctrl.rotation_mode = "XYZ"
+    ctrl.keyframe_insert("rotation_euler", frame=f)
+bpy.context.scene.render.fps = 60
+model, _ = checkpoint.load(sys.argv[1])
+summary = bake.bake(rig, model, 100, 12, "new-action")
+counts = {fc.data_path + str(fc.array_index): sum(1 for k in fc.keyframe_points if k.co.x > 100)
+          for fc in animdata.fcurves(rig, rig.animation_data.action) if fc.data_path.startswith('pose.bones["DEF-')}
+print("RESULT " + json.dumps({"summary": summary, "counts": counts}), flush=True)
+os._exit(0)   # rigify leaves a thread that hangs interpreter exit (bpy 4.5)
+"""
+
+
+def test_bake_on_generated_rigify_rig(model_path, tmp_path):
+    script = tmp_path / "rigify_bake.py"
+    script.write_text(RIGIFY)
+    proc = subprocess.run([sys.executable, str(script), str(model_path)], capture_output=True, text=True,
+                          timeout=300)
+    line = next((ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT ")), None)
+    assert line, proc.stdout[-2000:] + proc.stderr[-2000:]
+    result = json.loads(line[7:])
+    assert result["summary"]["frames_baked"] == 12
+    assert result["counts"] and set(result["counts"].values()) == {12}

@@ -38,3 +38,11 @@ def corrupt(imu, seed=0, params=None, fps=60.0):
     acc = acc + randn(t, n, 3) * p["acc_noise"] + torch.cumsum(randn(t, n, 3) * p["acc_bias_walk"], 0)
     gyro = gyro + randn(t, n, 3) * p["gyro_noise"] + torch.cumsum(randn(t, n, 3) * p["gyro_bias_walk"], 0)
     return torch.cat((rot.reshape(t, n, 9), acc, gyro), -1)
+
+
+def corrupt_windows(x, generator, params=None):
+    """x [B, S, N, 15] -> noisy copy; each window gets its own mounting errors and bias walk."""
+    b, s, n, f = x.shape
+    seed = int(torch.randint(0, 2 ** 31 - 1, (1,), generator=generator))
+    flat = x.permute(1, 0, 2, 3).reshape(s, b * n, f)
+    return corrupt(flat, seed=seed, params=params).reshape(s, b, n, f).permute(1, 0, 2, 3)

@@ -13,7 +13,7 @@ import time
 
 import torch
 
-from . import checkpoint, data, fk, mirror, networks, skeleton
+from . import augment, checkpoint, data, fk, mirror, networks, skeleton
 from .errors import DualPoseError
 from .options import add_train_arguments
 from .posemodel import PoseModel, feature_stats
@@ -52,7 +52,7 @@ def _dist():
 
 def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64, device="cpu", seed=0,
           epoch_windows=20000, patience=4, resume=None, progress=None, threads=None, heading=True, mirrored=True,
-          return_model=False):
+          noise=True, return_model=False):
     rank, world = _dist()
     if threads:
         torch.set_num_threads(threads)
@@ -92,7 +92,7 @@ def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64,
         "clips_val": [str(files[i]) for i in val_ids], "commit": git_commit(), "seed": seed,
         "train_windows": len(train_set), "val_windows": len(val_set),
         "licences": sorted({str(c["source"].get("licence")) for c in clips}),
-        "augmentation": {"mirror": mirrored}, "heading": heading,
+        "augmentation": {"mirror": mirrored, "noise": augment.DEFAULTS if noise else None}, "heading": heading,
     }
     bad, t0 = 0, time.perf_counter()
     per_epoch = min(epoch_windows, len(train_set)) // (batch * world)
@@ -108,6 +108,8 @@ def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64,
                 flip = torch.rand(x.shape[0], generator=g) < 0.5
                 x[flip], rot[flip] = mirror.mirror(x[flip], rot[flip], sites)
                 pos[flip] = fk.canonical_fk(rot[flip])[0]
+            if noise:   # real sensors are noisy and never strapped on exactly
+                x = augment.corrupt_windows(x, g)
             loss, pos_loss = pose_loss(net(x.to(device)), rot.to(device), pos.to(device))
             opt.zero_grad(set_to_none=True)
             loss.backward()
@@ -160,7 +162,8 @@ def run(args, progress=None):
                  epochs=args.epochs, batch=args.batch, device=args.device, seed=args.seed,
                  epoch_windows=args.epoch_windows, patience=args.patience,
                  resume=args.out + ".last" if args.resume else None,
-                 progress=progress, threads=args.threads, heading=not args.no_heading, mirrored=not args.no_mirror)
+                 progress=progress, threads=args.threads, heading=not args.no_heading, mirrored=not args.no_mirror,
+                 noise=not args.no_noise)
 
 
 def _line_progress(epoch, step, steps, train_loss, val_loss):

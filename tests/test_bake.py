@@ -7,14 +7,12 @@ import sys
 import bpy
 import pytest
 import torch
-
 from dualpose.addon import animdata, bake, sensors
 from dualpose.addon import mocap as mocap_io
 from dualpose.addon.binding import Binding
 from dualpose.model import checkpoint, networks, retarget, skeleton
 from dualpose.model.errors import DualPoseError
 from dualpose.model.posemodel import PoseModel
-from dualpose.model.rotations import matrix_from_sixd
 
 
 @pytest.fixture(scope="module", autouse=True)

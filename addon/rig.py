@@ -85,14 +85,14 @@ def frame_range(obj, action):
 _ROTATION = {"QUATERNION": ("rotation_quaternion", 4), "AXIS_ANGLE": ("rotation_axis_angle", 4)}
 
 
-def basis_matrices(obj, action, frames, order):
-    """Per-frame local transforms [T, B, 4, 4] of the bones in `order`, from the F-curves, read once.
+def basis_channels(obj, action, frames, order):
+    """Per-frame channels (rotation [T, B, 3, 3], location [T, B, 3], scale [T, B, 3]) of the bones
+    in `order`, from the F-curves, read once.
 
     Every channel is read into one [T, C] table; rotations convert per rotation
     mode in one batched call, so the cost hardly grows with the bone count.
     """
     from ..model import rotations
-    from ..model.fk import compose_basis
     curves = {(fc.data_path, fc.array_index): fc for fc in animdata.fcurves(obj, action)}
     t = len(frames)
     columns, layout = [], []
@@ -108,17 +108,25 @@ def basis_matrices(obj, action, frames, order):
                 fc = curves.get((f'pose.bones["{name}"].{attr}', i))
                 columns.append(animdata.sample(fc, frames) if fc else float(default[i]))
         layout.append((pb.rotation_mode, spans))
+    curves_only = [c for c in columns if isinstance(c, torch.Tensor)]
     table = torch.empty(len(columns), t, dtype=dtype)
-    for c, col in enumerate(columns):
-        table[c] = col
-    table = table.T
-    loc = torch.stack([table[:, s[0]:s[0] + 3] for _, s in layout], 1)
-    scale = torch.stack([table[:, s[2]:s[2] + 3] for _, s in layout], 1)
+    if curves_only:   # constants broadcast in one go, curves copy in
+        table[[i for i, c in enumerate(columns) if isinstance(c, torch.Tensor)]] = torch.stack(curves_only)
+    rest = [i for i, c in enumerate(columns) if not isinstance(c, torch.Tensor)]
+    if rest:
+        table[rest] = torch.tensor([columns[i] for i in rest], dtype=dtype)[:, None]
+
+    def gather(part, width, bones):
+        return table[[layout[b][1][part] + k for b in bones for k in range(width)]].T.reshape(t, len(bones), width)
+
+    every = range(len(order))
+    loc, scale = gather(0, 3, every), gather(2, 3, every)
+    if not any(path.endswith(".scale") for path, _ in curves) and bool((scale == 1).all()):
+        scale = None   # the usual case: skip a multiply per frame and bone
     rot = torch.empty(t, len(order), 3, 3, dtype=dtype)
     for mode in {m for m, _ in layout}:
         idx = [b for b, (m, _) in enumerate(layout) if m == mode]
-        width = _ROTATION.get(mode, (None, 3))[1]
-        vals = torch.stack([table[:, layout[b][1][1]:layout[b][1][1] + width] for b in idx], 1)
+        vals = gather(1, _ROTATION.get(mode, (None, 3))[1], idx)
         if mode == "QUATERNION":
             rot[:, idx] = rotations.quat_to_matrix(vals)
         elif mode == "AXIS_ANGLE":
@@ -126,7 +134,7 @@ def basis_matrices(obj, action, frames, order):
                 torch.nn.functional.normalize(vals[..., 1:], dim=-1) * vals[..., :1])
         else:
             rot[:, idx] = rotations.euler_to_matrix(vals, mode)
-    return compose_basis(loc, rot, scale)
+    return rot, loc, scale
 
 
 def has_constraints_or_drivers(obj):

@@ -34,6 +34,7 @@ def sample_fast(obj, action, names, frames):
     """World matrices [T, len(names), 4, 4] (metres) by batched torch FK."""
     order = rig.chain_closure(obj, names)
     rest, parents = rig.rest_matrices(obj, order)
-    basis = rig.basis_matrices(obj, action, frames, order)
-    pose = fk.armature_pose(rest.to(basis.dtype), parents, basis, rig.world_matrix(obj).to(basis.dtype))
-    return pose[:, [order.index(n) for n in names]]
+    rot, loc, scale = rig.basis_channels(obj, action, frames, order)
+    r, t = fk.armature_pose(rest.to(rot.dtype), parents, rot, loc, scale, rig.world_matrix(obj).to(rot.dtype))
+    idx = [order.index(n) for n in names]
+    return fk.to_matrix(r[:, idx], t[:, idx])

@@ -9,37 +9,39 @@ import torch
 from . import skeleton
 
 
-def compose_basis(loc, rot, scale):
-    """4x4 basis matrices from location [.., 3], rotation matrix [.., 3, 3], scale [.., 3]."""
-    m = torch.zeros(loc.shape[:-1] + (4, 4), dtype=loc.dtype)
-    m[..., :3, :3] = rot * scale[..., None, :]
-    m[..., :3, 3] = loc
-    m[..., 3, 3] = 1
-    return m
-
-
-def armature_pose(rest, parents, basis, world=None):
-    """Blender's pose matrices in armature space.
+def armature_pose(rest, parents, rot, loc, scale, world=None):
+    """Blender's pose transforms, as rotation-scale [T, B, 3, 3] and translation [T, B, 3].
 
     rest [B, 4, 4] bone rest matrices (armature space, `bone.matrix_local`),
     parents: parent index per bone, -1 for roots, parents before children,
-    basis [T, B, 4, 4] per-frame local transforms (loc/rot/scale channels),
+    rot [T, B, 3, 3], loc [T, B, 3], scale [T, B, 3] (or None: all ones): the per-frame channels,
     world [4, 4]: the object's matrix, folded into the roots (then the result is world space).
-    pose_b = pose_parent @ rest_parent^-1 @ rest_b @ basis_b
+    pose_b = pose_parent @ rest_parent^-1 @ rest_b @ basis_b, in 3x3 + 3 parts (less work than 4x4).
     """
     inv = torch.linalg.inv(rest)
     top = rest if world is None else world @ rest
-    rel = torch.stack([top[b] if par < 0 else inv[par] @ rest[b] for b, par in enumerate(parents)])
-    local = rel @ basis
-    # Bones of equal depth have their parents already done: one matmul per depth level.
-    depth = []
-    for par in parents:
-        depth.append(0 if par < 0 else depth[par] + 1)
-    out = local.clone()
-    for level in range(1, max(depth) + 1):
-        idx = [b for b, d in enumerate(depth) if d == level]
-        out[:, idx] = out[:, [parents[b] for b in idx]] @ local[:, idx]
-    return out
+    rel = torch.stack([top[b] if par < 0 else inv[par] @ rest[b] for b, par in enumerate(parents)]).to(rot.dtype)
+    rel_r, rel_t = rel[:, :3, :3], rel[:, :3, 3]
+    basis_r = rot if scale is None else rot * scale.unsqueeze(-2)
+    local_r = rel_r @ basis_r                                       # every bone in one batched call
+    local_t = (rel_r @ loc.unsqueeze(-1)).squeeze(-1) + rel_t
+    out_r, out_t = [None] * len(parents), [None] * len(parents)
+    for b, par in enumerate(parents):
+        r, t = local_r[:, b], local_t[:, b]
+        if par >= 0:
+            t = (out_r[par] @ t.unsqueeze(-1)).squeeze(-1) + out_t[par]
+            r = out_r[par] @ r
+        out_r[b], out_t[b] = r, t
+    return torch.stack(out_r, 1), torch.stack(out_t, 1)
+
+
+def to_matrix(r, t):
+    """4x4 matrices from rotation-scale [..., 3, 3] and translation [..., 3]."""
+    m = torch.zeros(r.shape[:-2] + (4, 4), dtype=r.dtype)
+    m[..., :3, :3] = r
+    m[..., :3, 3] = t
+    m[..., 3, 3] = 1
+    return m
 
 
 def canonical_offsets(dtype=torch.float32):

@@ -6,13 +6,14 @@ import bpy
 from .. import torch_env
 from .common import add_json_flag, existing_file
 
-DEFAULT_BVH = "cmu_daz_aclstm_extra/martial_06.bvh"
+DEFAULT_BVH = ("cmu_iclone_cc3/001_14.bvh", "cmu_daz_aclstm_extra/martial_06.bvh")   # 100 and 43 bones
 
 
 def add_parser(sub):
     p = sub.add_parser("bench", help="benchmarks: synth, infer, live, bake (or all)")
     p.add_argument("what", choices=("synth", "infer", "live", "bake", "all"))
-    p.add_argument("--bvh", help=f"clip for the synth benchmark (default: ../shared/mocap/{DEFAULT_BVH})")
+    p.add_argument("--bvh", nargs="+", help=f"clips for the synth benchmark (default: {', '.join(DEFAULT_BVH)} "
+                                            "from ../shared/mocap)")
     p.add_argument("--model", help="checkpoint for bake (default: the bundled one)")
     p.add_argument("--seconds", type=float, default=20.0, help="duration of the live benchmark")
     p.add_argument("--runs", type=int, default=200, help="timed runs for infer and bake")
@@ -22,7 +23,7 @@ def add_parser(sub):
 
 def _default_bvh():
     from .. import paths
-    return paths.extension_root().parent / "shared" / "mocap" / DEFAULT_BVH
+    return [paths.extension_root().parent / "shared" / "mocap" / p for p in DEFAULT_BVH]
 
 
 def bench_synth(path):
@@ -84,7 +85,7 @@ def run(args):
     torch_env.require_torch()
     out = {}
     if args.what in ("synth", "all"):
-        out["synth"] = bench_synth(args.bvh or _default_bvh())
+        out["synth"] = {"clips": [bench_synth(p) for p in (args.bvh or _default_bvh())]}
     if args.what in ("infer", "all"):
         out["infer"] = bench_infer(args.runs)
     if args.what in ("live", "all"):

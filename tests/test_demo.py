@@ -1,0 +1,36 @@
+"""The README's main job, end to end, in a subprocess: ptys, live drive, record, bake, render."""
+import json
+import pathlib
+import subprocess
+import sys
+
+import pytest
+
+from dualpose.addon import paths
+
+DUALPOSE = pathlib.Path(sys.executable).parent / "dualpose"
+
+
+@pytest.mark.skipif(not paths.bundled("dualpose-da3.pt").is_file(), reason="no bundled checkpoint")
+def test_demo_end_to_end(tmp_path, scene):
+    proc = subprocess.run([str(DUALPOSE), "demo", "--out", str(tmp_path), "--json"], capture_output=True,
+                          text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    summary = json.loads(proc.stdout.strip().splitlines()[-1])
+    for key in ("frames", "reconstruction_mm", "prediction_mm", "latency_ms", "blend", "png"):
+        assert key in summary, key
+    assert summary["frames"] > 100 and summary["calibrated"] and summary["frames_dropped"] == 0
+    assert 0 < summary["reconstruction_mm"] < 300 and 0 < summary["prediction_mm"] < 300
+
+    import bpy
+    bpy.ops.wm.open_mainfile(filepath=summary["blend"])
+    avatar = bpy.data.objects["DualPose Avatar"]
+    from dualpose.addon import animdata
+    curves = animdata.fcurves(avatar)
+    assert curves and all(len(fc.keyframe_points) >= summary["frames"] for fc in curves[:5])
+    assert len(avatar.dualpose.sensors) == 6
+
+    img = bpy.data.images.load(summary["png"])
+    px = list(img.pixels[:])
+    values = {round(v, 2) for v in px[0::4][::97]}
+    assert img.size[0] == 1280 and len(values) > 20   # not blank

@@ -5,7 +5,6 @@ import subprocess
 import sys
 
 import pytest
-
 from dualpose.addon import paths
 
 DUALPOSE = pathlib.Path(sys.executable).parent / "dualpose"

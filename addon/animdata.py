@@ -3,6 +3,7 @@
 `action.fcurves` is gone in 5.0; channels live in a channelbag per slot.
 Keys are written in bulk (keyframe_points.add + foreach_set).
 """
+import bisect
 from array import array
 
 import torch
@@ -71,51 +72,86 @@ def ensure_fcurve(obj, action, data_path, index, group=None):
     return fc
 
 
+def _frames_of(points):
+    co = array("f", bytes(8 * len(points)))
+    points.foreach_get("co", co)
+    return torch.frombuffer(co, dtype=torch.float32)[0::2]
+
+
+def remove_keys(fc, lo, hi):
+    """Delete the keys with lo <= frame <= hi (found in bulk, removed from the end)."""
+    points = fc.keyframe_points
+    if not len(points):
+        return
+    xs = _frames_of(points)
+    for i in reversed(((xs >= lo) & (xs <= hi)).nonzero().flatten().tolist()):
+        points.remove(points[i], fast=True)
+
+
+# Per-key attributes carried over for the keys that stay: (name, values per key, array type).
+_KEEP = (("co", 2, "f"), ("handle_left", 2, "f"), ("handle_right", 2, "f"), ("interpolation", 1, "i"),
+         ("handle_left_type", 1, "i"), ("handle_right_type", 1, "i"), ("easing", 1, "i"))
+
+
 def write_keys(obj, action, data_path, index, frames, values, interpolation="LINEAR", group=None):
     """Replace the keys of one channel on [frames[0], frames[-1]] with the given ones, in bulk.
 
-    Keys outside that range keep their frame, value, interpolation and handles.
+    Keys outside that range keep their frame, value, handles, interpolation and
+    easing exactly (auto handles next to the new keys are recomputed by Blender).
+    Keys stay sorted, so the result is: keys before, new keys, keys after, spliced
+    as flat arrays and written with one foreach_set per attribute.
     """
     fc = ensure_fcurve(obj, action, data_path, index, group)
     points = fc.keyframe_points
-    lo, hi = frames[0] - 1e-4, frames[-1] + 1e-4
-    for i in reversed(range(len(points))):   # few keys fall inside the range
-        if lo <= points[i].co.x <= hi:
-            points.remove(points[i], fast=True)
-    kept = len(points)
-    saved = {attr: _get(points, attr, width) for attr, width in _ATTRS}
-    points.add(len(frames))
-    new_co = [c for pair in zip(frames, values, strict=True) for c in pair]
-    ids = _interp_ids()
-    fill = {"co": new_co, "handle_left": new_co, "handle_right": new_co,
-            "interpolation": [ids[interpolation]] * len(frames),
-            "handle_left_type": [_handle_id("AUTO_CLAMPED")] * len(frames),
-            "handle_right_type": [_handle_id("AUTO_CLAMPED")] * len(frames)}
-    for attr, _ in _ATTRS:
-        points.foreach_set(attr, saved[attr] + fill[attr])
+    count, n = len(points), len(frames)
+
+    def read(name, width, code):
+        buf = array(code, bytes(4 * width * count))
+        points.foreach_get(name, buf)
+        return buf
+
+    old = {"co": read("co", 2, "f")}
+    xs = old["co"][0::2]
+    lo = bisect.bisect_left(xs, frames[0] - 1e-4)
+    hi = bisect.bisect_right(xs, frames[-1] + 1e-4)
+    # Same number of keys in the range (re-baking a dense action): only frames, values and
+    # interpolation change. Otherwise every attribute is spliced.
+    names = ("co", "interpolation") if hi - lo == n else [k[0] for k in _KEEP]
+    old.update({name: read(name, w, code) for name, w, code in _KEEP if name in names and name != "co"})
+    co = array("f", [c for pair in zip(frames, values, strict=True) for c in pair])
+    new = {"co": co, "handle_left": co, "handle_right": co,
+           "interpolation": array("i", [_interp_ids()[interpolation]]) * n,
+           "handle_left_type": array("i", [_handle_id("AUTO_CLAMPED")]) * n,
+           "handle_right_type": array("i", [_handle_id("AUTO_CLAMPED")]) * n,
+           "easing": array("i", [_easing_id("AUTO")]) * n}
+    if hi - lo != n:   # the key count changes: rebuild the array once
+        points.clear()
+        points.add(count - (hi - lo) + n)
+    for name, width, _ in _KEEP:
+        if name in names:
+            points.foreach_set(name, old[name][:lo * width] + new[name] + old[name][hi * width:])
     fc.update()
-    assert len(points) == kept + len(frames)
     return fc
 
 
-_ATTRS = (("co", 2), ("handle_left", 2), ("handle_right", 2), ("interpolation", 1),
-          ("handle_left_type", 1), ("handle_right_type", 1))
-
-
-def _get(points, attr, width):
-    out = [0.0 if width == 2 else 0] * (len(points) * width)
-    points.foreach_get(attr, out)
-    return out
-
-
-def _enum_ids(prop):
+def _enum(prop, name):
     from bpy.types import Keyframe
-    return {i.identifier: i.value for i in Keyframe.bl_rna.properties[prop].enum_items}
-
-
-def _interp_ids():
-    return _enum_ids("interpolation")
+    return Keyframe.bl_rna.properties[prop].enum_items[name].value
 
 
 def _handle_id(name):
-    return _enum_ids("handle_left_type")[name]
+    return _enum("handle_left_type", name)
+
+
+def _easing_id(name):
+    return _enum("easing", name)
+
+
+_IDS = {}
+
+
+def _interp_ids():
+    if not _IDS:
+        from bpy.types import Keyframe
+        _IDS.update({i.identifier: i.value for i in Keyframe.bl_rna.properties["interpolation"].enum_items})
+    return _IDS

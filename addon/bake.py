@@ -33,7 +33,7 @@ def imu_index(clip, frame, start):
     return int(round((frame - start) / step)) - clip["dropped_frames"] - 1, step
 
 
-def history(obj, action, frame):
+def history(obj, action, frame, binding=None):
     """The IMU clip of the frames just before `frame`: enough for one window, no more."""
     fps = obj.users_scene[0].render.fps / obj.users_scene[0].render.fps_base
     step = fps / resample.RATE
@@ -42,7 +42,7 @@ def history(obj, action, frame):
         raise DualPoseError(f"frame {frame} is outside the action ({first}..{last}): bake inside it")
     lo = max(first, int(frame - step * (data.WINDOW + 2)) - 1)
     clip = synth.synthesize(obj, action=action, frames=range(lo, int(frame) + 2),
-                            drop_leading=None if lo == first else 0)
+                            drop_leading=None if lo == first else 0, binding=binding)
     return clip, lo
 
 
@@ -99,10 +99,7 @@ def write_pose(obj, action, applier, local, frames, root_loc=None, interpolation
 def _clear_after(obj, action, path, index, frame):
     for fc in animdata.fcurves(obj, action):
         if fc.data_path == path and fc.array_index == index:
-            points = fc.keyframe_points
-            for i in reversed(range(len(points))):
-                if points[i].co.x > frame + 1e-4:
-                    points.remove(points[i], fast=True)
+            animdata.remove_keys(fc, frame + 1e-4, float("inf"))
             fc.update()
 
 
@@ -134,14 +131,14 @@ def bake(obj, model, frame, count=30, mode="new-action", interpolation="LINEAR")
     source = animdata.action_of(obj)
     rig.check_action(obj, source)
     t0 = time.perf_counter()
-    clip, start = history(obj, source, frame)
+    applier = Applier(obj)   # its binding serves the IMU history too
+    clip, start = history(obj, source, frame, applier.binding)
     if clip["sites"] != model.sites:
         raise DualPoseError(f"the armature's IMUs {clip['sites']} differ from the model's {model.sites}: "
                             f"place a {len(model.sites)}-sensor layout")
     index, step = imu_index(clip, frame, start)
     local = predict(model, clip, index)[1:count + 1]
     t1 = time.perf_counter()
-    applier = Applier(obj)
     action = _target_action(obj, mode)
     frames = [frame + step * (i + 1) for i in range(count)]
     root = _root_locations(obj, applier, action, frame, frames)

@@ -7,7 +7,7 @@ from .binding import Binding
 
 
 def synthesize(obj, action=None, fps=None, method="auto", progress=None, source=None, frames=None,
-               drop_leading=None):
+               drop_leading=None, binding=None):
     """A clip dict (see docs/dataset.md) for the armature's action.
 
     method: "fast" (F-curves + torch FK), "blender" (depsgraph), or "auto"
@@ -18,7 +18,7 @@ def synthesize(obj, action=None, fps=None, method="auto", progress=None, source=
     rig.check_scale(obj)
     action = action or animdata.action_of(obj)
     rig.check_action(obj, action)
-    binding = Binding(obj)
+    binding = binding or Binding(obj)
     sites, sensor_bones, offsets = sensors.sensor_table(obj)
     joint_bones = [b for b in binding.bones if b]
     names = list(dict.fromkeys(sensor_bones + joint_bones))

@@ -32,9 +32,9 @@ class Applier:
     ``basis()`` (batched, used to record actions) stays on drive.basis_rotations.
     """
 
-    def __init__(self, obj):
+    def __init__(self, obj, binding=None):
         self.obj = obj
-        self.binding = Binding(obj)
+        self.binding = binding or Binding(obj)
         mapped = [b for b in self.binding.bones if b]
         self.order = rig.chain_closure(obj, mapped)
         self.rest, self.parents = rig.rest_matrices(obj, self.order)

@@ -30,14 +30,12 @@ def place(obj, layout=6, collection=None):
     binding = Binding(obj)
     site_bones = bonemap.sites_from_map(binding.joint_map, sites)
     world = placement.sensor_world_rest(binding.retarget, binding.rest_head, sites)
-    unit = rig.world_matrix(obj)
     remove(obj)
     collection = collection or (obj.users_collection[0] if obj.users_collection else bpy.context.scene.collection)
     obj.dualpose.layout = str(layout)
     for site, m in zip(sites, world, strict=True):
         bone = site_bones[site]
-        bone_rest = unit @ rig.to_tensor(obj.data.bones[bone].matrix_local)
-        offset = _matrix(torch.linalg.inv(bone_rest) @ m)
+        offset = _matrix(torch.linalg.inv(binding.reference[bone]) @ m)
         empty = bpy.data.objects.new(PREFIX + site, None)
         empty.empty_display_type = "ARROWS"
         empty.empty_display_size = 0.08 / max(obj.matrix_world.to_scale()) / max(_unit(obj), 1e-6)

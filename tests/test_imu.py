@@ -108,3 +108,14 @@ def test_mirroring_is_consistent_with_the_equations_and_fk():
     pos_m = fk.canonical_fk(rot_m, offsets=fk.canonical_offsets(torch.float64))[0]
     perm = mirror.permutation(skeleton.JOINTS)
     assert torch.allclose(pos_m, (pos * m.diagonal())[..., perm, :], atol=1e-6)
+
+
+def test_30hz_parabola_keeps_its_acceleration_after_resampling():
+    # Linear interpolation would give 0 between source frames and 2a on them.
+    a = 4.0
+    t = torch.arange(31, dtype=torch.float64) / 30
+    p = torch.stack((0.5 * a * t ** 2, t * 0, t * 0), -1)[:, None]
+    r = torch.eye(3, dtype=torch.float64).expand(31, 1, 3, 3)
+    _, p60 = resample.resample(r, p, 30.0)
+    acc = imu.acceleration(p60, 1 / 60)[2:-2, 0, 0]
+    assert torch.allclose(acc, torch.full_like(acc, a), atol=1e-6)

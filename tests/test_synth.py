@@ -182,3 +182,21 @@ def test_missing_sites_listed(scene, mocap):
     assert "wrist" in str(err.value) or "elbow" in str(err.value) or "humanoid" in str(err.value)
     assert "by hand" in str(err.value)
     assert len(obj.dualpose.sensors) == 0
+
+
+@pytest.mark.parametrize("rel", ["cmu_cgspeed_mb/02_01.bvh", "cmu_iclone_cc3/002_01.bvh",
+                                 "cmu_daz21_humanrobotgym/62_01.bvh", "bandai_namco_nc/dataset-1_bow_active_001.bvh"])
+def test_canonical_segments_follow_the_rig(scene, mocap, rel):
+    """Canonical FK of the ground-truth rotations points every limb segment where the rig's does,
+    whatever the rig's rest pose (Bandai's rest has every bone along X)."""
+    from dualpose.model import fk
+    obj, fps = load(mocap, rel)
+    sensors.place(obj, 6)
+    clip = synth.synthesize(obj, fps=fps)
+    pos = fk.canonical_fk(clip["rotations"].double())[0]
+    rig_pos = clip["joints"].double()
+    for a, b in (("left_hip", "left_knee"), ("left_knee", "left_ankle"), ("right_shoulder", "right_elbow"),
+                 ("left_elbow", "left_wrist"), ("spine1", "neck")):
+        i, j = skeleton.INDEX[a], skeleton.INDEX[b]
+        cos = torch.nn.functional.cosine_similarity(pos[:, j] - pos[:, i], rig_pos[:, j] - rig_pos[:, i], dim=-1)
+        assert float(cos.median()) > 0.97, (a, b, float(cos.median()))

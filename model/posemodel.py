@@ -8,7 +8,6 @@ import torch
 from torch import nn
 
 from . import data, networks
-from .rotations import matrix_from_sixd, sixd_from_matrix
 
 
 class PoseModel(nn.Module):
@@ -34,8 +33,10 @@ class PoseModel(nn.Module):
         out = self.net(z)
         if h is None:
             return out
-        root = h[:, None] @ matrix_from_sixd(out[:, :, 0])
-        return torch.cat((sixd_from_matrix(root).unsqueeze(2), out[:, :, 1:]), 2)
+        # Turning the two 6D vectors by H turns their Gram-Schmidt frame by H: one small matmul.
+        b, t = out.shape[:2]
+        root = (out[:, :, 0].reshape(b, t, 2, 3) @ h.transpose(-1, -2)[:, None]).reshape(b, t, 1, 6)
+        return torch.cat((root, out[:, :, 1:]), 2)
 
 
 def feature_stats(windows, sites, heading=True, sample=4096, seed=0):

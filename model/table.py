@@ -13,7 +13,7 @@ TABLE_MODELS = (("birnn", 2, 6), ("seq", 1, 6), ("seq", 3, 6), ("seq", 6, 6),
                 ("dual", 1, 6), ("dual", 3, 6), ("dual", 6, 6))
 SCARCITY_MODELS = (("birnn", 2, 8), ("birnn", 2, 10), ("birnn", 2, 12))
 QUICK = {"epochs": 1, "epoch_windows": 256, "batch": 32}
-FULL = {"epochs": 4, "epoch_windows": 6000, "batch": 64}   # about 25 min on 2 CPU cores
+FULL = {"epochs": 3, "epoch_windows": 4000, "batch": 64}   # about 30 min on 2 CPU cores
 
 
 def run(data_dirs, out_dir, quick=False, scarcity=True, progress=None, runs=200):

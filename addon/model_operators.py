@@ -3,11 +3,7 @@ import bpy
 
 from ..model.errors import DualPoseError
 from . import bake, models
-
-
-def _fail(op, exc):
-    op.report({"ERROR"}, str(exc))
-    return {"CANCELLED"}
+from .operators import fail as _fail
 
 
 class DualPoseSettings(bpy.types.PropertyGroup):

@@ -7,7 +7,8 @@ from ..model.errors import DualPoseError
 from . import sensors
 
 
-def _fail(op, exc):
+def fail(op, exc):
+    """Report an error the way every DualPose operator does, and cancel."""
     op.report({"ERROR"}, str(exc))
     return {"CANCELLED"}
 
@@ -29,7 +30,7 @@ class DUALPOSE_OT_place_imus(bpy.types.Operator):
         try:
             placed = sensors.place(context.active_object, int(self.layout))
         except (DualPoseError, ValueError) as exc:
-            return _fail(self, exc)
+            return fail(self, exc)
         self.report({"INFO"}, f"Placed {len(placed)} IMUs")
         return {"FINISHED"}
 
@@ -77,7 +78,7 @@ class DUALPOSE_OT_synthesize(bpy.types.Operator):
                 path = dataset.synthesize_to(obj, pathlib.Path(bpy.path.abspath(self.directory)),
                                              progress=progress)
         except (DualPoseError, ValueError) as exc:
-            return _fail(self, exc)
+            return fail(self, exc)
         self.report({"INFO"}, f"Wrote {path}")
         return {"FINISHED"}
 

@@ -1,0 +1,82 @@
+"""The UI operators, run headless, and the training child process behind Train Model."""
+import time
+
+import bpy
+import pytest
+import torch
+
+from dualpose.addon import mocap as mocap_io
+from dualpose.model import checkpoint, networks, skeleton
+from dualpose.model.posemodel import PoseModel
+
+
+@pytest.fixture(scope="module", autouse=True)
+def registered():
+    import dualpose
+    dualpose.register()
+    yield
+    dualpose.unregister()
+
+
+def test_place_remove_and_bone_map_operators(scene, mocap):
+    obj, _ = mocap_io.import_bvh(mocap / "cmu_cgspeed_mb" / "02_01.bvh")
+    bpy.context.view_layer.objects.active = obj
+    assert bpy.ops.dualpose.place_imus(layout="8") == {"FINISHED"}
+    assert [s.site for s in obj.dualpose.sensors] == list(skeleton.layout(8))
+    assert bpy.ops.dualpose.edit_bone_map() == {"FINISHED"}
+    entries = {e.joint: e.bone for e in obj.dualpose.bone_map}
+    assert entries["left_knee"] == "LeftLeg" and len(entries) == 22
+    assert bpy.ops.dualpose.remove_imus() == {"FINISHED"}
+    assert not obj.dualpose.sensors
+
+
+def test_place_on_a_mesh_fails_cleanly(scene):
+    bpy.ops.mesh.primitive_cube_add()
+    names = sorted(o.name for o in bpy.data.objects)
+    with pytest.raises(RuntimeError, match="not an armature"):
+        bpy.ops.dualpose.place_imus()
+    assert sorted(o.name for o in bpy.data.objects) == names
+
+
+def test_bake_and_show_prediction_operators(scene, mocap, tmp_path):
+    torch.manual_seed(0)
+    path = checkpoint.save(tmp_path / "m.pt", PoseModel(networks.model_config(arch="seq", layers=1),
+                                                        skeleton.layout(6)))
+    obj, fps = mocap_io.import_bvh(mocap / "cmu_cgspeed_mb" / "02_01.bvh")
+    scene.render.fps = int(round(fps))
+    bpy.context.view_layer.objects.active = obj
+    bpy.ops.dualpose.place_imus(layout="6")
+    scene.dualpose.model = str(path)
+    scene.frame_set(200)
+    assert bpy.ops.dualpose.show_prediction() == {"FINISHED"}
+    curve = bpy.data.objects[f"{obj.name} prediction"]
+    assert len(curve.data.splines) == 5 and len(curve.data.splines[0].points) == 31
+    user_action = obj.animation_data.action
+    assert bpy.ops.dualpose.bake() == {"FINISHED"}
+    assert obj.animation_data.action != user_action
+
+
+def test_training_child_process_finishes_and_cancels(tmp_path, mocap, scene):
+    from dualpose.addon import dataset, sensors, synth
+    from dualpose.addon.train_job import TrainJob
+    for rel in ("cmu_cgspeed_mb/02_01.bvh", "cmu_daz_przestr/08_01.bvh", "cmu_daz_przestr/08_02.bvh"):
+        bpy.ops.wm.read_factory_settings(use_empty=True)
+        obj, fps = mocap_io.import_bvh(mocap / rel)
+        sensors.place(obj, 6)
+        dataset.save_clip(synth.synthesize(obj, fps=fps, source={"file": rel}), tmp_path / "clips")
+    out = tmp_path / "ui.pt"
+    job = TrainJob(["--data", str(tmp_path / "clips"), "--arch", "seq", "--layers", "1", "--out", str(out),
+                    "--epochs", "1", "--epoch-windows", "128", "--batch", "16"])
+    seen, done, deadline = [], False, time.monotonic() + 300
+    while not done and time.monotonic() < deadline:
+        last, done = job.poll()
+        if last:
+            seen.append(last)
+        time.sleep(0.2)
+    assert done and job.proc.returncode == 0, job.error()
+    assert any("epoch" in s for s in seen) and checkpoint.load(out)
+    slow = TrainJob(["--data", str(tmp_path / "clips"), "--arch", "dual", "--layers", "6", "--out",
+                     str(tmp_path / "never.pt"), "--epochs", "50"])
+    time.sleep(1.0)
+    slow.cancel()
+    assert slow.proc.poll() is not None and not (tmp_path / "never.pt").exists()

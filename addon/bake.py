@@ -208,7 +208,7 @@ def bench_bake(model_path=None, runs=50, bvh=None):
     from .live.apply import set_rotation
     from .models import load_model
     model = load_model(model_path)
-    bvh = bvh or paths.extension_root().parent / "shared" / "mocap" / "cmu_iclone_cc3" / "001_08.bvh"
+    bvh = bvh or paths.mocap_dir() / "cmu_iclone_cc3" / "001_08.bvh"
     bpy.ops.wm.read_factory_settings(use_empty=True)
     obj, fps = mocap.import_bvh(bvh)
     obj.users_scene[0].render.fps = int(round(fps))

@@ -24,3 +24,10 @@ def extension_root():
 def bundled(*parts):
     """A file shipped inside the extension (checkpoint, take)."""
     return extension_root().joinpath("addon", "data", *parts)
+
+
+def mocap_dir():
+    """The shared mocap folder: $DUALPOSE_MOCAP, or ../shared/mocap beside the extension."""
+    import os
+    env = os.environ.get("DUALPOSE_MOCAP")
+    return pathlib.Path(env) if env else extension_root().parent / "shared" / "mocap"

@@ -4,9 +4,8 @@ import pathlib
 import sys
 
 import bpy
-from mathutils import Vector
-
 import dualpose
+from mathutils import Vector
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 IMG = ROOT / "docs" / "img"

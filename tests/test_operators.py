@@ -4,7 +4,6 @@ import time
 import bpy
 import pytest
 import torch
-
 from dualpose.addon import mocap as mocap_io
 from dualpose.model import checkpoint, networks, skeleton
 from dualpose.model.posemodel import PoseModel

@@ -23,7 +23,7 @@ def add_parser(sub):
 
 def _default_bvh():
     from .. import paths
-    return [paths.extension_root().parent / "shared" / "mocap" / p for p in DEFAULT_BVH]
+    return [paths.mocap_dir() / p for p in DEFAULT_BVH]
 
 
 def bench_synth(path):

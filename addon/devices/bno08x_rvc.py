@@ -15,6 +15,7 @@ Axes: yaw about z, pitch about y, roll about x, applied as R = Rz(yaw) Ry(pitch)
 import struct
 from dataclasses import dataclass
 
+from .framing import BAD, FrameParser
 from .witmotion import G, euler_zyx_to_quat, quat_to_euler_zyx
 
 HEADER = b"\xaa\xaa"
@@ -52,39 +53,20 @@ def encode_sample(index, quat, acc_g=(0.0, 0.0, 1.0), **kw):
     return encode_frame(index, (yaw, pitch, roll), acc_g, **kw)
 
 
-class RvcParser:
+class RvcParser(FrameParser):
     """Incremental parser; ``feed(data)`` returns RvcSamples and never raises.
 
     Counters: frames, bad_frames (checksum wrong), bad_bytes (dropped while resyncing).
     """
 
-    def __init__(self):
-        self._buf = bytearray()
-        self.frames = self.bad_frames = self.bad_bytes = 0
+    SYNC = HEADER
+    MIN_LEN = FRAME_LEN
 
-    def feed(self, data):
-        buf = self._buf
-        buf += data
-        out = []
-        i, n = 0, len(buf)
-        while n - i >= FRAME_LEN:
-            if buf[i] != 0xAA or buf[i + 1] != 0xAA:
-                j = buf.find(HEADER, i + 1)
-                j = n - 1 if j < 0 else j  # a trailing 0xAA may be half a header
-                self.bad_bytes += j - i
-                i = j
-                continue
-            if sum(buf[i + 2:i + 18]) & 0xFF != buf[i + 18]:
-                self.bad_frames += 1
-                self.bad_bytes += 1
-                i += 1
-                continue
-            v = _BODY.unpack_from(buf, i + 2)
-            yaw, pitch, roll = (a / 100.0 for a in v[1:4])
-            out.append(RvcSample(index=v[0], ypr=(yaw, pitch, roll),
-                                 acc=tuple(a / 1000.0 for a in v[4:7]),
-                                 quat=euler_zyx_to_quat(roll, pitch, yaw)))
-            self.frames += 1
-            i += FRAME_LEN
-        del buf[:i]
-        return out
+    def _decode(self, buf, i):
+        if sum(buf[i + 2:i + 18]) & 0xFF != buf[i + 18]:
+            return BAD
+        v = _BODY.unpack_from(buf, i + 2)
+        yaw, pitch, roll = (a / 100.0 for a in v[1:4])
+        return FRAME_LEN, RvcSample(index=v[0], ypr=(yaw, pitch, roll),
+                                    acc=tuple(a / 1000.0 for a in v[4:7]),
+                                    quat=euler_zyx_to_quat(roll, pitch, yaw))

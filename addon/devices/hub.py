@@ -27,6 +27,8 @@ import math
 import struct
 from dataclasses import dataclass
 
+from .framing import BAD, WAIT, FrameParser
+
 SYNC = b"\xd5\x50"
 VERSION = 1
 FLAG_GYRO = 0x01
@@ -84,56 +86,30 @@ def encode_binary(s, checksum_ok=True):
     return SYNC + body + _CRC.pack(crc)
 
 
-class HubBinaryParser:
+class HubBinaryParser(FrameParser):
     """Incremental parser; ``feed(data)`` returns HubSamples and never raises.
 
     Counters: frames, bad_frames (sync found, version/flags/CRC/values wrong), bad_bytes.
     """
 
-    def __init__(self):
-        self._buf = bytearray()
-        self.frames = self.bad_frames = self.bad_bytes = 0
+    SYNC = SYNC
+    MIN_LEN = LEN_NO_GYRO
 
-    def feed(self, data):
-        buf = self._buf
-        buf += data
-        out = []
-        i, n = 0, len(buf)
-        while n - i >= LEN_NO_GYRO:
-            if buf[i] != 0xD5 or buf[i + 1] != 0x50:
-                j = buf.find(SYNC, i + 1)
-                j = n - 1 if j < 0 else j  # a trailing 0xD5 may be half a sync
-                self.bad_bytes += j - i
-                i = j
-                continue
-            flags = buf[i + 2 + _HEAD.size - 1]
-            if buf[i + 2] != VERSION or flags & ~FLAG_GYRO:
-                self._reject()
-                i += 1
-                continue
-            size = LEN_GYRO if flags else LEN_NO_GYRO
-            if n - i < size:
-                break  # wait for the rest
-            end = i + size - 2
-            if crc16_ccitt_false(buf[i + 2:end]) != _CRC.unpack_from(buf, end)[0]:
-                self._reject()
-                i += 1
-                continue
-            v = _HEAD.unpack_from(buf, i + 2)
-            gyro = _GYRO.unpack_from(buf, i + 2 + _HEAD.size) if flags else None
-            if not _finite(v[4:11] + (gyro or ())):
-                self._reject()
-                i += 1
-                continue
-            out.append(HubSample(v[1], v[2], v[3], v[4:8], v[8:11], gyro))
-            self.frames += 1
-            i += size
-        del buf[:i]
-        return out
-
-    def _reject(self):
-        self.bad_frames += 1
-        self.bad_bytes += 1
+    def _decode(self, buf, i):
+        flags = buf[i + 2 + _HEAD.size - 1]
+        if buf[i + 2] != VERSION or flags & ~FLAG_GYRO:
+            return BAD
+        size = LEN_GYRO if flags else LEN_NO_GYRO
+        if len(buf) - i < size:
+            return WAIT
+        end = i + size - 2
+        if crc16_ccitt_false(buf[i + 2:end]) != _CRC.unpack_from(buf, end)[0]:
+            return BAD
+        v = _HEAD.unpack_from(buf, i + 2)
+        gyro = _GYRO.unpack_from(buf, i + 2 + _HEAD.size) if flags else None
+        if not _finite(v[4:11] + (gyro or ())):
+            return BAD
+        return size, HubSample(v[1], v[2], v[3], v[4:8], v[8:11], gyro)
 
 
 # --- CSV -------------------------------------------------------------------------------------

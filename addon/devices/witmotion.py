@@ -10,6 +10,8 @@ import math
 import struct
 from dataclasses import dataclass
 
+from .framing import BAD, NOT_A_FRAME, FrameParser
+
 HEADER = 0x55
 FRAME_LEN = 11
 ACC, GYRO, ANGLE, QUAT = 0x51, 0x52, 0x53, 0x59
@@ -111,7 +113,7 @@ def encode_sample(quat, acc_g=(0.0, 0.0, 1.0), gyro_dps=(0.0, 0.0, 0.0), tempera
 
 # --- parser ----------------------------------------------------------------------------------
 
-class WitMotionParser:
+class WitMotionParser(FrameParser):
     """Incremental parser. ``feed(data)`` returns completed WitSamples and never raises.
 
     A sample is emitted when a quaternion packet closes a group; a device that sends no
@@ -121,45 +123,24 @@ class WitMotionParser:
     bad_bytes (bytes dropped while resyncing), other (valid frames of types not decoded).
     """
 
+    SYNC = bytes((HEADER,))
+    MIN_LEN = FRAME_LEN
+    TRIM_TAIL = True
+
     def __init__(self):
-        self._buf = bytearray()
+        super().__init__()
         self._group = {}
         self._seen_quat = False
         self._angles = 0
-        self.frames = self.bad_frames = self.bad_bytes = self.other = 0
+        self.other = 0
 
-    def feed(self, data):
-        buf = self._buf
-        buf += data
-        out = []
-        i, n = 0, len(buf)
-        while n - i >= FRAME_LEN:
-            if buf[i] != HEADER:
-                j = buf.find(HEADER, i + 1)  # skip garbage in one step
-                j = n if j < 0 else j
-                self.bad_bytes += j - i
-                i = j
-                continue
-            ptype = buf[i + 1]
-            if not 0x50 <= ptype <= 0x5F:
-                self.bad_bytes += 1
-                i += 1
-                continue
-            if sum(buf[i:i + 10]) & 0xFF != buf[i + 10]:
-                self.bad_frames += 1
-                self.bad_bytes += 1
-                i += 1  # the real frame may start inside this one
-                continue
-            sample = self._packet(ptype, _INT4.unpack_from(buf, i + 2))
-            if sample is not None:
-                out.append(sample)
-            self.frames += 1
-            i += FRAME_LEN
-        if buf.find(HEADER, i) < 0:  # keep only what could start a frame
-            self.bad_bytes += n - i
-            i = n
-        del buf[:i]
-        return out
+    def _decode(self, buf, i):
+        ptype = buf[i + 1]
+        if not 0x50 <= ptype <= 0x5F:
+            return NOT_A_FRAME
+        if sum(buf[i:i + 10]) & 0xFF != buf[i + 10]:
+            return BAD
+        return FRAME_LEN, self._packet(ptype, _INT4.unpack_from(buf, i + 2))
 
     def _packet(self, ptype, v):
         g = self._group

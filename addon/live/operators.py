@@ -158,31 +158,31 @@ def stop_live(lp):
     return text + (f"; recorded '{action.name}'" if action is not None else "")
 
 
-class DUALPOSE_OT_live_stop(bpy.types.Operator):
-    """Stop live mode (a running recording becomes a new action)"""
-    bl_idname = "dualpose.live_stop"
-    bl_label = "Stop Live"
+class _WhileLive:
+    """Mix-in for the operators that act on a running live loop: available only then."""
 
     @classmethod
     def poll(cls, context):
         return _running() is not None
+
+
+class DUALPOSE_OT_live_stop(_WhileLive, bpy.types.Operator):
+    """Stop live mode (a running recording becomes a new action)"""
+    bl_idname = "dualpose.live_stop"
+    bl_label = "Stop Live"
 
     def execute(self, context):
         self.report({"INFO"}, stop_live(_running()))
         return {"FINISHED"}
 
 
-class DUALPOSE_OT_live_calibrate(bpy.types.Operator):
+class DUALPOSE_OT_live_calibrate(_WhileLive, bpy.types.Operator):
     """Calibrate: after the countdown, hold the T-pose (or N-pose) still"""
     bl_idname = "dualpose.live_calibrate"
     bl_label = "Calibrate"
 
     yaw_only: bpy.props.BoolProperty(name="Yaw reset", default=False,
                                      description="Only re-align each sensor's heading (drift), keep the mounts")
-
-    @classmethod
-    def poll(cls, context):
-        return _running() is not None
 
     def execute(self, context):
         s = context.scene.dualpose_live
@@ -199,14 +199,10 @@ class DUALPOSE_OT_live_calibrate(bpy.types.Operator):
         return {"FINISHED"}
 
 
-class DUALPOSE_OT_live_record(bpy.types.Operator):
+class DUALPOSE_OT_live_record(_WhileLive, bpy.types.Operator):
     """Start recording the raw take; press again (or Stop) to end it and bake a new action"""
     bl_idname = "dualpose.live_record"
     bl_label = "Record"
-
-    @classmethod
-    def poll(cls, context):
-        return _running() is not None
 
     def execute(self, context):
         from .take import TakeWriter

@@ -22,13 +22,13 @@ from .rotations import matrix_from_sixd
 ROT_WEIGHT = 0.1   # a small 6D term on top of Eq. 25 steadies the root and twist (docs/model.md)
 
 
-def pose_loss(out, rot, pos):
+def pose_loss(out, rot, pos, rot_weight=ROT_WEIGHT):
     """out [B, 31, J, 6]; targets: local rotations [B, 31, J, 3, 3], root-relative positions [B, 31, J, 3]."""
     mats = matrix_from_sixd(out)
     pred = fk.canonical_fk(mats)[0]
     pos_loss = ((pred - pos) ** 2).sum(-1).mean()
     rot_loss = ((mats - rot) ** 2).sum((-1, -2)).mean()
-    return pos_loss + ROT_WEIGHT * rot_loss, pos_loss
+    return pos_loss + rot_weight * rot_loss, pos_loss
 
 
 def git_commit():
@@ -52,7 +52,7 @@ def _dist():
 
 def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64, device="cpu", seed=0,
           epoch_windows=20000, patience=4, resume=None, progress=None, threads=None, heading=True, mirrored=True,
-          noise=True, return_model=False):
+          noise=True, rot_weight=ROT_WEIGHT, return_model=False):
     rank, world = _dist()
     if threads:
         torch.set_num_threads(threads)
@@ -92,7 +92,8 @@ def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64,
         "clips_val": [str(files[i]) for i in val_ids], "commit": git_commit(), "seed": seed,
         "train_windows": len(train_set), "val_windows": len(val_set),
         "licences": sorted({str(c["source"].get("licence")) for c in clips}),
-        "augmentation": {"mirror": mirrored, "noise": augment.DEFAULTS if noise else None}, "heading": heading,
+        "rot_weight": rot_weight, "heading": heading,
+        "augmentation": {"mirror": mirrored, "noise": augment.DEFAULTS if noise else None},
     }
     bad, t0 = 0, time.perf_counter()
     per_epoch = min(epoch_windows, len(train_set)) // (batch * world)
@@ -110,7 +111,7 @@ def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64,
                 pos[flip] = fk.canonical_fk(rot[flip])[0]
             if noise:   # real sensors are noisy and never strapped on exactly
                 x = augment.corrupt_windows(x, g)
-            loss, pos_loss = pose_loss(net(x.to(device)), rot.to(device), pos.to(device))
+            loss, pos_loss = pose_loss(net(x.to(device)), rot.to(device), pos.to(device), rot_weight)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
@@ -163,7 +164,7 @@ def run(args, progress=None):
                  epoch_windows=args.epoch_windows, patience=args.patience,
                  resume=args.out + ".last" if args.resume else None,
                  progress=progress, threads=args.threads, heading=not args.no_heading, mirrored=not args.no_mirror,
-                 noise=not args.no_noise)
+                 noise=not args.no_noise, rot_weight=args.rot_weight)
 
 
 def _line_progress(epoch, step, steps, train_loss, val_loss):

@@ -16,8 +16,7 @@ from ..model.errors import DualPoseError
 from ..model.rotations import matrix_from_sixd
 from . import animdata, rig, sensors, synth
 from .live.apply import Applier, _channels
-
-MODES = ("new-action", "insert", "replace")
+from .props import BAKE_MODES as MODES
 
 
 def check_writable(obj):

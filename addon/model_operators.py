@@ -2,8 +2,8 @@
 import bpy
 
 from ..model.errors import DualPoseError
-from . import bake, models
 from .operators import fail as _fail
+from .props import BAKE_MODES
 
 
 class DualPoseSettings(bpy.types.PropertyGroup):
@@ -18,7 +18,7 @@ class DualPoseSettings(bpy.types.PropertyGroup):
     model: bpy.props.StringProperty(name="Model", subtype="FILE_PATH",
                                     description="Checkpoint for baking (empty: the bundled one)")
     frames: bpy.props.IntProperty(name="Frames", default=30, min=1, max=30)
-    mode: bpy.props.EnumProperty(name="Mode", items=[(m, m.replace("-", " ").title(), "") for m in bake.MODES])
+    mode: bpy.props.EnumProperty(name="Mode", items=[(m, m.replace("-", " ").title(), "") for m in BAKE_MODES])
     interpolation: bpy.props.EnumProperty(name="Interpolation", items=[
         ("LINEAR", "Linear", ""), ("BEZIER", "Bezier", ""), ("CONSTANT", "Constant", "")])
     progress: bpy.props.FloatProperty(name="Progress", subtype="PERCENTAGE", min=0, max=100)
@@ -97,6 +97,7 @@ class DUALPOSE_OT_show_prediction(bpy.types.Operator):
         return _armature_poll(context)
 
     def execute(self, context):
+        from . import bake, models
         s = settings(context)
         try:
             model = models.load_model(bpy.path.abspath(s.model) if s.model else None)
@@ -117,6 +118,7 @@ class DUALPOSE_OT_bake(bpy.types.Operator):
         return _armature_poll(context)
 
     def execute(self, context):
+        from . import bake, models
         s = settings(context)
         wm = context.window_manager
         wm.progress_begin(0, 2)

@@ -4,7 +4,6 @@ import pathlib
 import bpy
 
 from ..model.errors import DualPoseError
-from . import sensors
 
 
 def fail(op, exc):
@@ -27,6 +26,7 @@ class DUALPOSE_OT_place_imus(bpy.types.Operator):
         return context.active_object is not None
 
     def execute(self, context):
+        from . import sensors  # torch-based: loaded on use, so the add-on registers without torch
         try:
             placed = sensors.place(context.active_object, int(self.layout))
         except (DualPoseError, ValueError) as exc:
@@ -47,6 +47,7 @@ class DUALPOSE_OT_remove_imus(bpy.types.Operator):
         return obj is not None and obj.type == "ARMATURE" and len(obj.dualpose.sensors) > 0
 
     def execute(self, context):
+        from . import sensors
         sensors.remove(context.active_object)
         return {"FINISHED"}
 

@@ -3,6 +3,7 @@ import bpy
 
 from ..model import skeleton
 
+BAKE_MODES = ("new-action", "insert", "replace")
 _SITES = [(s, s.replace("_", " ").title(), "") for s in skeleton.SITE_SEGMENT]
 _JOINTS = [(j, j.replace("_", " ").title(), "") for j in skeleton.JOINTS]
 

@@ -53,7 +53,7 @@ def test_model_imports_without_bpy(tmp_path):
         "        if name.split('.')[0] in ('bpy', 'mathutils'):\n"
         "            raise ImportError('no bpy here')\n"
         "sys.meta_path.insert(0, Block())\n"
-        "import dualpose, dualpose.model.skeleton, dualpose.model.rotations\n"
+        "import dualpose, dualpose.model.skeleton, dualpose.model.bonemap, dualpose.model.options\n"
         "try:\n"
         "    import bpy\n"
         "except ImportError:\n"
@@ -62,3 +62,30 @@ def test_model_imports_without_bpy(tmp_path):
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.strip() == "ok"
+
+
+BLOCK_TORCH = (
+    "import sys\n"
+    "class Block:\n"
+    "    def find_spec(self, name, path=None, target=None):\n"
+    "        if name.split('.')[0] == 'torch':\n"
+    "            raise ImportError('no torch here')\n"
+    "sys.meta_path.insert(0, Block())\n"
+)
+
+
+def test_without_torch_the_extension_registers_and_commands_name_the_fix(tmp_path):
+    code = BLOCK_TORCH + (
+        "import os, bpy, dualpose\n"
+        "dualpose.register()\n"
+        "from dualpose.addon import cli, torch_env\n"
+        "torch_env.torch_version = lambda: None\n"   # the venv has torch on disk; pretend it has not
+        "import json\n"
+        "assert hasattr(bpy.types, 'DUALPOSE_PT_main') and hasattr(bpy.ops.dualpose, 'install_torch')\n"
+        "code = cli.main(['train', '--data', 'x', '--out', 'y.pt'])\n"
+        "print('EXIT', code)\n"
+        "os._exit(0)\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert "EXIT 1" in proc.stdout, proc.stdout + proc.stderr[-2000:]
+    assert "needs PyTorch" in proc.stderr and "Install PyTorch" in proc.stderr

@@ -2,7 +2,7 @@
 import bpy
 
 from ...model.errors import DualPoseError
-from .. import bake, mocap, models, sensors
+from ..props import BAKE_MODES
 from .common import add_json_flag, existing_file
 
 
@@ -15,7 +15,7 @@ def add_parser(sub):
     p.add_argument("--model", help="checkpoint (default: the bundled one)")
     p.add_argument("--frame", type=int, required=True, help="bake after this frame (needs 50 IMU frames before it)")
     p.add_argument("--frames", type=int, default=30, help="how many predicted frames (1..30)")
-    p.add_argument("--mode", choices=bake.MODES, default="new-action",
+    p.add_argument("--mode", choices=BAKE_MODES, default="new-action",
                    help="new-action keeps the user's action untouched; insert/replace write into it")
     p.add_argument("--interpolation", choices=("CONSTANT", "LINEAR", "BEZIER"), default="LINEAR")
     p.add_argument("--out", required=True, metavar="OUT.blend", help="where to save the result")
@@ -24,6 +24,7 @@ def add_parser(sub):
 
 
 def run(args):
+    from .. import bake, mocap, models, sensors
     model = models.load_model(args.model)
     if args.bvh:
         bpy.ops.wm.read_factory_settings(use_empty=True)

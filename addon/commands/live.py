@@ -77,6 +77,8 @@ def _armature(args):
 def run(args):
     if args.list_ports:
         return list_ports(args)
+    from .. import torch_env
+    torch_env.require_torch()
     from ..live import bindings, builder
     from ..live.apply import record_action
     sites = [s.strip() for s in args.sites.split(",")] if args.sites else list(skeleton.layout(6))

@@ -14,7 +14,6 @@ import threading
 import time
 
 import bpy
-import torch
 
 from ...model.errors import DualPoseError
 from ..live import protocols
@@ -64,6 +63,8 @@ def _stdout_to_stderr():
 
 def bvh_frames(path, hold_pose="tpose", mount_seed=0, gyro=True):
     """(sites, frames for the emulator) from a BVH clip; the first frame is the hold pose."""
+    import torch
+
     from .. import mocap, sensors, synth
     from ..live import calibration, emulate
     with _stdout_to_stderr():
@@ -124,6 +125,8 @@ class Links:
 
 
 def run(args):
+    from .. import torch_env
+    torch_env.require_torch()
     from ..devices.emulator import Emulator
     proto = protocols.get(args.protocol)
     ports = args.ports or (6 if proto.per_port else 1)

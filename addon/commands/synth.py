@@ -4,7 +4,7 @@ import time
 import bpy
 
 from ...model.errors import DualPoseError
-from .. import animdata, dataset, mocap, sensors, synth
+from .. import torch_env
 from ..progress import Progress
 from .common import add_json_flag, existing_file
 
@@ -27,6 +27,7 @@ def add_parser(sub):
 
 
 def _clips_from_bvh(args):
+    from .. import animdata, dataset, mocap, sensors
     for path in args.bvh:
         path = existing_file(path)
         bpy.ops.wm.read_factory_settings(use_empty=True)
@@ -36,6 +37,7 @@ def _clips_from_bvh(args):
 
 
 def _clips_from_blend(args):
+    from .. import animdata, dataset, sensors
     existing_file(args.blend)
     bpy.ops.wm.open_mainfile(filepath=str(args.blend))
     obj = bpy.data.objects.get(args.armature or "")
@@ -51,6 +53,8 @@ def _clips_from_blend(args):
 
 
 def run(args):
+    torch_env.require_torch()
+    from .. import dataset, synth
     sources = _clips_from_bvh(args) if args.bvh else _clips_from_blend(args)
     files, frames, seconds, t0 = [], 0, 0.0, time.perf_counter()
     count = len(args.bvh) if args.bvh else 1

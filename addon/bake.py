@@ -15,7 +15,7 @@ from ..model import data, resample
 from ..model.errors import DualPoseError
 from ..model.rotations import matrix_from_sixd
 from . import animdata, rig, sensors, synth
-from .live.apply import Applier, _channels
+from .live.apply import Applier, key_pose, rotation_channels
 from .props import BAKE_MODES as MODES
 
 
@@ -71,37 +71,6 @@ def _target_action(obj, mode):
     return action
 
 
-def write_pose(obj, action, applier, local, frames, root_loc=None, interpolation="LINEAR", replace_after=None):
-    """Key local [n, J, 3, 3] at scene `frames` on every bone of the applier's chain, in bulk."""
-    basis = applier.basis(local)
-    channels = 0
-    for b, pb in enumerate(applier.pose_bones):
-        mats = [Matrix(m) for m in basis[:, b].tolist()]
-        suffix, values = _channels(pb, mats)
-        path = f'pose.bones["{bpy.utils.escape_identifier(pb.name)}"].{suffix}'
-        for i, vals in enumerate(values):
-            if replace_after is not None:
-                _clear_after(obj, action, path, i, replace_after)
-            animdata.write_keys(obj, action, path, i, frames, list(vals), interpolation, group=pb.name)
-            channels += 1
-    if root_loc is not None:
-        pb = applier.pose_bones[applier.root]
-        path = f'pose.bones["{bpy.utils.escape_identifier(pb.name)}"].location'
-        for i in range(3):
-            if replace_after is not None:
-                _clear_after(obj, action, path, i, replace_after)
-            animdata.write_keys(obj, action, path, i, frames, root_loc[:, i].tolist(), interpolation, group=pb.name)
-            channels += 1
-    return channels
-
-
-def _clear_after(obj, action, path, index, frame):
-    for fc in animdata.fcurves(obj, action):
-        if fc.data_path == path and fc.array_index == index:
-            animdata.remove_keys(fc, frame + 1e-4, float("inf"))
-            fc.update()
-
-
 def _root_locations(obj, applier, action, frame, frames):
     """Root-bone location keys that carry the root on at its velocity over the last 5 scene frames."""
     pb = applier.pose_bones[applier.root]
@@ -141,7 +110,7 @@ def bake(obj, model, frame, count=30, mode="new-action", interpolation="LINEAR")
     action = _target_action(obj, mode)
     frames = [frame + step * (i + 1) for i in range(count)]
     root = _root_locations(obj, applier, action, frame, frames)
-    channels = write_pose(obj, action, applier, local, frames, root, interpolation,
+    channels = key_pose(obj, action, applier, local, frames, root, interpolation,
                           replace_after=frame if mode != "insert" else None)
     t2 = time.perf_counter()
     return {"frames_baked": count, "bones": len(applier.pose_bones), "channels": channels, "action": action.name,
@@ -162,7 +131,7 @@ def reconstruct(obj, model, take_imu, start_frame=1, mode="new-action", interpol
     applier = Applier(obj)
     action = _target_action(obj, mode)
     frames = [start_frame + step * (data.WINDOW - 1 + i) for i in range(local.shape[0])]
-    write_pose(obj, action, applier, local, frames, None, interpolation)
+    key_pose(obj, action, applier, local, frames, None, interpolation)
     return {"frames_baked": len(frames), "bones": len(applier.pose_bones), "action": action.name,
             "first_frame": frames[0], "last_frame": frames[-1]}
 
@@ -231,7 +200,7 @@ def bench_bake(model_path=None, runs=50, bvh=None):
         for t in range(local.shape[0]):
             for b, pb in enumerate(applier.pose_bones):
                 set_rotation(pb, Matrix(basis[t, b].tolist()))
-                pb.keyframe_insert(_channels(pb, [Matrix.Identity(3)])[0], frame=frame + step * (t + 1))
+                pb.keyframe_insert(rotation_channels(pb, [Matrix.Identity(3)])[0], frame=frame + step * (t + 1))
         slow.append((time.perf_counter() - t0) * 1e3)
     med, ref = statistics.median(bulk), statistics.median(slow)
     return {"rig": str(bvh), "bones_in_rig": len(obj.data.bones), "bones_keyed": summary["bones"],

@@ -14,9 +14,9 @@ from mathutils import Vector
 
 from ..model import data, evaluate, fk, resample
 from ..model.rotations import matrix_from_sixd
-from . import avatar, bake, models, paths, sensors
+from . import avatar, models, paths, sensors
 from .live import bindings, builder, emulate
-from .live.apply import Applier, record_action
+from .live.apply import Applier, key_pose, record_action
 
 TAKE = "demo_take.pt"
 PROTOCOL = "witmotion"
@@ -68,7 +68,7 @@ def _key_truth(obj, clip, first_frame):
     action = bpy.data.actions.new("Ground truth")
     (obj.animation_data or obj.animation_data_create()).action = action
     frames = [first_frame + i for i in range(clip["rotations"].shape[0])]
-    bake.write_pose(obj, action, applier, clip["rotations"].to(torch.float64), frames)
+    key_pose(obj, action, applier, clip["rotations"].to(torch.float64), frames)
     return action
 
 
@@ -137,7 +137,7 @@ def run(out_dir, bvh=None, model_path=None, progress=print):
     local, bake_mm = _prediction_error(model, received, clip["rotations"][-data.FUTURE:])
     applier = Applier(person)
     frames = [last + i + 1 for i in range(data.FUTURE)]
-    bake.write_pose(person, action, applier, local, frames)
+    key_pose(person, action, applier, local, frames)
     streamed = stream["imu"].shape[0]
     _key_truth(truth, clip, first_frame=last - streamed + 1)
     scene.frame_start, scene.frame_end = max(1, last - streamed + 1), frames[-1]

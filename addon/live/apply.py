@@ -115,7 +115,7 @@ def set_rotation(pb, m):
         pb.rotation_euler = m.to_euler(mode, pb.rotation_euler)
 
 
-def _channels(pb, mats):
+def rotation_channels(pb, mats):
     """(data path suffix, per-channel value lists) for a bone's rotation over mats [T] (Matrix)."""
     mode = pb.rotation_mode
     if mode == "QUATERNION":
@@ -140,6 +140,37 @@ def _channels(pb, mats):
     return "rotation_euler", list(zip(*out, strict=True))
 
 
+def key_pose(obj, action, applier, local, frames, root_loc=None, interpolation="LINEAR", replace_after=None):
+    """Key local [n, J, 3, 3] at scene `frames` on every bone of the applier's chain, in bulk."""
+    basis = applier.basis(local)
+    channels = 0
+    for b, pb in enumerate(applier.pose_bones):
+        mats = [Matrix(m) for m in basis[:, b].tolist()]
+        suffix, values = rotation_channels(pb, mats)
+        path = f'pose.bones["{bpy.utils.escape_identifier(pb.name)}"].{suffix}'
+        for i, vals in enumerate(values):
+            if replace_after is not None:
+                _clear_after(obj, action, path, i, replace_after)
+            animdata.write_keys(obj, action, path, i, frames, list(vals), interpolation, group=pb.name)
+            channels += 1
+    if root_loc is not None:
+        pb = applier.pose_bones[applier.root]
+        path = f'pose.bones["{bpy.utils.escape_identifier(pb.name)}"].location'
+        for i in range(3):
+            if replace_after is not None:
+                _clear_after(obj, action, path, i, replace_after)
+            animdata.write_keys(obj, action, path, i, frames, root_loc[:, i].tolist(), interpolation, group=pb.name)
+            channels += 1
+    return channels
+
+
+def _clear_after(obj, action, path, index, frame):
+    for fc in animdata.fcurves(obj, action):
+        if fc.data_path == path and fc.array_index == index:
+            animdata.remove_keys(fc, frame + 1e-4, float("inf"))
+            fc.update()
+
+
 def record_action(obj, take, name=None, start_frame=None):
     """A new action on obj from a take's shown poses, keyed in bulk; returns it.
 
@@ -158,16 +189,10 @@ def record_action(obj, take, name=None, start_frame=None):
     frames = [start + (t - float(times[0])) * fps for t in times.tolist()]
     frames = _distinct(frames)
     applier = Applier(obj)
-    basis = applier.basis(quat_to_matrix(quat.to(torch.float64)))
     action = bpy.data.actions.new(name or f"{obj.name} live")
     ad = obj.animation_data or obj.animation_data_create()
     ad.action = action
-    for b, pb in enumerate(applier.pose_bones):
-        mats = [Matrix(m) for m in basis[:, b].tolist()]
-        suffix, channels = _channels(pb, mats)
-        path = f'pose.bones["{bpy.utils.escape_identifier(pb.name)}"].{suffix}'
-        for i, values in enumerate(channels):
-            animdata.write_keys(obj, action, path, i, frames, list(values), group=pb.name)
+    key_pose(obj, action, applier, quat_to_matrix(quat.to(torch.float64)), frames)
     return action
 
 

@@ -34,6 +34,7 @@ class TrainJob:
                                      stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
         self.lines = queue.Queue()
         self.errors = []
+        self.received = 0   # progress lines read so far
         threading.Thread(target=self._read, daemon=True).start()
         threading.Thread(target=self._read_err, daemon=True).start()
 
@@ -41,6 +42,7 @@ class TrainJob:
         for line in self.proc.stdout:
             try:
                 self.lines.put(json.loads(line))
+                self.received += 1
             except ValueError:
                 pass
 

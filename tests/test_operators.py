@@ -73,7 +73,8 @@ def test_training_child_process_finishes_and_cancels(tmp_path, mocap, scene):
             seen.append(last)
         time.sleep(0.2)
     assert done and job.proc.returncode == 0, job.error()
-    assert any("epoch" in s for s in seen) and checkpoint.load(out)
+    # The last line says done; per-step progress lines came before it.
+    assert seen and seen[-1].get("done") and job.received > 1 and checkpoint.load(out)
     slow = TrainJob(["--data", str(tmp_path / "clips"), "--arch", "dual", "--layers", "6", "--out",
                      str(tmp_path / "never.pt"), "--epochs", "50"])
     time.sleep(1.0)

@@ -81,58 +81,53 @@ class DUALPOSE_OT_train(bpy.types.Operator):
         return result
 
 
-def _armature_poll(context):
-    obj = context.active_object
-    return obj is not None and obj.type == "ARMATURE" and obj.animation_data is not None
-
-
-class DUALPOSE_OT_show_prediction(bpy.types.Operator):
-    """Draw the predicted paths of head, wrists and ankles after the current frame (nothing is keyed)"""
-    bl_idname = "dualpose.show_prediction"
-    bl_label = "Show Prediction"
+class _PredictOperator:
+    """Shared by the operators that run the model on the active armature's action."""
     bl_options = {"REGISTER", "UNDO"}
 
     @classmethod
     def poll(cls, context):
-        return _armature_poll(context)
+        obj = context.active_object
+        return obj is not None and obj.type == "ARMATURE" and obj.animation_data is not None
 
     def execute(self, context):
-        from . import bake, models
-        s = settings(context)
-        try:
-            model = models.load_model(bpy.path.abspath(s.model) if s.model else None)
-            bake.show_prediction(context.active_object, model, context.scene.frame_current)
-        except (DualPoseError, ValueError) as exc:
-            return _fail(self, exc)
-        return {"FINISHED"}
-
-
-class DUALPOSE_OT_bake(bpy.types.Operator):
-    """Predict the frames after the current one and key them (undoable)"""
-    bl_idname = "dualpose.bake"
-    bl_label = "Bake Predicted Frames"
-    bl_options = {"REGISTER", "UNDO"}
-
-    @classmethod
-    def poll(cls, context):
-        return _armature_poll(context)
-
-    def execute(self, context):
-        from . import bake, models
+        from . import models
         s = settings(context)
         wm = context.window_manager
         wm.progress_begin(0, 2)
         try:
             model = models.load_model(bpy.path.abspath(s.model) if s.model else None)
             wm.progress_update(1)
-            summary = bake.bake(context.active_object, model, context.scene.frame_current, s.frames, s.mode,
-                                s.interpolation)
+            message = self.run(context, model, s)
         except (DualPoseError, ValueError) as exc:
             return _fail(self, exc)
         finally:
             wm.progress_end()
-        self.report({"INFO"}, f"Baked {summary['frames_baked']} frames into '{summary['action']}'")
+        if message:
+            self.report({"INFO"}, message)
         return {"FINISHED"}
+
+
+class DUALPOSE_OT_show_prediction(_PredictOperator, bpy.types.Operator):
+    """Draw the predicted paths of head, wrists and ankles after the current frame (nothing is keyed)"""
+    bl_idname = "dualpose.show_prediction"
+    bl_label = "Show Prediction"
+
+    def run(self, context, model, s):
+        from . import bake
+        bake.show_prediction(context.active_object, model, context.scene.frame_current)
+
+
+class DUALPOSE_OT_bake(_PredictOperator, bpy.types.Operator):
+    """Predict the frames after the current one and key them (undoable)"""
+    bl_idname = "dualpose.bake"
+    bl_label = "Bake Predicted Frames"
+
+    def run(self, context, model, s):
+        from . import bake
+        summary = bake.bake(context.active_object, model, context.scene.frame_current, s.frames, s.mode,
+                            s.interpolation)
+        return f"Baked {summary['frames_baked']} frames into '{summary['action']}'"
 
 
 CLASSES = (DualPoseSettings, DUALPOSE_OT_train, DUALPOSE_OT_show_prediction, DUALPOSE_OT_bake)

@@ -136,6 +136,22 @@ def reconstruct(obj, model, take_imu, start_frame=1, mode="new-action", interpol
             "first_frame": frames[0], "last_frame": frames[-1]}
 
 
+def reconstruct_range(obj, model, take_path=None, mode="new-action", interpolation="LINEAR"):
+    """Bake range from a recorded take, or from the IMU of the armature's own action."""
+    if take_path:
+        from .live import take as takefile
+        take = takefile.load(take_path)
+        if list(take["sites"]) != model.sites:
+            raise DualPoseError(f"the take's sensors {take['sites']} differ from the model's {model.sites}")
+        return reconstruct(obj, model, take["imu"].float(), start_frame=obj.users_scene[0].frame_current)
+    source = animdata.action_of(obj)
+    rig.check_action(obj, source)
+    clip = synth.synthesize(obj, action=source)
+    step = clip["source"]["fps"] / resample.RATE
+    start = rig.frame_range(obj, source)[0] + step * (clip["dropped_frames"] + 1)
+    return reconstruct(obj, model, clip["imu"], start, mode, interpolation, step)
+
+
 def predicted_joints(obj, model, frame):
     """World positions [31, J, 3] of the current and predicted canonical joints, for a preview."""
     from ..model import fk

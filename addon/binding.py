@@ -22,9 +22,6 @@ class Binding:
         self.rest_head = self.rest_world[:, :3, 3]
         self.retarget = Retarget(self.rest_rot, self.rest_head, self.mapped)
 
-    def site_bone(self, site):
-        return self.bones[skeleton.INDEX[skeleton.SITE_SEGMENT[site]]]
-
 
 def reference_matrices(obj, names, hip, knee):
     """World matrices (metres) of the named bones in the rig's reference pose.

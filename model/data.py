@@ -5,7 +5,7 @@ import re
 
 import torch
 
-from . import fk, skeleton
+from . import fk
 from .errors import DualPoseError
 
 FORMAT_VERSION = 1
@@ -140,5 +140,3 @@ def check_sites(clips, sites):
             raise DualPoseError(f"clip {c['source'].get('file')} has no sensor on {missing}: synthesize it "
                                 f"with a layout of {len(sites)} sensors")
 
-
-JOINTS = len(skeleton.JOINTS)

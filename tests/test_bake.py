@@ -153,3 +153,18 @@ def test_bake_on_generated_rigify_rig(model_path, tmp_path):
     result = json.loads(line[7:])
     assert result["summary"]["frames_baked"] == 12
     assert result["counts"] and set(result["counts"].values()) == {12}
+
+
+def test_bake_range_reconstructs_every_frame(cmu, model_path):
+    model, _ = checkpoint.load(model_path)
+    user_action = cmu.animation_data.action
+    summary = bake.reconstruct_range(cmu, model)
+    clip_frames = 170   # 02_01 at 60 Hz, interior frames
+    assert summary["frames_baked"] == clip_frames - 49
+    action = cmu.animation_data.action
+    assert action != user_action
+    fc = next(fc for fc in animdata.fcurves(cmu, action) if fc.data_path.endswith('"LeftArm"].rotation_euler'))
+    keys = [k.co.x for k in fc.keyframe_points]
+    # History before the first window is the user's, then one key per reconstructed frame (every 2nd at 120 fps).
+    baked = [x for x in keys if summary["first_frame"] - 1e-3 <= x <= summary["last_frame"] + 1e-3]
+    assert len(baked) == summary["frames_baked"] and baked[1] - baked[0] == 2

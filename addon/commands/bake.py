@@ -13,7 +13,10 @@ def add_parser(sub):
     src.add_argument("--bvh", metavar="FILE", help="a BVH to import and bake onto")
     p.add_argument("--armature", help="armature object name (with --blend)")
     p.add_argument("--model", help="checkpoint (default: the bundled one)")
-    p.add_argument("--frame", type=int, required=True, help="bake after this frame (needs 50 IMU frames before it)")
+    p.add_argument("--frame", type=int, help="bake after this frame (needs 50 IMU frames before it)")
+    p.add_argument("--range", action="store_true",
+                   help="bake range: reconstruct every frame from the IMU (the offline clean-up workflow)")
+    p.add_argument("--take", metavar="FILE.take", help="with --range: the IMU of a recorded take instead of the action")
     p.add_argument("--frames", type=int, default=30, help="how many predicted frames (1..30)")
     p.add_argument("--mode", choices=BAKE_MODES, default="new-action",
                    help="new-action keeps the user's action untouched; insert/replace write into it")
@@ -38,7 +41,12 @@ def run(args):
             raise DualPoseError(f"no armature '{args.armature}' in {args.blend}; armatures there: {names}")
     if not obj.dualpose.sensors:
         sensors.place(obj, len(model.sites))
-    summary = bake.bake(obj, model, args.frame, args.frames, args.mode, args.interpolation)
+    if args.range:
+        summary = bake.reconstruct_range(obj, model, args.take, args.mode, args.interpolation)
+    elif args.frame is None:
+        raise DualPoseError("give --frame F (bake after F) or --range (reconstruct every frame)")
+    else:
+        summary = bake.bake(obj, model, args.frame, args.frames, args.mode, args.interpolation)
     bpy.ops.wm.save_as_mainfile(filepath=str(args.out))
     summary["blend"] = str(args.out)
     if not args.json:

@@ -83,7 +83,8 @@ if rank == 0:
     print(json.dumps({"same": bool(torch.equal(gathered[0], gathered[1])), "world": summary["world"],
                       "history": summary["history"]}))
 dist.barrier()
-dist.destroy_process_group()
+sys.stdout.flush()
+os._exit(0)   # gloo's teardown can abort at interpreter exit (SIGABRT); the result is already out
 """
 
 

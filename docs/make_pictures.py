@@ -31,7 +31,7 @@ def render(path, target, distance=3.2, height=1.0, size=(960, 720)):
 def sensors_picture():
     """The default avatar with a 12-sensor layout; armatures and empties don't render, so each
     sensor gets a small box and three axis sticks."""
-    from dualpose.addon import avatar, sensors
+    from dualpose.addon.blender import avatar, sensors
     bpy.ops.wm.read_factory_settings(use_empty=True)
     person = avatar.build_avatar()
     for child in person.children:
@@ -57,7 +57,7 @@ def sensors_picture():
 
 
 def streams_picture():
-    from dualpose.addon import mocap, plot, sensors, synth
+    from dualpose.addon.blender import mocap, plot, sensors, synth
     bpy.ops.wm.read_factory_settings(use_empty=True)
     obj, fps = mocap.import_bvh(MOCAP / "cmu_cgspeed_mb" / "02_01.bvh")
     sensors.place(obj, 6)

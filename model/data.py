@@ -6,23 +6,10 @@ import re
 import torch
 
 from . import fk
+from .dataset import ACC, ROT
 from .errors import DualPoseError
 
-FORMAT_VERSION = 1
 WINDOW, FUTURE = 50, 30
-
-
-def load_clip(path):
-    try:
-        clip = torch.load(path, weights_only=True)
-    except Exception as exc:
-        raise DualPoseError(f"{path}: not a DualPose dataset file ({type(exc).__name__}); "
-                            "make it with `dualpose synth`") from None
-    if not isinstance(clip, dict) or clip.get("format_version") != FORMAT_VERSION:
-        found = clip.get("format_version") if isinstance(clip, dict) else "?"
-        raise DualPoseError(f"{path}: dataset format_version {found}, this DualPose reads "
-                            f"{FORMAT_VERSION}: synthesize it again")
-    return clip
 
 
 def clip_files(dirs):
@@ -97,10 +84,10 @@ def to_heading_frame(x, pelvis):
     sensor frame and stays. Returns (window, H [B, 3, 3]).
     """
     b, s, n, _ = x.shape
-    h = heading(x[:, -1, pelvis, :9].reshape(b, 3, 3))
+    h = heading(x[:, -1, pelvis, ROT].reshape(b, 3, 3))
     ht = h.transpose(-1, -2)[:, None, None]
-    rot = ht @ x[..., :9].reshape(b, s, n, 3, 3)
-    acc = (ht @ x[..., 9:12].unsqueeze(-1)).squeeze(-1)
+    rot = ht @ x[..., ROT].reshape(b, s, n, 3, 3)
+    acc = (ht @ x[..., ACC].unsqueeze(-1)).squeeze(-1)
     return torch.cat((rot.reshape(b, s, n, 9), acc, x[..., 12:]), -1), h
 
 

@@ -5,9 +5,7 @@ Inputs are world transforms already sampled by Blender (reference path) or by
 """
 import torch
 
-from . import imu, resample, retarget
-
-FORMAT_VERSION = 1
+from . import dataset, imu, resample, retarget
 
 
 def leading_reference_frames(rot, limit=10):
@@ -62,5 +60,5 @@ def synthesize(bone_world, fps, sensor_bone, sensor_offset, joint_bone, mapped, 
         "root": imu.interior(root).float(),
         "fps": int(resample.RATE),
         "dropped_frames": int(drop_leading),
-        "format_version": FORMAT_VERSION,
+        "format_version": dataset.FORMAT_VERSION,
     }

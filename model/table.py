@@ -2,7 +2,7 @@
 evaluated the same way, on validation subjects it never saw."""
 import pathlib
 
-from . import checkpoint, data, evaluate, train
+from . import checkpoint, data, dataset, evaluate, train
 
 PAPER = {  # Table 1: error mm, std mm, inference ms (V100)
     ("birnn", 2): (78.20, 37.92, 2.23),
@@ -30,7 +30,7 @@ def run(data_dirs, out_dir, quick=False, scarcity=True, progress=None, runs=200)
         summary = train.train(data_dirs, path, arch=arch, layers=1 if arch == "birnn" else layers,
                               sensors=sensors, patience=3, **settings)
         model, ckpt = checkpoint.load(path)
-        clips = [data.load_clip(f) for f in ckpt["meta"]["clips_val"]]
+        clips = [dataset.load_clip(f) for f in ckpt["meta"]["clips_val"]]
         clips = [c for c in clips if c["imu"].shape[0] >= data.WINDOW + data.FUTURE]
         report = evaluate.evaluate(model, clips, runs=runs if not quick else 20)
         paper = PAPER.get((arch, layers)) if sensors == 6 else None

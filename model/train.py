@@ -13,7 +13,7 @@ import time
 
 import torch
 
-from . import augment, checkpoint, data, fk, mirror, networks, skeleton
+from . import augment, checkpoint, data, dataset, fk, mirror, networks, skeleton
 from .errors import DualPoseError
 from .options import add_train_arguments
 from .posemodel import PoseModel, feature_stats
@@ -60,7 +60,7 @@ def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64,
     random.seed(seed)
     sites = list(skeleton.layout(sensors))
     files = data.clip_files(data_dirs)
-    clips = [data.load_clip(f) for f in files]
+    clips = [dataset.load_clip(f) for f in files]
     clips = [c for c in clips if c["imu"].shape[0] >= data.WINDOW + data.FUTURE]
     data.check_sites(clips, sites)
     train_ids, val_ids = data.split_by_subject(clips, seed=seed)

@@ -7,9 +7,9 @@ import sys
 import bpy
 import pytest
 import torch
-from dualpose.addon import animdata, bake, sensors
-from dualpose.addon import mocap as mocap_io
-from dualpose.addon.binding import Binding
+from dualpose.addon.blender import animdata, bake, sensors
+from dualpose.addon.blender import mocap as mocap_io
+from dualpose.addon.blender.binding import Binding
 from dualpose.model import checkpoint, networks, retarget, skeleton
 from dualpose.model.errors import DualPoseError
 from dualpose.model.posemodel import PoseModel
@@ -109,16 +109,16 @@ def test_bad_input(cmu, model_path, scene):
     bpy.ops.object.armature_add()
     with pytest.raises(ValueError, match="humanoid|armature"):
         bake.bake(bpy.context.active_object, model, 200)
-    from dualpose.addon import models
+    from dualpose.addon.blender import sources
     with pytest.raises(DualPoseError, match="checkpoint not found"):
-        models.load_model("/nonexistent/model.pt")
+        sources.load_model("/nonexistent/model.pt")
 
 
 RIGIFY = r"""
 import json, os, sys, bpy, torch
 import dualpose
 dualpose.register()
-from dualpose.addon import animdata, bake, sensors
+from dualpose.addon.blender import animdata, bake, sensors
 from dualpose.model import checkpoint
 bpy.ops.wm.read_factory_settings(use_empty=True)
 bpy.ops.preferences.addon_enable(module="rigify")

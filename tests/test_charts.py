@@ -1,6 +1,7 @@
 """PNG charts: text lands where asked, and each chart reopens as a non-blank image with a dark title."""
 import torch
-from dualpose.addon import charts, font, plot
+from dualpose.addon.blender import font, plot
+from dualpose.addon.core import charts
 from dualpose.model import rotations
 
 

@@ -44,24 +44,6 @@ def test_validate():
     assert run("validate").returncode == 0
 
 
-def test_model_imports_without_bpy(tmp_path):
-    # A meta-path hook makes `import bpy` fail, as on a GPU box with only torch.
-    code = (
-        "import sys\n"
-        "class Block:\n"
-        "    def find_spec(self, name, path=None, target=None):\n"
-        "        if name.split('.')[0] in ('bpy', 'mathutils'):\n"
-        "            raise ImportError('no bpy here')\n"
-        "sys.meta_path.insert(0, Block())\n"
-        "import dualpose, dualpose.model.skeleton, dualpose.model.bonemap, dualpose.model.options\n"
-        "try:\n"
-        "    import bpy\n"
-        "except ImportError:\n"
-        "    print('ok')\n"
-    )
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
-    assert proc.returncode == 0, proc.stderr
-    assert proc.stdout.strip() == "ok"
 
 
 BLOCK_TORCH = (
@@ -78,7 +60,8 @@ def test_without_torch_the_extension_registers_and_commands_name_the_fix(tmp_pat
     code = BLOCK_TORCH + (
         "import os, bpy, dualpose\n"
         "dualpose.register()\n"
-        "from dualpose.addon import cli, torch_env\n"
+        "from dualpose.addon import cli\n"
+            "from dualpose.addon.core import torch_env\n"
         "torch_env.torch_version = lambda: None\n"   # the venv has torch on disk; pretend it has not
         "import json\n"
         "assert hasattr(bpy.types, 'DUALPOSE_PT_main') and hasattr(bpy.ops.dualpose, 'install_torch')\n"

@@ -5,7 +5,7 @@ import subprocess
 import sys
 
 import pytest
-from dualpose.addon import paths
+from dualpose.addon.core import paths
 
 DUALPOSE = pathlib.Path(sys.executable).parent / "dualpose"
 
@@ -32,7 +32,7 @@ def test_demo_end_to_end(tmp_path, scene):
     import bpy
     bpy.ops.wm.open_mainfile(filepath=summary["blend"])
     avatar = bpy.data.objects["DualPose Avatar"]
-    from dualpose.addon import animdata
+    from dualpose.addon.blender import animdata
     curves = animdata.fcurves(avatar)
     assert curves and all(len(fc.keyframe_points) >= summary["frames"] for fc in curves[:5])
     assert len(avatar.dualpose.sensors) == 6

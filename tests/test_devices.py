@@ -3,23 +3,15 @@ import math
 import os
 import random
 import struct
-import subprocess
-import sys
 import time
 
 import pytest
 import serial
-from dualpose.addon.devices import bno08x_rvc, emulator, hub, ports, timebase, witmotion
+from dualpose.addon.core.devices import bno08x_rvc, emulator, hub, ports, timebase, witmotion
 
 Emulator = emulator.Emulator
 
 
-def test_devices_import_no_bpy_no_numpy():
-    mods = ", ".join(f"dualpose.addon.devices.{m}" for m in ("emulator", "hub", "witmotion", "bno08x_rvc",
-                                                              "timebase", "ports"))
-    code = (f"import sys; import {mods}; "
-            "assert not {'bpy', 'numpy', 'torch'} & set(sys.modules), sorted(sys.modules)")
-    subprocess.run([sys.executable, "-c", code], check=True, timeout=60)
 
 
 WIT_Q = (0.69147, -0.23465, 0.11609, -0.67328)

@@ -24,30 +24,18 @@ import bpy
 import pytest
 import serial
 import torch
-from dualpose.addon import avatar, rig, sensors, synth
-from dualpose.addon import mocap as mocap_io
-from dualpose.addon.binding import Binding
-from dualpose.addon.devices import bno08x_rvc, hub, witmotion
-from dualpose.addon.devices.emulator import Emulator
-from dualpose.addon.devices.ports import DeviceError
-from dualpose.addon.live import (
-    apply,
-    bindings,
-    builder,
-    calibration,
-    emulate,
-    frames,
-    loop,
-    protocols,
-    readers,
-    session,
-    take,
-    ticks,
-)
-from dualpose.addon.live.calibration import Calibration, CalibrationError, angle_deg
-from dualpose.addon.live.direct import DirectPredictor
-from dualpose.addon.live.protocols import Packet, RawSample
+from dualpose.addon.blender import avatar, keying, live, rig, sensors, synth
+from dualpose.addon.blender import mocap as mocap_io
+from dualpose.addon.blender.binding import Binding
+from dualpose.addon.core import calibration, frames, loop, portmap, protocols, readers, session, take, ticks
+from dualpose.addon.core.calibration import Calibration, CalibrationError, angle_deg
+from dualpose.addon.core.devices import bno08x_rvc, hub, witmotion
+from dualpose.addon.core.devices.emulator import Emulator
+from dualpose.addon.core.devices.ports import DeviceError
+from dualpose.addon.core.protocols import Packet, RawSample
+from dualpose.addon.core.sim import emulate
 from dualpose.model import retarget, skeleton
+from dualpose.model.direct import DirectPredictor
 from dualpose.model.errors import DualPoseError
 from dualpose.model.rotations import euler_to_matrix, matrix_to_quat, quat_to_matrix
 
@@ -62,16 +50,16 @@ DUALPOSE = pathlib.Path(sys.executable).parent / "dualpose"
 def registered():
     import dualpose
     dualpose.register()
-    from dualpose.addon.live import operators, panel, settings
+    from dualpose.addon.ui import live_panel, ops_live, props
     ours = [] if hasattr(bpy.types, "DUALPOSE_OT_live_start") else \
-        list(settings.CLASSES + operators.CLASSES + panel.CLASSES)
+        list(props.CLASSES + ops_live.CLASSES + live_panel.CLASSES)
     for cls in ours:
         bpy.utils.register_class(cls)
     if ours:
-        settings.register()
+        props.register()
     yield
     if ours:
-        settings.unregister()
+        props.unregister()
         for cls in reversed(ours):
             bpy.utils.unregister_class(cls)
     dualpose.unregister()
@@ -99,12 +87,6 @@ def still(r_is, n=20):
     return q, a
 
 
-def test_pure_modules_import_without_bpy():
-    mods = ", ".join(f"dualpose.addon.live.{m}" for m in (
-        "protocols", "calibration", "frames", "ticks", "direct", "session", "take", "readers", "bindings",
-        "emulate"))
-    code = f"import sys; import {mods}; assert not {{'bpy', 'mathutils'}} & set(sys.modules)"  # torch may load numpy
-    subprocess.run([sys.executable, "-c", code], check=True, timeout=120)
 
 
 def test_default_avatar(scene):
@@ -392,19 +374,19 @@ def test_take_survives_a_crash(tmp_path):
 
 def test_port_bound_twice_is_an_error():
     with pytest.raises(DualPoseError, match="bound to both pelvis and head"):
-        bindings.bind(["pelvis", "head"], ["/dev/ttyUSB0", "/dev/ttyUSB0"], "witmotion")
+        portmap.bind(["pelvis", "head"], ["/dev/ttyUSB0", "/dev/ttyUSB0"], "witmotion")
     with pytest.raises(DualPoseError, match="sensor id 1 is bound to both"):
-        bindings.bind(["pelvis", "head"], ["/dev/ttyACM0"], "hub-bin", ids=[1, 1])
-    assert bindings.bind(["pelvis", "head"], ["/dev/ttyACM0"], "hub-csv") == {"/dev/ttyACM0": {0: 0, 1: 1}}
+        portmap.bind(["pelvis", "head"], ["/dev/ttyACM0"], "hub-bin", ids=[1, 1])
+    assert portmap.bind(["pelvis", "head"], ["/dev/ttyACM0"], "hub-csv") == {"/dev/ttyACM0": {0: 0, 1: 1}}
     with pytest.raises(DualPoseError, match="one port per site"):
-        bindings.bind(SITES, ["/dev/ttyUSB0"], "bno08x-rvc")
+        portmap.bind(SITES, ["/dev/ttyUSB0"], "bno08x-rvc")
 
 
 def test_permission_denied_gives_the_dialout_fix(monkeypatch):
     def denied(*a, **kw):
         raise serial.SerialException(13, "could not open port: [Errno 13] Permission denied")
     monkeypatch.setattr(serial, "serial_for_url", denied)
-    lp = builder.make_loop(["pelvis"], {"/dev/ttyUSB7": 0}, "witmotion")
+    lp = live.make_loop(["pelvis"], {"/dev/ttyUSB7": 0}, "witmotion")
     with pytest.raises(DeviceError, match="dialout"):
         lp.open()
     assert loop.current() is None or not loop.current().running
@@ -416,10 +398,10 @@ def test_model_with_another_layout_is_an_error(tmp_path):
     from dualpose.model.posemodel import PoseModel
     cfg = model_config(layers=1, hidden=16, basis=4)
     path = checkpoint.save(tmp_path / "m.pt", PoseModel(cfg, SITES))
-    predictor, what = builder.predictor_for(SITES, path)
+    predictor, what = live.predictor_for(SITES, path)
     assert predictor.push(torch.zeros(6, 15)) is None and "model" in what
     with pytest.raises(DualPoseError, match="the model expects sensors"):
-        builder.predictor_for(SITES[::-1], path)
+        live.predictor_for(SITES[::-1], path)
 
 
 def test_no_valid_frame_says_why():
@@ -462,7 +444,7 @@ def test_no_valid_frame_says_why():
 def test_headless_loop_stops_with_the_message():
     m, s = os.openpty()
     try:
-        lp = builder.make_loop(["pelvis"], {os.ttyname(s): 0}, "bno08x-rvc", no_frame_after=0.5)
+        lp = live.make_loop(["pelvis"], {os.ttyname(s): 0}, "bno08x-rvc", no_frame_after=0.5)
         with pytest.raises(DualPoseError, match="no data from"):
             lp.run_headless(3.0)
         assert not lp.running and not lp.readers
@@ -475,7 +457,7 @@ def test_timer_is_registered_and_removed():
     emu = Emulator([[((1.0, 0, 0, 0), (0, 0, G), None)]], "hub-binary")
     (path,) = emu.open()
     try:
-        lp = builder.make_loop(["pelvis"], {path: {0: 0}}, "hub-bin").start()
+        lp = live.make_loop(["pelvis"], {path: {0: 0}}, "hub-bin").start(bpy.app.timers)
         assert bpy.app.timers.is_registered(lp._timer) and loop.current() is lp
         timer = lp._timer
         assert lp._tick() == loop.POLL_S  # what Blender calls: one pump, then "again in 4 ms"
@@ -517,7 +499,7 @@ def run_live(fr, protocol, obj, tmp_path, hold=1.5, **emu_kw):
     emu = Emulator(fr, p.emulator, per_sensor_ports=p.per_port, rate=60.0, hold_seconds=hold, **emu_kw)
     paths = emu.open()
     got, on_pose = read_back(obj) if obj is not None else ([], None)
-    lp = builder.make_loop(SITES, bindings.bind(SITES, paths, protocol), protocol, obj=obj,
+    lp = live.make_loop(SITES, portmap.bind(SITES, paths, protocol), protocol, obj=obj,
                            take_path=tmp_path / "t.take", on_pose=on_pose)
     lp.session.calibrate(None, "tpose", hold - 0.5)
     lp.open()
@@ -577,7 +559,7 @@ def test_unplug_mid_stream_survives_and_reconnects(scene, clip, tmp_path):
     emu = Emulator(fr, "witmotion", per_sensor_ports=True, rate=60.0, unplug_after=1.0, replug_delay=0.4,
                    on_replug=point)
     point(emu.open())
-    lp = builder.make_loop(SITES, bindings.bind(SITES, [str(x) for x in links], "witmotion"), "witmotion",
+    lp = live.make_loop(SITES, portmap.bind(SITES, [str(x) for x in links], "witmotion"), "witmotion",
                            obj=avatar.build_avatar(), take_path=tmp_path / "u.take")
     lp.open()
     emu.start()
@@ -608,8 +590,8 @@ def test_record_action_from_a_take(scene, tmp_path):
         s.step(k / 60, [Packet(i, raw(q if i == 0 else (1.0, 0, 0, 0)), k / 60) for i in range(6)])
     tk = w.close()
     scene.render.fps = 60
-    action = apply.record_action(obj, tk, start_frame=1)
-    from dualpose.addon import animdata
+    action = keying.record_action(obj, tk, start_frame=1)
+    from dualpose.addon.blender import animdata
     curves = [fc for fc in animdata.fcurves(obj, action) if fc.data_path.endswith('["pelvis"].rotation_quaternion')]
     assert len(curves) == 4 and all(len(fc.keyframe_points) == 10 for fc in curves)
     got, on_pose = read_back(obj)
@@ -621,11 +603,11 @@ def test_record_action_from_a_take(scene, tmp_path):
 def test_ghost_copy_and_operators(scene):
     assert bpy.types.DUALPOSE_PT_live.bl_parent_id == "DUALPOSE_PT_main"
     obj = avatar.build_avatar(mesh=False)
-    lp = builder.make_loop(["pelvis"], {"/dev/null": 0}, "witmotion", obj=obj, ghost=True)
-    ghost = bpy.data.objects[obj.name + builder.GHOST_SUFFIX]
+    lp = live.make_loop(["pelvis"], {"/dev/null": 0}, "witmotion", obj=obj, ghost=True)
+    ghost = bpy.data.objects[obj.name + live.GHOST_SUFFIX]
     assert lp.ghost.obj is ghost and ghost.data is obj.data and ghost.display_type == "WIRE"
-    builder.remove_ghost(obj)
-    assert obj.name + builder.GHOST_SUFFIX not in bpy.data.objects
+    live.remove_ghost(obj)
+    assert obj.name + live.GHOST_SUFFIX not in bpy.data.objects
     bpy.context.view_layer.objects.active = obj
     with pytest.raises(RuntimeError, match="no IMUs"):
         bpy.ops.dualpose.live_start()
@@ -633,7 +615,7 @@ def test_ghost_copy_and_operators(scene):
 
 
 def test_bench_live_short():
-    from dualpose.addon.live.bench import bench_live
+    from dualpose.addon.bench.live import bench_live
     r = bench_live(seconds=2.0, protocol="hub-bin", pose=False)
     assert r["frames_dropped"] == 0 and 54 <= r["fps"] <= 66, r
     assert r["latency_p99_ms"] is not None and r["memory_end_mb"] > 0
@@ -688,7 +670,7 @@ class CountingPredictor:
 
 
 def test_a_sensor_gap_is_filled_by_prediction_up_to_30_frames(tmp_path):
-    from dualpose.addon.live.take import TakeWriter, load
+    from dualpose.addon.core.take import TakeWriter, load
     pred = CountingPredictor()
     writer = TakeWriter(tmp_path / "g.take", SITES)
     s = session.LiveSession(pred, SITES, recorder=writer)

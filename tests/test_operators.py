@@ -4,7 +4,7 @@ import time
 import bpy
 import pytest
 import torch
-from dualpose.addon import mocap as mocap_io
+from dualpose.addon.blender import mocap as mocap_io
 from dualpose.model import checkpoint, networks, skeleton
 from dualpose.model.posemodel import PoseModel
 
@@ -56,8 +56,9 @@ def test_bake_and_show_prediction_operators(scene, mocap, tmp_path):
 
 
 def test_training_child_process_finishes_and_cancels(tmp_path, mocap, scene):
-    from dualpose.addon import dataset, sensors, synth
-    from dualpose.addon.train_job import TrainJob
+    from dualpose.addon.blender import sensors, synth
+    from dualpose.addon.core.train_job import TrainJob
+    from dualpose.model import dataset
     for rel in ("cmu_cgspeed_mb/02_01.bvh", "cmu_daz_przestr/08_01.bvh", "cmu_daz_przestr/08_02.bvh"):
         bpy.ops.wm.read_factory_settings(use_empty=True)
         obj, fps = mocap_io.import_bvh(mocap / rel)

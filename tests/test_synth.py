@@ -2,9 +2,9 @@
 import bpy
 import pytest
 import torch
-from dualpose.addon import dataset, mocap, rig, sampling, sensors, synth
-from dualpose.addon.binding import Binding
-from dualpose.model import skeleton
+from dualpose.addon.blender import mocap, rig, sampling, sensors, synth
+from dualpose.addon.blender.binding import Binding
+from dualpose.model import dataset, skeleton
 from dualpose.model.errors import DualPoseError
 from mathutils import Matrix
 
@@ -158,7 +158,7 @@ def test_bad_animation_inputs(scene, mocap):
     with pytest.raises(DualPoseError, match="at least 3"):
         synth.synthesize(obj)
     obj.animation_data.action = action
-    from dualpose.addon import animdata
+    from dualpose.addon.blender import animdata
     curve = animdata.fcurves(obj, action)[4]
     curve.keyframe_points[10].co.y = float("nan")
     with pytest.raises(ValueError, match="NaN"):

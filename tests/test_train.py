@@ -7,7 +7,7 @@ import sys
 
 import pytest
 import torch
-from dualpose.model import checkpoint, data, train
+from dualpose.model import checkpoint, data, dataset, train
 from dualpose.model.posemodel import PoseModel, feature_stats
 
 CLIPS = ["cmu_cgspeed_mb/02_01.bvh", "cmu_iclone_cc3/002_02.bvh", "cmu_daz_przestr/08_01.bvh",
@@ -18,8 +18,9 @@ CLIPS = ["cmu_cgspeed_mb/02_01.bvh", "cmu_iclone_cc3/002_02.bvh", "cmu_daz_przes
 def clips_dir(tmp_path_factory, mocap):
     import bpy
     import dualpose
-    from dualpose.addon import dataset, sensors, synth
-    from dualpose.addon import mocap as mocap_io
+    from dualpose.addon.blender import mocap as mocap_io
+    from dualpose.addon.blender import sensors, synth
+    from dualpose.model import dataset
     dualpose.register()
     out = tmp_path_factory.mktemp("clips")
     try:
@@ -47,7 +48,7 @@ def test_split_keeps_subjects_and_both_copies_of_02_01_together():
 
 def test_short_training_lowers_validation_loss(clips_dir, tmp_path):
     torch.manual_seed(0)
-    clips = [data.load_clip(f) for f in data.clip_files([clips_dir])]
+    clips = [dataset.load_clip(f) for f in data.clip_files([clips_dir])]
     clips = [c for c in clips if c["imu"].shape[0] >= data.WINDOW + data.FUTURE]
     tr, va = data.split_by_subject(clips)
     sites = clips[0]["sites"]

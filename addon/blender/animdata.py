@@ -1,0 +1,161 @@
+"""The one place that talks to Blender's slotted-action API (4.4+ and 5.0).
+
+`action.fcurves` is gone in 5.0; channels live in a channelbag per slot.
+Keys are written in bulk (keyframe_points.add + foreach_set).
+"""
+import bisect
+from array import array
+
+from bpy_extras import anim_utils
+
+BAKE_MODES = ("new-action", "insert", "replace")  # how a bake meets the keys already there
+
+
+def action_of(obj):
+    ad = obj.animation_data
+    return ad.action if ad else None
+
+
+def slot_for(obj, action):
+    """The slot that animates obj in action: its assigned slot, else the first one for objects."""
+    ad = obj.animation_data
+    if ad and ad.action == action and ad.action_slot:
+        return ad.action_slot
+    for slot in action.slots:
+        if slot.target_id_type == "OBJECT":
+            return slot
+    return None
+
+
+def fcurves(obj, action=None):
+    action = action or action_of(obj)
+    if action is None:
+        return []
+    slot = slot_for(obj, action)
+    bag = anim_utils.action_get_channelbag_for_slot(action, slot) if slot else None
+    return list(bag.fcurves) if bag else []
+
+
+def key_values(fcurve):
+    """(frames, values) of an F-curve's keys, read in bulk."""
+    n = len(fcurve.keyframe_points)
+    co = [0.0] * (2 * n)
+    fcurve.keyframe_points.foreach_get("co", co)
+    return co[0::2], co[1::2]
+
+
+def sample(fcurve, frames):
+    """Values [T] at the integer frames `frames` (consecutive): straight from the keys
+    when the curve has one key on every frame of its range, else by evaluating it."""
+    n = len(fcurve.keyframe_points)
+    if n >= len(frames):
+        co = array("f", bytes(8 * n))
+        fcurve.keyframe_points.foreach_get("co", co)
+        import torch
+        keys = torch.frombuffer(co, dtype=torch.float32).view(n, 2)
+        x = keys[:, 0]
+        lo = int(round(float(x[0])))
+        first = frames[0] - lo
+        if first >= 0 and first + len(frames) <= n and float((x[1:] - x[:-1] - 1).abs().max()) < 1e-3 \
+                and abs(float(x[0]) - lo) < 1e-3:
+            return keys[first:first + len(frames), 1]
+    import torch  # loaded on use: the UI registers without torch
+    return torch.tensor([fcurve.evaluate(f) for f in frames])
+
+
+def ensure_fcurve(obj, action, data_path, index, group=None):
+    """The F-curve for obj's channel in action (created in obj's slot), grouped like Blender's own keys."""
+    ensure = action.fcurve_ensure_for_datablock
+    if group and "group_name" in type(action).bl_rna.functions["fcurve_ensure_for_datablock"].parameters:
+        return ensure(obj, data_path, index=index, group_name=group)   # 5.0
+    fc = ensure(obj, data_path, index=index)
+    if group and fc.group is None:   # 4.5: group through the slot's channelbag
+        bag = anim_utils.action_get_channelbag_for_slot(action, slot_for(obj, action))
+        fc.group = bag.groups.get(group) or bag.groups.new(group)
+    return fc
+
+
+def _frames_of(points):
+    co = array("f", bytes(8 * len(points)))
+    points.foreach_get("co", co)
+    import torch
+    return torch.frombuffer(co, dtype=torch.float32)[0::2]
+
+
+def remove_keys(fc, lo, hi):
+    """Delete the keys with lo <= frame <= hi (found in bulk, removed from the end)."""
+    points = fc.keyframe_points
+    if not len(points):
+        return
+    xs = _frames_of(points)
+    for i in reversed(((xs >= lo) & (xs <= hi)).nonzero().flatten().tolist()):
+        points.remove(points[i], fast=True)
+
+
+# Per-key attributes carried over for the keys that stay: (name, values per key, array type).
+_KEEP = (("co", 2, "f"), ("handle_left", 2, "f"), ("handle_right", 2, "f"), ("interpolation", 1, "i"),
+         ("handle_left_type", 1, "i"), ("handle_right_type", 1, "i"), ("easing", 1, "i"))
+
+
+def write_keys(obj, action, data_path, index, frames, values, interpolation="LINEAR", group=None):
+    """Replace the keys of one channel on [frames[0], frames[-1]] with the given ones, in bulk.
+
+    Keys outside that range keep their frame, value, handles, interpolation and
+    easing exactly (auto handles next to the new keys are recomputed by Blender).
+    Keys stay sorted, so the result is: keys before, new keys, keys after, spliced
+    as flat arrays and written with one foreach_set per attribute.
+    """
+    fc = ensure_fcurve(obj, action, data_path, index, group)
+    points = fc.keyframe_points
+    count, n = len(points), len(frames)
+
+    def read(name, width, code):
+        buf = array(code, bytes(4 * width * count))
+        points.foreach_get(name, buf)
+        return buf
+
+    old = {"co": read("co", 2, "f")}
+    xs = old["co"][0::2]
+    lo = bisect.bisect_left(xs, frames[0] - 1e-4)
+    hi = bisect.bisect_right(xs, frames[-1] + 1e-4)
+    # Same number of keys in the range (re-baking a dense action): only frames, values and
+    # interpolation change. Otherwise every attribute is spliced.
+    names = ("co", "interpolation") if hi - lo == n else [k[0] for k in _KEEP]
+    old.update({name: read(name, w, code) for name, w, code in _KEEP if name in names and name != "co"})
+    co = array("f", [c for pair in zip(frames, values, strict=True) for c in pair])
+    new = {"co": co, "handle_left": co, "handle_right": co,
+           "interpolation": array("i", [_interp_ids()[interpolation]]) * n,
+           "handle_left_type": array("i", [_handle_id("AUTO_CLAMPED")]) * n,
+           "handle_right_type": array("i", [_handle_id("AUTO_CLAMPED")]) * n,
+           "easing": array("i", [_easing_id("AUTO")]) * n}
+    if hi - lo != n:   # the key count changes: rebuild the array once
+        points.clear()
+        points.add(count - (hi - lo) + n)
+    for name, width, _ in _KEEP:
+        if name in names:
+            points.foreach_set(name, old[name][:lo * width] + new[name] + old[name][hi * width:])
+    fc.update()
+    return fc
+
+
+def _enum(prop, name):
+    from bpy.types import Keyframe
+    return Keyframe.bl_rna.properties[prop].enum_items[name].value
+
+
+def _handle_id(name):
+    return _enum("handle_left_type", name)
+
+
+def _easing_id(name):
+    return _enum("easing", name)
+
+
+_IDS = {}
+
+
+def _interp_ids():
+    if not _IDS:
+        from bpy.types import Keyframe
+        _IDS.update({i.identifier: i.value for i in Keyframe.bl_rna.properties["interpolation"].enum_items})
+    return _IDS

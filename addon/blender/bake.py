@@ -1,0 +1,182 @@
+"""Bake predicted future frames (or a reconstructed range) as keyframes.
+
+The IMU window comes from the armature's own action through its virtual IMUs.
+Prediction steps are 60 Hz; they land on scene frames by time. The root bone's
+location follows the pelvis at constant velocity (the network predicts
+rotations, not translation).
+"""
+import time
+
+import bpy
+import torch
+
+from ...model import data, resample
+from ...model.errors import DualPoseError
+from ...model.rotations import matrix_from_sixd
+from . import animdata, rig, sensors, synth
+from .animdata import BAKE_MODES as MODES
+from .keying import Applier, key_pose
+
+
+def check_writable(obj):
+    action = animdata.action_of(obj)
+    if obj.library or obj.override_library or (action is not None and (action.library or action.override_library)):
+        raise DualPoseError(f"'{obj.name}' is linked from a library (or a library override): make it local "
+                            "(Object > Relations > Make Local) before baking")
+
+
+def imu_index(clip, frame, start):
+    """Index of the IMU sample at scene frame `frame` (clip sampled from frame `start`)."""
+    step = clip["source"]["fps"] / resample.RATE
+    return int(round((frame - start) / step)) - clip["dropped_frames"] - 1, step
+
+
+def history(obj, action, frame, binding=None):
+    """The IMU clip of the frames just before `frame`: enough for one window, no more."""
+    fps = obj.users_scene[0].render.fps / obj.users_scene[0].render.fps_base
+    step = fps / resample.RATE
+    first, last = rig.frame_range(obj, action)[0], rig.frame_range(obj, action)[-1]
+    if not first <= frame <= last:
+        raise DualPoseError(f"frame {frame} is outside the action ({first}..{last}): bake inside it")
+    lo = max(first, int(frame - step * (data.WINDOW + 2)) - 1)
+    clip = synth.synthesize(obj, action=action, frames=range(lo, int(frame) + 2),
+                            drop_leading=None if lo == first else 0, binding=binding)
+    return clip, lo
+
+
+def predict(model, clip, index):
+    if index < data.WINDOW - 1:
+        need = data.WINDOW
+        raise DualPoseError(f"frame has only {max(index + 1, 0)} IMU frames of history; the model needs {need} "
+                            f"(about {need / resample.RATE:.2f} s): bake at a later frame")
+    if index >= clip["imu"].shape[0]:
+        raise DualPoseError("the frame is past the end of the action: bake at a frame inside it")
+    window = clip["imu"][index - data.WINDOW + 1:index + 1].unsqueeze(0)
+    with torch.inference_mode():
+        return matrix_from_sixd(model(window)[0]).double()   # [31, J, 3, 3] local
+
+
+def _target_action(obj, mode):
+    ad = obj.animation_data or obj.animation_data_create()
+    action = ad.action
+    if mode == "new-action" or action is None:   # history up to F, then the prediction
+        new = action.copy() if action is not None else bpy.data.actions.new(f"{obj.name} baked")
+        new.name = f"{action.name if action else obj.name} predicted"
+        slot = ad.action_slot
+        ad.action = new
+        if slot is not None and new.slots and ad.action_slot is None:
+            ad.action_slot = new.slots[0]
+        return new
+    return action
+
+
+def _root_locations(obj, applier, action, frame, frames):
+    """Root-bone location keys that carry the root on at its velocity over the last 5 scene frames."""
+    pb = applier.pose_bones[applier.root]
+    curves = {fc.array_index: fc for fc in animdata.fcurves(obj, action)
+              if fc.data_path == f'pose.bones["{bpy.utils.escape_identifier(pb.name)}"].location'}
+    if not curves:
+        return None
+    now = torch.tensor([curves[i].evaluate(frame) if i in curves else 0.0 for i in range(3)], dtype=torch.float64)
+    back = torch.tensor([curves[i].evaluate(frame - 5) if i in curves else 0.0 for i in range(3)],
+                        dtype=torch.float64)
+    vel = (now - back) / 5
+    steps = torch.tensor(frames, dtype=torch.float64) - frame
+    return now + steps[:, None] * vel
+
+
+def bake(obj, model, frame, count=30, mode="new-action", interpolation="LINEAR"):
+    """Predict `count` frames after `frame` and key them. Returns the JSON summary."""
+    rig.require_armature(obj)
+    check_writable(obj)
+    if mode not in MODES:
+        raise DualPoseError(f"--mode must be one of {', '.join(MODES)}")
+    if not 1 <= count <= data.FUTURE:
+        raise DualPoseError(f"--frames must be 1..{data.FUTURE}, not {count}")
+    if not obj.dualpose.sensors:
+        sensors.place(obj, len(model.sites))
+    source = animdata.action_of(obj)
+    rig.check_action(obj, source)
+    t0 = time.perf_counter()
+    applier = Applier(obj)   # its binding serves the IMU history too
+    clip, start = history(obj, source, frame, applier.binding)
+    if clip["sites"] != model.sites:
+        raise DualPoseError(f"the armature's IMUs {clip['sites']} differ from the model's {model.sites}: "
+                            f"place a {len(model.sites)}-sensor layout")
+    index, step = imu_index(clip, frame, start)
+    local = predict(model, clip, index)[1:count + 1]
+    t1 = time.perf_counter()
+    action = _target_action(obj, mode)
+    frames = [frame + step * (i + 1) for i in range(count)]
+    root = _root_locations(obj, applier, action, frame, frames)
+    channels = key_pose(obj, action, applier, local, frames, root, interpolation,
+                          replace_after=frame if mode != "insert" else None)
+    t2 = time.perf_counter()
+    return {"frames_baked": count, "bones": len(applier.pose_bones), "channels": channels, "action": action.name,
+            "first_frame": frames[0], "last_frame": frames[-1],
+            "ms": {"inference": round((t1 - t0) * 1e3, 2), "writing": round((t2 - t1) * 1e3, 2)}}
+
+
+def reconstruct(obj, model, take_imu, start_frame=1, mode="new-action", interpolation="LINEAR", step=1.0):
+    """Bake range: the current-frame pose of every window of a take [T, N, 15] (frames 50..T)."""
+    rig.require_armature(obj)
+    check_writable(obj)
+    if take_imu.shape[0] < data.WINDOW:
+        raise DualPoseError(f"the take has {take_imu.shape[0]} frames; reconstruction needs at least {data.WINDOW}")
+    windows = take_imu.unfold(0, data.WINDOW, 1).permute(0, 3, 1, 2)
+    with torch.inference_mode():
+        out = torch.cat([model(windows[i:i + 256])[:, 0] for i in range(0, windows.shape[0], 256)])
+    local = matrix_from_sixd(out).double()
+    applier = Applier(obj)
+    action = _target_action(obj, mode)
+    frames = [start_frame + step * (data.WINDOW - 1 + i) for i in range(local.shape[0])]
+    key_pose(obj, action, applier, local, frames, None, interpolation)
+    return {"frames_baked": len(frames), "bones": len(applier.pose_bones), "action": action.name,
+            "first_frame": frames[0], "last_frame": frames[-1]}
+
+
+def reconstruct_range(obj, model, take_path=None, mode="new-action", interpolation="LINEAR"):
+    """Bake range from a recorded take, or from the IMU of the armature's own action."""
+    if take_path:
+        from ..core import take as takefile
+        take = takefile.load(take_path)
+        if list(take["sites"]) != model.sites:
+            raise DualPoseError(f"the take's sensors {take['sites']} differ from the model's {model.sites}")
+        return reconstruct(obj, model, take["imu"].float(), start_frame=obj.users_scene[0].frame_current)
+    source = animdata.action_of(obj)
+    rig.check_action(obj, source)
+    clip = synth.synthesize(obj, action=source)
+    step = clip["source"]["fps"] / resample.RATE
+    start = rig.frame_range(obj, source)[0] + step * (clip["dropped_frames"] + 1)
+    return reconstruct(obj, model, clip["imu"], start, mode, interpolation, step)
+
+
+def predicted_joints(obj, model, frame):
+    """World positions [31, J, 3] of the current and predicted canonical joints, for a preview."""
+    from ...model import fk
+    clip, start = history(obj, animdata.action_of(obj), frame)
+    index, _ = imu_index(clip, frame, start)
+    pos, _ = fk.canonical_fk(predict(model, clip, index))
+    return pos + clip["root"][index, :3, 3].double()
+
+
+def _motion_path(name, points, collection):
+    curve = bpy.data.curves.get(name) or bpy.data.curves.new(name, "CURVE")
+    curve.dimensions = "3D"
+    curve.splines.clear()
+    for track in points:
+        spline = curve.splines.new("POLY")
+        spline.points.add(len(track) - 1)
+        spline.points.foreach_set("co", [c for p in track for c in (*p, 1.0)])
+    obj = bpy.data.objects.get(name) or bpy.data.objects.new(name, curve)
+    if obj.name not in collection.objects:
+        collection.objects.link(obj)
+    return obj
+
+
+def show_prediction(obj, model, frame, joints=("head", "left_wrist", "right_wrist", "left_ankle", "right_ankle")):
+    """A motion path of the predicted end effectors before baking (a curve object, not keys)."""
+    from ...model import skeleton
+    pos = predicted_joints(obj, model, frame)
+    tracks = [pos[:, skeleton.INDEX[j]].tolist() for j in joints]
+    return _motion_path(f"{obj.name} prediction", tracks, obj.users_collection[0])

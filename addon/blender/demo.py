@@ -1,0 +1,149 @@
+"""The demo (the README's main job): a take streamed as WitMotion bytes over real
+ptys drives the default avatar live through the bundled model; it is recorded,
+30 predicted frames are baked at the end, and a render compares the prediction
+with the ground truth side by side.
+"""
+import json
+import math
+import pathlib
+import time
+
+import bpy
+import torch
+from mathutils import Vector
+
+from ...model import data, evaluate, fk, resample
+from ...model.rotations import matrix_from_sixd
+from ..core import paths, portmap
+from ..core.sim import emulate
+from . import avatar, live, sensors, sources
+from .keying import Applier, key_pose, record_action
+
+TAKE = "demo_take.pt"
+PROTOCOL = "witmotion"
+HOLD_S = 2.5
+
+
+def bundled_take():
+    return torch.load(paths.bundled(TAKE), weights_only=True)
+
+
+def _readings(clip):
+    imu = clip["imu"].to(torch.float64)
+    t, n = imu.shape[:2]
+    frames = emulate.sensor_readings(imu[..., :9].reshape(t, n, 3, 3), imu[..., 9:12], imu[..., 12:15])
+    frames.insert(0, emulate.pose_readings(clip["sites"], "tpose"))
+    return frames
+
+
+def _stream_live(obj, clip, model_path, take_path, progress):
+    from ..core.devices.emulator import Emulator
+    sites = list(clip["sites"])
+    readings = _readings(clip)
+    emu = Emulator(readings, "witmotion", per_sensor_ports=True, rate=resample.RATE, hold_seconds=HOLD_S)
+    ports = emu.open()
+    predictor, _ = live.predictor_for(sites, model_path)
+    loop = live.make_loop(sites, portmap.bind(sites, ports, PROTOCOL), PROTOCOL, obj=obj,
+                             predictor=predictor, take_path=take_path)
+    loop.session.calibrate(None, "tpose", HOLD_S - 0.5)
+    loop.open()
+    emu.start()
+    progress(f"streaming {len(readings) - 1} frames over {len(ports)} ptys ({PROTOCOL})")
+    try:
+        summary = loop.run_headless(HOLD_S + len(readings) / resample.RATE + 0.5)
+    finally:
+        emu.stop()
+    return loop, summary
+
+
+def _key_truth(obj, clip, first_frame):
+    applier = Applier(obj)
+    action = bpy.data.actions.new("Ground truth")
+    (obj.animation_data or obj.animation_data_create()).action = action
+    frames = [first_frame + i for i in range(clip["rotations"].shape[0])]
+    key_pose(obj, action, applier, clip["rotations"].to(torch.float64), frames)
+    return action
+
+
+def _prediction_error(model, imu, rotations):
+    """mm error of the 30 frames predicted from the last 50 streamed frames against the truth."""
+    with torch.inference_mode():
+        local = matrix_from_sixd(model(imu[-data.WINDOW:].unsqueeze(0))[0]).double()
+    pred = fk.canonical_fk(local[1:])[0]
+    true = fk.canonical_fk(rotations.double())[0]
+    return local[1:], float((pred - true).norm(dim=-1).mean()) * 1000
+
+
+def _render(png, avatar_obj, truth_obj, frame):
+    scene = bpy.context.scene
+    scene.frame_set(frame)
+    scene.render.engine = "BLENDER_WORKBENCH"
+    scene.display.shading.light = "STUDIO"
+    scene.display.shading.color_type = "OBJECT"
+    scene.render.resolution_x, scene.render.resolution_y = 1280, 720
+    scene.render.image_settings.file_format = "PNG"
+    for obj, color in ((avatar_obj, (0.2, 0.5, 0.9, 1)), (truth_obj, (0.85, 0.85, 0.85, 1))):
+        for child in obj.children:
+            child.color = color
+    bpy.ops.mesh.primitive_plane_add(size=30, location=(0.6, 0, 0))
+    bpy.context.active_object.color = (0.35, 0.35, 0.35, 1)
+    for text, obj in (("prediction", avatar_obj), ("ground truth", truth_obj)):
+        curve = bpy.data.curves.new(text, "FONT")
+        curve.body, curve.align_x, curve.size = text, "CENTER", 0.16
+        label = bpy.data.objects.new(f"Label {text}", curve)
+        label.location = Vector(obj.matrix_world.translation) + Vector((0, -0.3, 1.84))
+        label.rotation_euler = (math.pi / 2, 0, 0)
+        label.color = (0.1, 0.1, 0.1, 1)
+        scene.collection.objects.link(label)
+    cam = bpy.data.objects.new("Demo camera", bpy.data.cameras.new("Demo camera"))
+    scene.collection.objects.link(cam)
+    centre = (Vector(avatar_obj.matrix_world.translation) + Vector(truth_obj.matrix_world.translation)) / 2
+    cam.location = Vector((centre.x, centre.y - 6.0, 1.05))
+    cam.rotation_euler = (math.radians(88), 0, 0)
+    scene.camera = cam
+    scene.render.filepath = str(png)
+    bpy.ops.render.render(write_still=True)
+
+
+def run(out_dir, bvh=None, model_path=None, progress=print):
+    out = pathlib.Path(out_dir).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    model_path = str(sources.resolve(model_path))
+    model = sources.load_model(model_path)
+    clip = sources.clip_from_bvh(bvh) if bvh else bundled_take()
+    stream = {k: clip[k][:-data.FUTURE] for k in ("imu", "rotations")}   # the last 30 frames are the truth
+    stream["sites"] = clip["sites"]
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    scene = bpy.context.scene
+    scene.render.fps = 60
+    progress("building the default avatar and placing six virtual IMUs")
+    person = avatar.build_avatar("DualPose Avatar")
+    sensors.place(person, 6)
+    truth = avatar.build_avatar("Ground truth")
+    truth.location.x = 1.2
+    t0 = time.perf_counter()
+    loop, live = _stream_live(person, stream, model_path, out / "demo.take", progress)
+    action = record_action(person, loop.take, name="Demo live take", start_frame=1)
+    last = int(action.frame_range[1])
+    progress(f"recorded {loop.take['posed'].sum().item()} live frames into '{action.name}'; baking 30 predicted")
+    received = loop.take["imu"][loop.take["posed"]]
+    local, bake_mm = _prediction_error(model, received, clip["rotations"][-data.FUTURE:])
+    applier = Applier(person)
+    frames = [last + i + 1 for i in range(data.FUTURE)]
+    key_pose(person, action, applier, local, frames)
+    streamed = stream["imu"].shape[0]
+    _key_truth(truth, clip, first_frame=last - streamed + 1)
+    scene.frame_start, scene.frame_end = max(1, last - streamed + 1), frames[-1]
+    report = evaluate.evaluate(model, [clip], runs=20)
+    blend = out / "demo.blend"
+    png = out / "demo.png"
+    progress("rendering prediction (blue) against ground truth (grey)")
+    _render(png, person, truth, frames[-1])
+    bpy.ops.wm.save_as_mainfile(filepath=str(blend))
+    summary = {"frames": int(loop.take["posed"].sum()), "reconstruction_mm": round(report["reconstruction_mm"], 1),
+               "prediction_mm": round(report["prediction_mm"], 1), "baked_prediction_mm": round(bake_mm, 1),
+               "latency_ms": live["latency_ms"], "frames_dropped": live["frames_dropped"],
+               "calibrated": live["calibrated"], "blend": str(blend), "png": str(png),
+               "seconds": round(time.perf_counter() - t0, 1), "source": clip["source"].get("file")}
+    (out / "demo.json").write_text(json.dumps(summary, indent=2))
+    return summary

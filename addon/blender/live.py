@@ -1,0 +1,100 @@
+"""Putting a live run together: predictor, stored calibration, ghost, session and loop.
+
+Shared by the operators and `dualpose live`, so both run the same thing.
+"""
+import torch
+
+from ...model.direct import DirectPredictor
+from ...model.errors import DualPoseError
+from ..core import protocols
+from ..core.calibration import Calibration
+from ..core.loop import LiveLoop
+from ..core.session import LiveSession
+from ..core.take import TakeWriter
+
+GHOST_SUFFIX = " ghost"
+
+
+def predictor_for(sites, model_path=None, device="cpu"):
+    """(predictor, description). No model: DirectPredictor, each sensor drives its segment."""
+    if not model_path:
+        return DirectPredictor(sites), "direct (no model: each sensor drives its own segment)"
+    from ...model import checkpoint
+    from ...model.streaming import StreamingPredictor
+    model, ckpt = checkpoint.load(model_path, sites=list(sites), device=device)
+    predictor = StreamingPredictor(model, model.frames)
+    predictor.future = ckpt["config"].get("future", 30)
+    return predictor, f"model {model_path} ({ckpt['config'].get('arch')}, {len(ckpt['sites'])} sensors)"
+
+
+def stored_calibration(obj, sites):
+    """The calibration saved on the armature (Object.dualpose), or None."""
+    rig = getattr(obj, "dualpose", None) if obj is not None else None
+    if rig is None or not rig.calibrated:
+        return None
+    by_site = {s.site: s for s in rig.sensors}
+    if any(site not in by_site for site in sites):
+        return None
+    heading = torch.tensor(list(rig.heading), dtype=torch.float64).reshape(3, 3)
+    mount = torch.stack([torch.tensor(list(by_site[s].calibration), dtype=torch.float64).reshape(3, 3)
+                         for s in sites])
+    return Calibration(heading.expand(len(sites), 3, 3).clone(), mount, "stored")
+
+
+def store_calibration(obj, sites, cal):
+    """Saves heading (the first sensor's; they differ only after a per-sensor yaw reset) and
+    each placed sensor's R_SB on the armature. Sites with no placed sensor are skipped."""
+    rig = getattr(obj, "dualpose", None) if obj is not None else None
+    if rig is None:
+        return False
+    by_site = {s.site: s for s in rig.sensors}
+    rig.heading = cal.heading[0].reshape(-1).tolist()
+    for k, site in enumerate(sites):
+        if site in by_site:
+            by_site[site].calibration = cal.mount[k].reshape(-1).tolist()
+    rig.calibrated = all(site in by_site for site in sites)
+    return rig.calibrated
+
+
+def ghost_object(obj):
+    """A wire copy of the armature (same armature data, own pose) for the predicted future."""
+    import bpy
+    name = obj.name + GHOST_SUFFIX
+    ghost = bpy.data.objects.get(name)
+    if ghost is None:
+        ghost = obj.copy()
+        ghost.name = name
+        ghost.animation_data_clear()
+        for c in obj.users_collection[:1]:
+            c.objects.link(ghost)
+    ghost.display_type = "WIRE"
+    ghost.show_in_front = True
+    return ghost
+
+
+def remove_ghost(obj):
+    import bpy
+    ghost = bpy.data.objects.get(obj.name + GHOST_SUFFIX) if obj is not None else None
+    if ghost is not None:
+        bpy.data.objects.remove(ghost, do_unlink=True)
+
+
+def make_loop(sites, bindings, protocol, obj=None, baud=None, predictor=None, calibration=None, ahead=0,
+              ghost=False, take_path=None, **loop_kw):
+    """A LiveLoop (not yet started) driving ``obj`` (None: nothing is posed, e.g. benchmarks)."""
+    proto = protocols.get(protocol)
+    predictor = predictor or DirectPredictor(sites)
+    recorder = TakeWriter(take_path, sites, proto.name) if take_path else None
+    session = LiveSession(predictor, sites, calibration, ahead=ahead, ghost=ghost, seq_bits=proto.seq_bits,
+                          recorder=recorder)
+    applier = ghost_applier = None
+    if obj is not None:
+        from .keying import Applier
+        try:
+            applier = Applier(obj)
+            ghost_applier = Applier(ghost_object(obj)) if ghost else None
+        except (DualPoseError, ValueError) as exc:  # BoneMapError is a ValueError
+            if recorder is not None:
+                recorder.close()
+            raise DualPoseError(f"cannot drive '{obj.name}': {exc}") from None
+    return LiveLoop(session, bindings, proto.name, baud, applier=applier, ghost=ghost_applier, **loop_kw)

@@ -1,0 +1,80 @@
+"""Where the pipeline's inputs come from: ONE BVH -> armature/clip path, ONE .blend armature
+lookup and ONE checkpoint loader, shared by the CLI, the operators, the demo and the benchmarks."""
+import pathlib
+
+import bpy
+
+from ...model.errors import DualPoseError
+from ..core import paths, torch_env
+
+BUNDLED = "dualpose-da3.pt"
+
+
+def empty_scene(fps=None):
+    """Factory settings with an empty scene; ``fps`` sets the scene rate."""
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    scene = bpy.context.scene
+    if fps:
+        scene.render.fps, scene.render.fps_base = int(round(fps)), 1.0
+    return scene
+
+
+def armature_from_bvh(path, layout=None):
+    """(armature, source fps) in a fresh scene running at the clip's rate; ``layout`` places
+    that many virtual IMUs."""
+    from . import mocap, sensors
+    mocap.check_bvh(path)
+    empty_scene()
+    obj, fps = mocap.import_bvh(path)
+    obj.users_scene[0].render.fps, obj.users_scene[0].render.fps_base = int(round(fps)), 1.0
+    if layout:
+        sensors.place(obj, layout)
+    return obj, fps
+
+
+def clip_from_bvh(path, layout=6, progress=None):
+    """A synthesized clip (docs/dataset.md) from a BVH file, with its source and licence."""
+    from ...model import dataset
+    from . import synth
+    obj, fps = armature_from_bvh(path, layout)
+    return synth.synthesize(obj, fps=fps, progress=progress,
+                            source={"file": str(path), "licence": dataset.licence_tag(path)})
+
+
+def armature_from_blend(blend, name):
+    """Open ``blend`` and return its armature object ``name``, or say which armatures it has."""
+    blend = pathlib.Path(blend)
+    if not blend.is_file():
+        raise DualPoseError(f"file not found: {blend}")
+    bpy.ops.wm.open_mainfile(filepath=str(blend))
+    obj = bpy.data.objects.get(name or "")
+    if obj is None or obj.type != "ARMATURE":
+        names = [o.name for o in bpy.data.objects if o.type == "ARMATURE"]
+        raise DualPoseError(f"no armature '{name}' in {blend}; armatures there: {names} (pass --armature NAME)")
+    return obj
+
+
+def bundled_path():
+    return paths.bundled(BUNDLED)
+
+
+def resolve(path=None):
+    """The checkpoint file: ``path``, or the bundled one."""
+    p = pathlib.Path(path) if path else bundled_path()
+    if not p.is_file():
+        if path:
+            raise DualPoseError(f"checkpoint not found: {p}")
+        raise DualPoseError(f"no model: the bundled checkpoint {p.name} is missing; pass --model FILE "
+                            "(train one with `dualpose train`)")
+    return p
+
+
+def load_checkpoint(path=None, sites=None, device="cpu"):
+    """(PoseModel, checkpoint dict) from ``path`` or the bundled checkpoint (weights_only)."""
+    torch_env.require_torch()
+    from ...model import checkpoint
+    return checkpoint.load(resolve(path), sites=sites, device=device)
+
+
+def load_model(path=None, sites=None, device="cpu"):
+    return load_checkpoint(path, sites, device)[0]

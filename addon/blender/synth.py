@@ -1,0 +1,54 @@
+"""Synthesizing a training clip from an armature's action (glue over model/)."""
+import time
+
+from ...model import synthesis
+from . import animdata, rig, sampling, sensors
+from .binding import Binding
+
+
+def synthesize(obj, action=None, fps=None, method="auto", progress=None, source=None, frames=None,
+               drop_leading=None, binding=None):
+    """A clip dict (see docs/dataset.md) for the armature's action.
+
+    method: "fast" (F-curves + torch FK), "blender" (depsgraph), or "auto"
+    (fast unless constraints, drivers or NLA need Blender's evaluation).
+    frames: the scene frames to sample (default: the action's range).
+    """
+    rig.require_armature(obj)
+    rig.check_scale(obj)
+    action = action or animdata.action_of(obj)
+    rig.check_action(obj, action)
+    binding = binding or Binding(obj)
+    sites, sensor_bones, offsets = sensors.sensor_table(obj)
+    joint_bones = [b for b in binding.bones if b]
+    names = list(dict.fromkeys(sensor_bones + joint_bones))
+    frames = list(frames) if frames is not None else rig.frame_range(obj, action)
+    fps = fps or obj.users_scene[0].render.fps / obj.users_scene[0].render.fps_base
+    if method == "auto":
+        method = "blender" if rig.has_constraints_or_drivers(obj) or animdata.action_of(obj) != action else "fast"
+    t0 = time.perf_counter()
+    if method == "fast":
+        world = sampling.sample_fast(obj, action, names, frames)
+    else:
+        world = _with_action(obj, action, lambda: sampling.sample_blender(obj, names, frames, progress))
+    sample_s = time.perf_counter() - t0
+    index = {n: i for i, n in enumerate(names)}
+    joint_idx = [index[b] if b else index[joint_bones[0]] for b in binding.bones]
+    clip = synthesis.synthesize(world, fps, [index[b] for b in sensor_bones], offsets, joint_idx,
+                                binding.mapped, binding.rest_rot, binding.rest_head, drop_leading)
+    clip.update(sites=sites, source=dict(source or {}, rig=obj.name, action=action.name, fps=float(fps),
+                                         method=method, frames=len(frames)))
+    clip["sample_seconds"] = sample_s
+    return clip
+
+
+def _with_action(obj, action, fn):
+    ad = obj.animation_data or obj.animation_data_create()
+    old = ad.action
+    if old != action:
+        ad.action = action
+    try:
+        return fn()
+    finally:
+        if old != action:
+            ad.action = old

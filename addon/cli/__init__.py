@@ -1,0 +1,62 @@
+"""The `dualpose` command: one argparse tree, used by the venv entry point and
+by `blender -b --command dualpose`.
+
+Exit codes: 0 success, 1 runtime error (one line on stderr), 2 usage error.
+With --json the summary is the last line of stdout.
+"""
+import argparse
+import json
+import os
+import sys
+
+from . import bake, bench, demo, info, live, package, replay, synth, table, train
+
+PROG = "dualpose"
+# One module per subcommand; each has add_parser(sub) and sets `run`.
+COMMANDS = (info, package, synth, train, table, live, replay, bake, demo, bench)
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):
+        self.print_usage(sys.stderr)
+        raise _UsageError(f"{self.prog}: error: {message}")
+
+
+class _UsageError(Exception):
+    pass
+
+
+def build_parser():
+    parser = _Parser(prog=PROG, description="DualPose: animate avatars from six IMUs.")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    for module in COMMANDS:
+        module.add_parser(sub)
+    return parser
+
+
+def main(argv=None):
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except _UsageError as exc:
+        print(exc, file=sys.stderr)
+        return 2
+    except SystemExit as exc:  # --help
+        return int(exc.code or 0)
+    if args.command is None:
+        parser.print_help(sys.stderr)
+        return 2
+    try:
+        summary = args.run(args)
+    except KeyboardInterrupt:
+        print(f"{PROG} {args.command}: interrupted", file=sys.stderr)
+        return 1
+    except Exception as exc:  # one clear line, the traceback only on request
+        if os.environ.get("DUALPOSE_DEBUG"):
+            raise
+        print(f"{PROG} {args.command}: error: {exc}", file=sys.stderr)
+        return 1
+    if getattr(args, "json", False):
+        print(json.dumps(summary, default=str))
+    return 0

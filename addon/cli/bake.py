@@ -1,0 +1,49 @@
+"""`dualpose bake`: predicted future frames written as keyframes, saved to a .blend."""
+import bpy
+
+from ...model.errors import DualPoseError
+from ..blender.animdata import BAKE_MODES
+from .common import add_json_flag
+
+
+def add_parser(sub):
+    p = sub.add_parser("bake", help="bake the model's predicted frames as keyframes")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--blend", metavar="IN.blend", help="a .blend holding the armature")
+    src.add_argument("--bvh", metavar="FILE", help="a BVH to import and bake onto")
+    p.add_argument("--armature", help="armature object name (with --blend)")
+    p.add_argument("--model", help="checkpoint (default: the bundled one)")
+    p.add_argument("--frame", type=int, help="bake after this frame (needs 50 IMU frames before it)")
+    p.add_argument("--range", action="store_true",
+                   help="bake range: reconstruct every frame from the IMU (the offline clean-up workflow)")
+    p.add_argument("--take", metavar="FILE.take", help="with --range: the IMU of a recorded take instead of the action")
+    p.add_argument("--frames", type=int, default=30, help="how many predicted frames (1..30)")
+    p.add_argument("--mode", choices=BAKE_MODES, default="new-action",
+                   help="new-action keeps the user's action untouched; insert/replace write into it")
+    p.add_argument("--interpolation", choices=("CONSTANT", "LINEAR", "BEZIER"), default="LINEAR")
+    p.add_argument("--out", required=True, metavar="OUT.blend", help="where to save the result")
+    add_json_flag(p)
+    p.set_defaults(run=run)
+
+
+def run(args):
+    from ..blender import bake, sensors, sources
+    model = sources.load_model(args.model)
+    if args.bvh:
+        obj, _ = sources.armature_from_bvh(args.bvh)
+    else:
+        obj = sources.armature_from_blend(args.blend, args.armature)
+    if not obj.dualpose.sensors:
+        sensors.place(obj, len(model.sites))
+    if args.range:
+        summary = bake.reconstruct_range(obj, model, args.take, args.mode, args.interpolation)
+    elif args.frame is None:
+        raise DualPoseError("give --frame F (bake after F) or --range (reconstruct every frame)")
+    else:
+        summary = bake.bake(obj, model, args.frame, args.frames, args.mode, args.interpolation)
+    bpy.ops.wm.save_as_mainfile(filepath=str(args.out))
+    summary["blend"] = str(args.out)
+    if not args.json:
+        print(f"baked {summary['frames_baked']} frames ({summary['first_frame']}..{summary['last_frame']}) "
+              f"on {summary['bones']} bones into '{summary['action']}' -> {args.out}")
+    return summary

@@ -1,0 +1,46 @@
+"""`dualpose bench synth|infer|live|bake|all`: speed figures measured side by side in one run."""
+from ..core import torch_env
+from .common import add_json_flag, existing_file
+
+
+def add_parser(sub):
+    p = sub.add_parser("bench", help="benchmarks: synth, infer, live, bake (or all)")
+    p.add_argument("what", choices=("synth", "infer", "live", "bake", "all"))
+    p.add_argument("--bvh", nargs="+", help="clips for the synth benchmark "
+                   "(default: a 100-bone CC3 and a 43-bone Daz clip from ../shared/mocap)")
+    p.add_argument("--model", help="checkpoint for bake (default: the bundled one)")
+    p.add_argument("--seconds", type=float, default=20.0, help="duration of the live benchmark")
+    p.add_argument("--runs", type=int, default=200, help="timed runs for infer and bake")
+    add_json_flag(p)
+    p.set_defaults(run=run)
+
+
+def run(args):
+    torch_env.require_torch()
+    out = {}
+    if args.what in ("synth", "all"):
+        from ..bench import synth
+        out["synth"] = {"clips": [synth.bench_synth(existing_file(p)) for p in (args.bvh or synth.default_bvh())]}
+    if args.what in ("infer", "all"):
+        from ..bench import infer
+        out["infer"] = infer.bench_infer(args.runs)
+    if args.what in ("live", "all"):
+        from ..bench import live
+        out["live"] = live.bench_live(seconds=args.seconds)
+    if args.what in ("bake", "all"):
+        from ..bench import bake
+        out["bake"] = bake.bench_bake(args.model, runs=args.runs)
+    if not args.json:
+        _print(out)
+    return out
+
+
+def _print(out):
+    for name, figures in out.items():
+        print(f"[{name}]")
+        for key, value in figures.items():
+            if isinstance(value, list):
+                for row in value:
+                    print("  " + "  ".join(f"{k}={v}" for k, v in row.items()))
+            else:
+                print(f"  {key}: {value}")

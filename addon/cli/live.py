@@ -1,0 +1,114 @@
+"""`dualpose live`: real (or replayed) IMUs on serial ports drive an armature, headless.
+
+The JSON summary has exactly: frames_received (per site), frames_applied, frames_dropped,
+stale_events, latency_ms {p50, p99}, calibrated. See docs/live.md.
+"""
+import os
+import tempfile
+import time
+
+import bpy
+
+from ...model import skeleton
+from ...model.errors import DualPoseError
+from ..core import protocols
+from .common import add_json_flag
+
+
+def add_parser(sub):
+    p = sub.add_parser("live", help="drive an armature from serial IMUs (headless)")
+    p.add_argument("--port", action="append", default=[], metavar="PORT",
+                   help="serial port or pyserial URL; repeat it: ports bind to --sites in order")
+    p.add_argument("--protocol", choices=protocols.NAMES, default="witmotion")
+    p.add_argument("--baud", type=int, default=None, help="baud rate (default: the protocol's usual)")
+    p.add_argument("--sites", default=None, help="comma-separated sites (default: the 6-sensor layout)")
+    p.add_argument("--ids", default=None, help="hub sensor ids per site, comma-separated (default 0,1,2...)")
+    p.add_argument("--blend", metavar="IN.blend", help="a .blend holding the armature to drive")
+    p.add_argument("--armature", help="armature object name (with --blend)")
+    p.add_argument("--model", metavar="model.pt", help="checkpoint (default: sensors drive their segments directly)")
+    p.add_argument("--calibrate", choices=("tpose", "npose", "none"), default="tpose",
+                   help="pose held for the first --hold seconds (none: the armature's stored calibration)")
+    p.add_argument("--hold", type=float, default=2.0, help="calibration hold, seconds")
+    p.add_argument("--countdown", type=float, default=0.0, help="seconds before the hold starts")
+    p.add_argument("--heading", choices=("mean", "pelvis", "none"), default="mean",
+                   help="where the wearer's heading comes from (see docs/live.md)")
+    p.add_argument("--seconds", type=float, default=None, help="stop after this long (default: Ctrl-C)")
+    p.add_argument("--wait", type=float, default=0.0, help="wait up to this long for the ports to appear")
+    p.add_argument("--record", metavar="OUT.blend", help="bake the shown poses into an action, save the .blend")
+    p.add_argument("--take", metavar="OUT.take", help="record the raw take (written as it happens)")
+    p.add_argument("--ahead", type=int, default=0, help="show the prediction K frames ahead (0-30)")
+    p.add_argument("--list-ports", action="store_true", help="list serial ports and exit")
+    add_json_flag(p)
+    p.set_defaults(run=run)
+
+
+def list_ports(args):
+    from ..core.devices.ports import list_ports as _list
+    found = _list()
+    if not args.json:
+        for p in found:
+            print(f"{p.device:24s} {p.vid_pid or '-':10s} {p.description}")
+        if not found:
+            print("no serial ports found")
+    return {"ports": [vars(p) for p in found]}
+
+
+def _wait_for(paths, seconds):
+    end = time.monotonic() + seconds
+    while time.monotonic() < end and not all("://" in p or os.path.exists(p) for p in paths):
+        time.sleep(0.05)
+
+
+def _armature(args):
+    from ..blender import avatar, sources
+    if not args.blend:
+        sources.empty_scene(fps=60)
+        return avatar.build_avatar()
+    return sources.armature_from_blend(args.blend, args.armature)
+
+
+def run(args):
+    if args.list_ports:
+        return list_ports(args)
+    from ..core import torch_env
+    torch_env.require_torch()
+    from ..blender import live
+    from ..blender.keying import record_action
+    from ..core import portmap
+    sites = [s.strip() for s in args.sites.split(",")] if args.sites else list(skeleton.layout(6))
+    ids = [int(i) for i in args.ids.split(",")] if args.ids else None
+    bound = portmap.bind(sites, args.port, args.protocol, ids)  # bad bindings fail before any work
+    if not 0 <= args.ahead <= 30:
+        raise DualPoseError(f"--ahead {args.ahead}: choose 0 to 30 frames")
+    obj = _armature(args)
+    predictor, what = live.predictor_for(sites, args.model)
+    calibration = live.stored_calibration(obj, sites) if args.calibrate == "none" else None
+    take_path = args.take
+    if args.record and not take_path:
+        take_path = os.path.join(tempfile.gettempdir(), f"dualpose-{os.getpid()}.take")
+    loop = live.make_loop(sites, bound, args.protocol, obj=obj, baud=args.baud, predictor=predictor,
+                             calibration=calibration, ahead=args.ahead, take_path=take_path)
+    if args.calibrate != "none":
+        loop.session.calibrate(None, args.calibrate, args.hold, args.countdown, args.heading)
+    if not args.json:
+        print(f"live: {len(sites)} sites on {len(bound)} port(s), {args.protocol}; {what}; "
+              f"driving '{obj.name}'", flush=True)
+    _wait_for(list(bound), args.wait)
+    try:
+        summary = loop.run_headless(args.seconds)
+        if loop.session.calibrated and args.calibrate != "none":
+            live.store_calibration(obj, sites, loop.session.calibration)
+        if args.record:
+            record_action(obj, loop.take)
+            bpy.ops.wm.save_as_mainfile(filepath=os.path.abspath(args.record))
+    finally:
+        if take_path and take_path != args.take and os.path.exists(take_path):
+            os.unlink(take_path)  # the scratch take behind --record
+    if not args.json:
+        for _t, kind, text in loop.session.messages:
+            print(f"  {kind}: {text}")
+        lat = summary["latency_ms"]
+        print(f"received {sum(summary['frames_received'].values())} samples, applied {summary['frames_applied']} "
+              f"frames, dropped {summary['frames_dropped']}, stale events {summary['stale_events']}, "
+              f"latency p50 {lat['p50']} ms / p99 {lat['p99']} ms, calibrated {summary['calibrated']}")
+    return summary

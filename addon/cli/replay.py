@@ -1,0 +1,172 @@
+"""`dualpose replay`: stream a take, or a BVH clip's synthesized IMUs, as real sensor bytes.
+
+Opens pseudo-terminals (devices/emulator), prints one path per port (flushed), then streams
+at real rate in the chosen protocol, optionally with faults. A BVH clip goes through the
+synthesis pipeline (import_bvh, sensors.place, synthesize) and then back to what a real
+sensor reports (live/emulate.py: gravity added back, sensor frame, that protocol's axes).
+The stream opens with a hold of the calibration pose (default 2.5 s, longer than live's
+2 s calibration hold, so the hold never takes in the first moving frame).
+"""
+import contextlib
+import os
+import sys
+import threading
+import time
+
+from ...model.errors import DualPoseError
+from ..core import protocols
+from .common import add_json_flag, existing_file
+
+
+def add_parser(sub):
+    p = sub.add_parser("replay", help="stream a take or BVH clip as serial IMU bytes over pseudo-terminals")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--take", metavar="FILE", help="a take recorded by `dualpose live --take`")
+    src.add_argument("--bvh", metavar="FILE", help="a BVH clip: its 6 virtual IMUs are synthesized")
+    p.add_argument("--protocol", choices=protocols.NAMES, default="hub-bin")
+    p.add_argument("--ports", type=int, choices=(1, 6), default=None,
+                   help="1 (hub protocols) or 6 (one per sensor; WitMotion and RVC need 6)")
+    p.add_argument("--rate", type=float, default=60.0, help="frames per second")
+    p.add_argument("--garbage-rate", type=float, default=0.0, help="chance of junk bytes before a sample")
+    p.add_argument("--drop-rate", type=float, default=0.0, help="chance a sample is not sent")
+    p.add_argument("--split", action="store_true", help="split writes at random points")
+    p.add_argument("--unplug-after", type=float, default=None, metavar="S", help="unplug every port after S s")
+    p.add_argument("--replug-delay", type=float, default=0.5, help="seconds unplugged")
+    p.add_argument("--seconds", type=float, default=None, help="stop after S s (the take loops if shorter)")
+    p.add_argument("--hold", type=float, default=2.5, help="seconds of calibration pose first")
+    p.add_argument("--hold-pose", choices=("tpose", "npose", "first"), default=None,
+                   help="pose of the hold (default: tpose for --bvh, the first frame for --take)")
+    p.add_argument("--mount", type=int, default=0, metavar="SEED",
+                   help="strap the sensors with random tilts in a random heading (0: exactly on the virtual ones)")
+    p.add_argument("--link", metavar="PREFIX",
+                   help="keep symlinks PREFIX0, PREFIX1... pointing at the current ptys (stable across an unplug)")
+    add_json_flag(p)
+    p.set_defaults(run=run)
+
+
+@contextlib.contextmanager
+def _stdout_to_stderr():
+    """Blender's importer chats on stdout; stdout is for the port paths (scripts read them)."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    os.dup2(2, 1)
+    try:
+        with contextlib.redirect_stdout(sys.stderr):
+            yield
+    finally:
+        sys.stdout.flush()
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
+def bvh_frames(path, hold_pose="tpose", mount_seed=0, gyro=True):
+    """(sites, frames for the emulator) from a BVH clip; the first frame is the hold pose."""
+    import torch
+
+    from ..blender import sources
+    from ..core import calibration
+    from ..core.sim import emulate
+    with _stdout_to_stderr():
+        clip = sources.clip_from_bvh(existing_file(path), 6)
+    sites = list(clip["sites"])
+    imu = clip["imu"].to(torch.float64)
+    t, n = imu.shape[:2]
+    pose_rot = None if hold_pose == "first" else calibration.targets(sites, hold_pose)
+    mount, heading = emulate.random_mounts(n, mount_seed, pose_rot=pose_rot) if mount_seed else (None, None)
+    frames = emulate.sensor_readings(imu[..., :9].reshape(t, n, 3, 3), imu[..., 9:12], imu[..., 12:15],
+                                     mount, heading, gyro)
+    if hold_pose != "first":
+        frames.insert(0, emulate.pose_readings(sites, hold_pose, mount, heading, gyro))
+    return sites, frames
+
+
+def take_frames(path, gyro=True):
+    """(sites, frames) from a recorded take's raw samples: frame k is each sensor's k-th sample."""
+    from ..core import take as takefile
+    tk = takefile.load(existing_file(path))
+    raw, sites = tk["raw"], list(tk["sites"])
+    per = [[] for _ in sites]
+    for i, s in enumerate(raw["sensor"].tolist()):
+        g = tuple(raw["gyro"][i].tolist()) if gyro and bool(raw["has_gyro"][i]) else None
+        per[s].append((tuple(raw["quat"][i].tolist()), tuple(raw["acc"][i].tolist()), g))
+    count = min(len(p) for p in per)
+    if count == 0:
+        raise DualPoseError(f"{path}: the take has no samples from {sites[[len(p) for p in per].index(0)]}")
+    return sites, [[p[k] for p in per] for k in range(count)]
+
+
+class Links:
+    """Symlinks PREFIX<i> -> current pty path, replaced atomically."""
+
+    def __init__(self, prefix):
+        self.prefix = prefix
+        os.makedirs(os.path.dirname(os.path.abspath(prefix)), exist_ok=True)
+
+    def point(self, paths):
+        out = []
+        for i, target in enumerate(paths):
+            link = f"{self.prefix}{i}"
+            tmp = f"{link}.tmp{os.getpid()}"
+            os.symlink(target, tmp)
+            os.replace(tmp, link)
+            out.append(link)
+        return out
+
+    def remove(self, count):
+        for i in range(count):
+            try:
+                os.unlink(f"{self.prefix}{i}")
+            except FileNotFoundError:
+                pass
+
+
+def run(args):
+    from ..core import torch_env
+    torch_env.require_torch()
+    from ..core.devices.emulator import Emulator
+    proto = protocols.get(args.protocol)
+    ports = args.ports or (6 if proto.per_port else 1)
+    if proto.per_port and ports != 6:
+        raise DualPoseError(f"{args.protocol} carries no sensor id: use --ports 6 (one port per sensor)")
+    if args.bvh:
+        sites, frames = bvh_frames(args.bvh, args.hold_pose or "tpose", args.mount, proto.gyro)
+    else:
+        sites, frames = take_frames(args.take, proto.gyro)
+    if len(sites) != ports and ports != 1:
+        raise DualPoseError(f"{len(sites)} sensors but --ports {ports}: use --ports 1 (hub) or one per sensor")
+    links = Links(args.link) if args.link else None
+    lock = threading.Lock()
+
+    def replugged(paths):
+        with lock:
+            shown = links.point(paths) if links else paths
+            if not links:
+                print("# replugged: " + " ".join(shown), flush=True)
+
+    emu = Emulator(frames, proto.emulator, per_sensor_ports=ports > 1, rate=args.rate, hold_seconds=args.hold,
+                   loop=args.seconds is not None, garbage_rate=args.garbage_rate, drop_rate=args.drop_rate,
+                   split_rate=0.3 if args.split else 0.0, unplug_after=args.unplug_after,
+                   replug_delay=args.replug_delay, on_replug=replugged)
+    paths = emu.open()
+    shown = links.point(paths) if links else paths
+    for p in shown:
+        print(p, flush=True)
+    emu.start()
+    try:
+        if args.seconds is None:
+            while not emu.wait(0.2):
+                pass
+        else:
+            time.sleep(args.seconds)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        emu.stop()
+        if links:
+            links.remove(len(paths))
+    sent = [st for port in emu.sent for _, _, st in port]
+    if not args.json:
+        print(f"replayed {len(frames)} frames of {len(sites)} sensors in {args.protocol}", file=sys.stderr)
+    return {"ports": shown, "protocol": args.protocol, "sites": sites, "frames": len(frames),
+            "hold_seconds": args.hold, "samples_sent": sent.count("ok"), "samples_dropped": sent.count("dropped"),
+            "samples_unplugged": sent.count("unplugged")}

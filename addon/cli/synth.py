@@ -1,0 +1,76 @@
+"""`dualpose synth`: IMU streams + ground truth from BVH files or a .blend's armature."""
+import time
+
+import bpy
+
+from ...model.errors import DualPoseError
+from ..core import torch_env
+from ..core.progress import Progress
+from .common import add_json_flag, existing_file
+
+
+def add_parser(sub):
+    p = sub.add_parser("synth", help="synthesize IMU datasets (.pt per clip) from mocap")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--bvh", nargs="+", metavar="FILE", help="BVH files to import and synthesize")
+    src.add_argument("--blend", metavar="FILE", help="a .blend holding the armature")
+    p.add_argument("--armature", help="armature object name (with --blend)")
+    p.add_argument("--action", help="action name (default: the armature's own, or every action with --all)")
+    p.add_argument("--layout", type=int, choices=(6, 8, 10, 12), default=6, help="sensor layout")
+    p.add_argument("--noise", action="store_true", help="add sensor noise augmentation (see docs)")
+    p.add_argument("--method", choices=("auto", "fast", "blender"), default="auto",
+                   help="fast torch FK, or Blender's own evaluation (default: auto)")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--plot", metavar="PNG", help="draw the first clip's streams to a PNG")
+    add_json_flag(p)
+    p.set_defaults(run=run)
+
+
+def _clips_from_bvh(args):
+    from ...model import dataset
+    from ..blender import animdata, sources
+    for path in args.bvh:
+        obj, fps = sources.armature_from_bvh(existing_file(path), args.layout)
+        yield obj, animdata.action_of(obj), fps, {"file": str(path), "licence": dataset.licence_tag(path)}
+
+
+def _clips_from_blend(args):
+    from ...model import dataset
+    from ..blender import animdata, sensors, sources
+    obj = sources.armature_from_blend(args.blend, args.armature)
+    if not obj.dualpose.sensors:
+        sensors.place(obj, args.layout)
+    action = bpy.data.actions.get(args.action) if args.action else animdata.action_of(obj)
+    if args.action and action is None:
+        raise DualPoseError(f"no action '{args.action}' in {args.blend}")
+    yield obj, action, None, {"file": str(args.blend), "licence": dataset.licence_tag(args.blend)}
+
+
+def run(args):
+    torch_env.require_torch()
+    from ...model import dataset
+    from ..blender import synth
+    sources = _clips_from_bvh(args) if args.bvh else _clips_from_blend(args)
+    files, frames, seconds, t0 = [], 0, 0.0, time.perf_counter()
+    count = len(args.bvh) if args.bvh else 1
+    with Progress("synth", count) as progress:
+        for i, (obj, action, fps, source) in enumerate(sources):
+            clip = synth.synthesize(obj, action=action, fps=fps, method=args.method, source=source)
+            if args.noise:
+                from ...model import augment
+                clip["imu"] = augment.corrupt(clip["imu"], seed=i)
+            files.append(str(dataset.save_clip(clip, args.out)))
+            frames += clip["imu"].shape[0]
+            seconds += clip["imu"].shape[0] / clip["fps"]
+            if args.plot and i == 0:
+                from ..blender import plot
+                plot.streams(clip, args.plot)
+            progress.update(i + 1, obj.name)
+    elapsed = time.perf_counter() - t0
+    summary = {"clips": len(files), "frames": frames, "seconds": round(seconds, 2),
+               "frames_per_s": round(frames / elapsed, 1), "files": files}
+    if args.plot:
+        summary["plot"] = args.plot
+    if not args.json:
+        print(f"{len(files)} clips, {frames} frames ({seconds:.1f} s of motion) -> {args.out}")
+    return summary

@@ -1,0 +1,77 @@
+"""`dualpose train` and `dualpose eval`."""
+import sys
+
+from ...model.errors import DualPoseError
+from ..core import torch_env
+from .common import add_json_flag, existing_file
+
+
+def add_parser(sub):
+    p = sub.add_parser("train", help="train a pose network on synthesized clips")
+    from ...model.options import add_train_arguments
+    add_train_arguments(p)
+    add_json_flag(p)
+    p.set_defaults(run=run_train)
+
+    p = sub.add_parser("eval", help="evaluate a checkpoint on clips or BVH files")
+    p.add_argument("--model", required=True, help="checkpoint (.pt)")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--data", nargs="+", metavar="DIR", help="dataset folders")
+    src.add_argument("--bvh", nargs="+", metavar="FILE", help="BVH files, synthesized with the model's layout")
+    p.add_argument("--json", metavar="REPORT.json", nargs="?", const="-",
+                   help="write the report as JSON (to a file, and always as the last stdout line)")
+    p.add_argument("--runs", type=int, default=200, help="timed inference runs (median reported)")
+    p.set_defaults(run=run_eval)
+
+
+_last = [0.0]
+
+
+def _progress_line(epoch, step, steps, train_loss, val_loss):
+    import time
+    if val_loss is None and time.monotonic() - _last[0] < 0.5:
+        return
+    _last[0] = time.monotonic()
+    val = f" val {val_loss * 1e4:.2f}" if val_loss is not None else ""
+    sys.stderr.write(f"\repoch {epoch + 1} [{step}/{steps}] train {train_loss * 1e4:.2f}{val} (x1e-4 m^2)")
+    if val_loss is not None:
+        sys.stderr.write("\n")
+    sys.stderr.flush()
+
+
+def run_train(args):
+    torch_env.require_torch()
+    from ...model import train
+    summary = train.run(args, progress=_progress_line)
+    if not args.json:
+        print(f"best validation {summary['best_val'] * 1e4:.2f} x1e-4 m^2 -> {summary['out']}")
+    return summary
+
+
+def clips_from_bvh(paths, sites):
+    from ..blender import sources
+    return [sources.clip_from_bvh(existing_file(path), len(sites)) for path in paths]
+
+
+def run_eval(args):
+    torch_env.require_torch()
+    import json
+    import pathlib
+
+    from ...model import data, dataset, evaluate
+    from ..blender import sources
+    model, _ = sources.load_checkpoint(existing_file(args.model))
+    if args.bvh:
+        clips = clips_from_bvh(args.bvh, model.sites)
+    else:
+        clips = [dataset.load_clip(f) for f in data.clip_files(args.data)]
+    data.check_sites(clips, model.sites)
+    clips = [c for c in clips if c["imu"].shape[0] >= data.WINDOW + data.FUTURE]
+    if not clips:
+        raise DualPoseError("no clip is long enough to evaluate (80 frames at 60 Hz)")
+    report = evaluate.evaluate(model, clips, runs=args.runs)
+    print(evaluate.table(report))
+    if args.json and args.json != "-":
+        pathlib.Path(args.json).write_text(json.dumps(report, indent=2))
+    args.json = bool(args.json)
+    return report

@@ -1,0 +1,197 @@
+"""The main-thread driver: readers fill a queue, the step drains it and the pose is applied.
+
+One LiveLoop at a time (``current()``). In Blender, ``start(bpy.app.timers)`` registers a
+timer callback; ``stop()`` unregisters it, so no timer is left behind. The CLI calls
+``run_headless(seconds)``, which pumps the very same ``pump()`` in a plain loop. The timer
+polls faster than 60 Hz because ticks are event-driven: a tick is handled as soon as it is
+complete, and a 60 Hz timer would add up to a frame of waiting.
+"""
+import queue
+import sys
+import time
+
+from ...model.errors import DualPoseError
+from . import protocols
+from .devices import ports as devports
+from .readers import PortReader
+
+POLL_S = 1.0 / 240.0
+SWITCH_S = 0.0005
+_current = None
+_last = None
+
+
+def current():
+    return _current
+
+
+def last_stopped():
+    """The loop that stopped last (its ``fatal`` says why, if it stopped itself)."""
+    return _last
+
+
+class LiveLoop:
+    """``bindings`` {port: sensors} (bindings.bind), ``session`` a LiveSession, ``applier`` an
+    apply.Applier or None (headless benchmarks), ``ghost`` a second Applier for the prediction."""
+
+    def __init__(self, session, bindings, protocol, baud=None, applier=None, ghost=None, on_pose=None,
+                 open_port=devports.open_port, retry=0.25, threads=1, no_frame_after=2.0):
+        self.session = session
+        self.bindings = bindings
+        self.protocol = protocols.get(protocol)
+        self.baud = baud or self.protocol.baud
+        self.applier, self.ghost = applier, ghost
+        self.on_pose = on_pose  # test hook: called with each applied Pose
+        self.queue = queue.Queue()
+        self.readers = []
+        self._open_port, self._retry, self._no_frame_after = open_port, retry, no_frame_after
+        self.fatal = None
+        self.running = False
+        self.take = None  # the closed take's dict, after stop() with a recorder
+        self._timers = self._timer = None
+        # One intra-op thread: batch-1 inference gains little from more, and spinning OpenMP
+        # workers starve the reader threads on small machines. Restored at stop().
+        self.threads, self._threads_before = threads, None
+        self._switch_before = None
+
+    # --- life cycle ---
+    def open(self):
+        """Opens every port here, on the calling thread, so a missing port or a permission
+        problem is an error now; then starts one reader thread per port."""
+        global _current
+        if _current is not None and _current is not self and _current.running:
+            raise DualPoseError("live mode is already running: stop it first")
+        opened = []
+        try:
+            for path in self.bindings:
+                opened.append(self._open_port(path, self.baud))
+        except devports.DeviceError:
+            for p in opened:
+                p.close()
+            raise
+        self.readers = [PortReader(path, self.protocol, sensors, self.queue, self.baud, retry=self._retry,
+                                   no_frame_after=self._no_frame_after, port=port,
+                                   open_port=self._open_port).start()
+                        for (path, sensors), port in zip(self.bindings.items(), opened, strict=True)]
+        self.running = True
+        _current = self
+        if self.threads:
+            import torch
+            self._threads_before = torch.get_num_threads()
+            torch.set_num_threads(self.threads)
+        # A reader parsing or the take writer encoding holds the GIL for up to the switch
+        # interval (5 ms by default) before the main thread gets it back: keep that short.
+        self._switch_before = sys.getswitchinterval()
+        sys.setswitchinterval(SWITCH_S)
+        return self
+
+    def start(self, timers, interval=POLL_S):
+        """Open the ports and drive the armature from a timer callback: ``timers`` is
+        bpy.app.timers in Blender (anything with register/unregister/is_registered)."""
+        self.open()
+        self._interval = interval
+        self._timers, self._timer = timers, self._tick
+        timers.register(self._timer, first_interval=0.0)
+        return self
+
+    def stop(self):
+        """Stops the timer and the readers; returns the session summary. Safe to call twice."""
+        global _current, _last
+        if self._timer is not None:
+            if self._timers.is_registered(self._timer):
+                self._timers.unregister(self._timer)
+            self._timer = None
+        for r in self.readers:
+            r.stop()
+        self.readers = []
+        self.running = False
+        if self._threads_before is not None:
+            import torch
+            torch.set_num_threads(self._threads_before)
+            self._threads_before = None
+        if self._switch_before is not None:
+            sys.setswitchinterval(self._switch_before)
+            self._switch_before = None
+        if _current is self:
+            _current = None
+        _last = self
+        recorder, self.session.recorder = self.session.recorder, None
+        if recorder is not None:
+            self.take = recorder.close()
+        return self.session.summary()
+
+    # --- the step ---
+    def drain(self, wait=0.0):
+        items = []
+        try:
+            items.append(self.queue.get(timeout=wait) if wait > 0 else self.queue.get_nowait())
+            while True:
+                items.append(self.queue.get_nowait())
+        except queue.Empty:
+            pass
+        return items
+
+    def pump(self, wait=0.0):
+        """Drain, step, apply: the one function both drivers call. Returns the applied Pose or None."""
+        items = self.drain(wait)
+        for it in items:
+            if isinstance(it, protocols.PortEvent) and it.kind in ("error", "no_frames") and self.fatal is None:
+                if it.kind == "error" or not self._heard_from(it.sensors):
+                    self.fatal = it.message
+        pose = self.session.step(time.monotonic(), items)
+        if pose is not None:
+            if self.applier is not None:
+                self.applier.apply(pose.local)
+            if self.ghost is not None and pose.ghost is not None:
+                self.ghost.apply(pose.ghost[-1])
+            self.session.applied(time.monotonic())
+            if self.on_pose is not None:
+                self.on_pose(pose)
+        elif self.session.recorder is not None:
+            self.session.recorder.maybe_flush(time.monotonic())
+        return pose
+
+    def _heard_from(self, sensors):
+        return any(self.session.stats.received[s] for s in sensors)
+
+    def _tick(self):
+        # Returning None ends a bpy timer; forget it first so stop() does not unregister it from
+        # inside its own call.
+        if not self.running:
+            self._timer = None
+            return None
+        try:
+            self.pump()
+        except Exception:
+            self._timer = None
+            self.stop()  # never leave a timer that raises every 4 ms
+            raise
+        if self.fatal:
+            self._timer = None
+            self.stop()
+            return None
+        return self._interval
+
+    def run_headless(self, seconds=None, stop_on_fatal=True):
+        """Pumps the step for ``seconds`` (None: until KeyboardInterrupt); raises DualPoseError on a
+        fatal port problem or failed calibration when ``stop_on_fatal``."""
+        try:
+            if not self.running:
+                self.open()
+            end = None if seconds is None else time.monotonic() + seconds
+            while end is None or time.monotonic() < end:
+                self.pump(wait=0.004)
+                problem = self.fatal or self.session.failure  # headless, a failed calibration is fatal too
+                if problem and stop_on_fatal:
+                    raise DualPoseError(problem)
+        except KeyboardInterrupt:
+            pass
+        finally:
+            self.stop()
+        return self.session.summary()
+
+
+def stop_current():
+    """Stop the running loop, if any (add-on unregister, file load)."""
+    loop = _current
+    return loop.stop() if loop is not None else None

@@ -1,0 +1,1 @@
+"""IMU tensor -> what real devices would report: used by the demo, replay and tests."""

@@ -1,0 +1,150 @@
+"""Grouping per-sensor samples into 60 Hz ticks, each as soon as it is complete.
+
+A tick takes one sample from every live sensor, first in first out, at the sensors' own
+pace. A grid on the host clock (devices/timebase.Timebase.poll) either waits for the tick
+time (latency) or, with samples stamped on arrival, splits jittery ones across ticks
+(one used twice, the next never); FIFO uses every sample once, in order. Then:
+
+- a sensor faster than the tick rate (BNO08x RVC sends 100 Hz) is decimated at ingest: a
+  sample is kept when it is no earlier than half a period before the next due time;
+- a sensor whose sample is missing (a lost packet) is held: ``deadline`` s after the tick's
+  first sample arrived the tick goes with that sensor's previous sample, flagged as a gap;
+- a sensor left a sample ahead of the others for ``realign_after`` ticks in a row (its
+  sample came just after a gap's deadline) skips its oldest sample to pair up again;
+- a sensor with no sample for ``stale_after`` s is stale: held, and no longer waited for;
+- a backlog over ``max_queue`` (the main thread stalled) drops the oldest samples.
+
+Pure logic with explicit times (seconds, time.monotonic()), so tests need no sleeping.
+"""
+from collections import deque
+from dataclasses import dataclass
+
+from .devices.timebase import SequenceTracker, StaleEvent
+
+
+@dataclass
+class Tick:
+    index: int
+    time: float  # latest arrival among the samples used
+    complete: float  # when it could go: its last needed arrival, or its deadline
+    samples: list  # one sample per sensor; held ones repeat (None before a first sample)
+    fresh: list  # per sensor: False when held (gap-filled)
+
+
+class TickAssembler:
+    def __init__(self, n, rate=60.0, stale_after=0.1, deadline=0.6, realign_after=30, max_queue=8,
+                 seq_bits=None):
+        self.n = n
+        self.period = 1.0 / rate
+        self.stale_after = stale_after
+        self.deadline = deadline * self.period  # in periods
+        self.realign_after = realign_after
+        self.max_queue = max_queue
+        self.queues = [deque() for _ in range(n)]  # (arrival, sample)
+        self.held = [None] * n
+        self.last_arrival = [None] * n
+        self.stale = [False] * n
+        self.seq = [SequenceTracker(seq_bits) for _ in range(n)] if seq_bits else None
+        self._interval = [None] * n  # smoothed time between samples, for decimation
+        self._seen = [None] * n
+        self._due = [None] * n
+        self._behind = [0] * n
+        self._events = []
+        self.index = 0
+        self.lost = [0] * n  # packets the device sent that never arrived (sequence gaps)
+        self.resampled = [0] * n  # samples skipped by decimation (faster than the tick rate)
+        self.realigned = [0] * n
+        self.overflow = [0] * n  # dropped from a backlog
+
+    def reset_sensor(self, s):
+        """Forget a sensor's sequence and rate state (after its port reconnects)."""
+        if self.seq:
+            self.seq[s] = SequenceTracker(self.seq[s].mod.bit_length() - 1)
+        self._interval[s] = self._due[s] = self._seen[s] = None
+
+    def push(self, s, sample, arrival, device_time=None):
+        """Queue one sample of sensor s. device_time: the device's own clock in seconds, if any
+        (better than arrival for measuring its rate)."""
+        if self.seq and getattr(sample, "seq", None) is not None:
+            self.lost[s] += self.seq[s].update(sample.seq)
+        prev = self.last_arrival[s]
+        if self.stale[s]:
+            self.stale[s] = False
+            self._events.append(StaleEvent(s, arrival, False, arrival - prev))
+        self.last_arrival[s] = arrival
+        if not self._keep(s, arrival if device_time is None else device_time):
+            self.resampled[s] += 1
+            return
+        self.queues[s].append((arrival, sample))
+
+    def _keep(self, s, t):
+        p = self.period
+        last, self._seen[s] = self._seen[s], t
+        if last is not None:  # smoothed interval: a burst (two samples at once) averages out
+            iv, d = self._interval[s], max(0.0, t - last)
+            self._interval[s] = d if iv is None else 0.9 * iv + 0.1 * d
+        due = self._due[s]
+        if due is not None and t < due - 1.0:  # the device clock wrapped or restarted
+            due = None
+        fast = self._interval[s] is not None and self._interval[s] < 0.8 * p
+        if fast and due is not None and t < due - p / 2:
+            return False
+        self._due[s] = t + p if due is None or t - due > p / 2 else due + p
+        return True
+
+    def take_events(self):
+        events, self._events = self._events, []
+        return events
+
+    def _update_stale(self, now):
+        for s in range(self.n):
+            last = self.last_arrival[s]
+            if last is not None and not self.stale[s] and not self.queues[s] and now - last > self.stale_after:
+                self.stale[s] = True
+                self._events.append(StaleEvent(s, now, True, now - last))
+
+    def poll(self, now):
+        """Every tick that is complete (or past its deadline) at ``now``, in order."""
+        ticks = []
+        while True:
+            self._update_stale(now)
+            heads = [q[0][0] for q in self.queues if q]
+            if not heads:
+                return ticks
+            missing = [s for s in range(self.n) if not self.queues[s] and not self.stale[s]
+                       and self.last_arrival[s] is not None]
+            first = min(heads)
+            if missing:
+                if now - first < self.deadline:
+                    return ticks
+                complete = first + self.deadline
+            else:
+                complete = max(heads)
+            ticks.append(self._emit(complete))
+
+    def _emit(self, complete):
+        fresh = [False] * self.n
+        arrivals = []
+        for s, q in enumerate(self.queues):
+            if q:
+                arrival, self.held[s] = q.popleft()
+                fresh[s] = True
+                arrivals.append(arrival)
+        self._balance(fresh)
+        tick = Tick(self.index, max(arrivals), complete, list(self.held), fresh)
+        self.index += 1
+        return tick
+
+    def _balance(self, fresh):
+        live = [s for s in range(self.n) if not self.stale[s]]
+        low = min((len(self.queues[s]) for s in live), default=0)
+        for s in range(self.n):
+            q = self.queues[s]
+            while len(q) > self.max_queue:
+                q.popleft()
+                self.overflow[s] += 1
+            self._behind[s] = self._behind[s] + 1 if fresh[s] and len(q) > low else 0
+            if self._behind[s] >= self.realign_after and q:
+                q.popleft()
+                self.realigned[s] += 1
+                self._behind[s] = 0

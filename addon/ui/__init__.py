@@ -1,0 +1,1 @@
+"""The user interface: every PropertyGroup (props.py), operators by area, panels, preferences."""

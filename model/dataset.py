@@ -1,0 +1,58 @@
+"""The dataset file format (docs/dataset.md): ONE format version, ONE key list and the named
+feature slices of an IMU frame, used everywhere instead of literal 9:12 / 12:15."""
+import pathlib
+import re
+
+import torch
+
+from .errors import DualPoseError
+
+FORMAT_VERSION = 1
+KEYS = ("imu", "sites", "fps", "joints", "rotations", "root", "source", "format_version")
+
+# One IMU frame is [N, 15]: a row-major 3x3 world-from-sensor rotation, then acceleration
+# (m/s², world, gravity-free), then angular velocity (rad/s, world).
+ROT, ACC, GYRO = slice(0, 9), slice(9, 12), slice(12, 15)
+FEATURES = 15
+
+
+def split(imu):
+    """(rotations [..., 3, 3], acceleration [..., 3], angular velocity [..., 3]) of IMU frames."""
+    return imu[..., ROT].reshape(*imu.shape[:-1], 3, 3), imu[..., ACC], imu[..., GYRO]
+
+
+def join(rot, acc, gyro):
+    """The inverse of ``split``."""
+    return torch.cat([rot.flatten(-2), acc, gyro], dim=-1)
+
+
+def licence_tag(path):
+    return "CC-BY-NC" if "bandai" in str(path).lower() else "CMU"
+
+
+def clip_name(source):
+    stem = pathlib.Path(source.get("file") or source.get("action") or "clip").stem
+    parent = pathlib.Path(source.get("file", "")).parent.name
+    name = f"{parent}__{stem}" if parent else stem
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", name)
+
+
+def save_clip(clip, out_dir):
+    out_dir = pathlib.Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    path = out_dir / f"{clip_name(clip['source'])}.pt"
+    torch.save({k: clip[k] for k in KEYS}, path)
+    return path
+
+
+def load_clip(path):
+    try:
+        clip = torch.load(path, weights_only=True)
+    except Exception as exc:
+        raise DualPoseError(f"{path}: not a DualPose dataset file ({type(exc).__name__}); "
+                            "make it with `dualpose synth`") from None
+    if not isinstance(clip, dict) or clip.get("format_version") != FORMAT_VERSION:
+        found = clip.get("format_version") if isinstance(clip, dict) else "?"
+        raise DualPoseError(f"{path}: dataset format_version {found}, this DualPose reads "
+                            f"{FORMAT_VERSION}: synthesize it again")
+    return clip

@@ -3,7 +3,7 @@
 PYTHON ?= python3.11
 VENV := .venv
 VENV5 := .venv-bpy5
-PINS := bpy==4.5.4 torch==2.15.0 pyserial==3.5 pytest==9.2.0 ruff==0.17.7
+PINS := bpy==4.5.17 torch==2.15.0 pyserial==3.5 pytest==9.2.0 ruff==0.17.7
 PINS5 := bpy==5.0.1 torch==2.15.0 pyserial==3.5 pytest==9.2.0
 OS_LIBS := libx11-6 libxrender1 libxfixes3 libxi6 libxkbcommon0 libsm6 libice6 libgl1 libegl1
 DUALPOSE := $(VENV)/bin/dualpose

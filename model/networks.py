@@ -12,27 +12,9 @@ import torch
 import torch.nn.functional as fn
 from torch import nn
 
-from .options import ARCHS
+from .config import model_config
 
 IDENTITY_6D = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0)
-
-DEFAULTS = {
-    "arch": "dual", "layers": 3, "sensors": 6, "frames": 50, "features": 15,
-    "joints": 22, "future": 30, "hidden": 256, "ffn": 2, "tail": 4, "basis": 10, "rnn": 512,
-}
-
-
-def model_config(**overrides):
-    """A complete config: a plain dict of primitives, fit for a checkpoint."""
-    unknown = set(overrides) - set(DEFAULTS)
-    if unknown:
-        raise ValueError(f"unknown model config keys: {sorted(unknown)}")
-    config = {**DEFAULTS, **overrides}
-    if config["arch"] not in ARCHS:
-        raise ValueError(f"arch must be one of {ARCHS}, not {config['arch']!r}")
-    if config["layers"] < 1:
-        raise ValueError("layers must be at least 1")
-    return config
 
 
 def build_model(config):

@@ -1,6 +1,6 @@
 """Training options, shared by `dualpose train` and `python -m dualpose.model.train` (no torch import)."""
 
-ARCHS = ("dual", "seq", "birnn")
+from .config import ARCHS
 
 
 def add_train_arguments(p):

@@ -14,8 +14,13 @@ class Binding:
         self.joint_map = rig.joint_map(obj)
         self.bones = [self.joint_map.get(j) for j in skeleton.JOINTS]
         self.mapped = [b is not None for b in self.bones]
-        self.reference = reference_matrices(obj, list(dict.fromkeys(b for b in self.bones if b)),
-                                            self.joint_map["left_hip"], self.joint_map["left_knee"])
+        names = list(dict.fromkeys(b for b in self.bones if b))
+        self.reference = rest_matrices(obj, names)
+        self.reference_pose = "rest"
+        if degenerate_rest(self.reference, self.joint_map["left_hip"], self.joint_map["left_knee"]) \
+                and animdata.action_of(obj) is not None:
+            self.reference = first_frame_matrices(obj, names)
+            self.reference_pose = "first frame (degenerate rest pose)"
         self.rest_world = torch.stack([self.reference[b] if b else torch.eye(4, dtype=torch.float64)
                                        for b in self.bones])
         self.rest_rot = torch.stack([_rotation_part(m) for m in self.rest_world])
@@ -23,22 +28,25 @@ class Binding:
         self.retarget = Retarget(self.rest_rot, self.rest_head, self.mapped)
 
 
-def reference_matrices(obj, names, hip, knee):
-    """World matrices (metres) of the named bones in the rig's reference pose.
-
-    That is the rest pose, unless the rest pose is degenerate, as in Bandai's BVH, whose
-    rest has every bone along X and a constant rotation in every channel: a thigh that
-    does not point down. Then the first frame of the action (standing) is the reference.
-    """
+def rest_matrices(obj, names):
+    """World matrices (metres) of the named bones in the rig's rest pose."""
     world = rig.world_matrix(obj)
-    rest = {n: world @ rig.to_tensor(obj.data.bones[n].matrix_local) for n in names}
-    action = animdata.action_of(obj)
+    return {n: world @ rig.to_tensor(obj.data.bones[n].matrix_local) for n in names}
+
+
+def degenerate_rest(rest, hip, knee):
+    """True when the rest pose cannot be a reference: the thigh does not point down. Bandai's
+    BVH rest has every bone along X and a constant rotation in every channel."""
     thigh = rest[knee][:3, 3] - rest[hip][:3, 3]
-    if action is None or float(thigh[2]) < -0.7 * float(thigh.norm()):
-        return rest
+    return float(thigh[2]) >= -0.7 * float(thigh.norm())
+
+
+def first_frame_matrices(obj, names):
+    """The named fallback for a degenerate rest pose: the action's first frame (standing)."""
     from .sampling import sample_fast
+    action = animdata.action_of(obj)
     first = sample_fast(obj, action, list(names), rig.frame_range(obj, action)[:1])[0]
-    return {n: first[i] for i, n in enumerate(names)}
+    return {n: first[i].double() for i, n in enumerate(names)}   # sampled in float32; the rest is float64
 
 
 def _rotation_part(m):

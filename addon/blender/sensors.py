@@ -77,8 +77,8 @@ def sync_offsets(obj):
 
 
 def sensor_table(obj, sites=None):
-    """(sites, bones, offsets [N, 4, 4]) of the placed sensors, in layout order."""
-    sync_offsets(obj)
+    """(sites, bones, offsets [N, 4, 4]) of the placed sensors, in layout order. Reads only:
+    Empties the user moved count once an operator has run ``sync_offsets``."""
     by_site = {s.site: s for s in obj.dualpose.sensors}
     if not by_site:
         raise DualPoseError(f"'{obj.name}' has no virtual IMUs: place them first (DualPose > Place IMUs)")

@@ -51,6 +51,8 @@ def armature_from_blend(blend, name):
     if obj is None or obj.type != "ARMATURE":
         names = [o.name for o in bpy.data.objects if o.type == "ARMATURE"]
         raise DualPoseError(f"no armature '{name}' in {blend}; armatures there: {names} (pass --armature NAME)")
+    from . import sensors
+    sensors.sync_offsets(obj)   # Empties moved by hand in the saved file
     return obj
 
 

@@ -98,6 +98,8 @@ class DUALPOSE_OT_live_start(bpy.types.Operator):
             from ..blender import live
             from ..core import portmap
             obj = _armature(context)
+            from ..blender import sensors
+            sensors.sync_offsets(obj)   # the user may have moved an Empty
             settings = context.scene.dualpose_live
             sites, ports, ids = site_bindings(obj)
             bound = portmap.bind(sites, ports, obj.dualpose.protocol, ids)

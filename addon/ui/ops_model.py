@@ -71,11 +71,12 @@ class _PredictOperator:
         return obj is not None and obj.type == "ARMATURE" and obj.animation_data is not None
 
     def execute(self, context):
-        from ..blender import sources
+        from ..blender import sensors, sources
         s = settings(context)
         wm = context.window_manager
         wm.progress_begin(0, 2)
         try:
+            sensors.sync_offsets(context.active_object)   # the user may have moved an Empty
             model = sources.load_model(bpy.path.abspath(s.model) if s.model else None)
             wm.progress_update(1)
             message = self.run(context, model, s)

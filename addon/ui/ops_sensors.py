@@ -70,13 +70,14 @@ class DUALPOSE_OT_synthesize(bpy.types.Operator):
 
     def execute(self, context):
         from ...model import dataset
-        from ..blender import synth
+        from ..blender import sensors, synth
         from ..core.progress import Progress
         obj = context.active_object
         try:
             frames = int(obj.animation_data.action.frame_range[1]) if obj.animation_data and \
                 obj.animation_data.action else 1
             with Progress("synth", frames, context.window_manager) as progress:
+                sensors.sync_offsets(obj)   # the user may have moved an Empty
                 clip = synth.synthesize(obj, progress=progress)
                 path = dataset.save_clip(clip, pathlib.Path(bpy.path.abspath(self.directory)))
         except (DualPoseError, ValueError) as exc:

@@ -1,8 +1,13 @@
-"""PNG charts: text lands where asked, and each chart reopens as a non-blank image with a dark title."""
+"""SVG charts: real text, and data marks whose count, values and geometry follow the data (no bpy)."""
+import math
+import xml.etree.ElementTree as ET
+
+import pytest
 import torch
-from dualpose.addon.blender import font, plot
 from dualpose.addon.core import charts
 from dualpose.model import rotations
+
+NS = "{http://www.w3.org/2000/svg}"
 
 
 def _row(arch, layers, sensors, pred, paper=None):
@@ -16,70 +21,115 @@ RESULT = {"rows": [_row("birnn", 2, 6, 95.0, 78.2), _row("seq", 1, 6, 88.0, 74.9
                    _row("birnn", 2, 10, 81.0), _row("birnn", 2, 12, 74.0)]}
 
 
-def _load(path):
-    """Reopened PNG as [H, W, 4], top row first."""
-    import bpy
-    img = bpy.data.images.load(str(path))
-    try:
-        w, h = img.size
-        px = torch.tensor(img.pixels[:]).reshape(h, w, 4).flip(0)
-    finally:
-        bpy.data.images.remove(img)
-    return px
+def _svg(path):
+    root = ET.parse(path).getroot()
+    assert root.tag == NS + "svg"
+    return root
 
 
-def _check(path, title_rows=50):
-    px = _load(path)
-    levels = (px[..., :3] * 255).round().long()
-    distinct = torch.unique(levels[..., 0] * 65536 + levels[..., 1] * 256 + levels[..., 2]).numel()
-    assert distinct >= 6, f"{path} looks blank ({distinct} colours)"
-    dark = (px[:title_rows, :, :3].max(-1).values < 0.3).sum()
-    assert dark > 100, f"{path} has no title ink"
-    return px
+def _texts(root):
+    return [t.text for t in root.iter(NS + "text")]
 
 
-def test_text_ink_where_expected():
-    canvas = plot.Canvas(80, 60)
-    w = font.draw_text(canvas, 10, 20, "8", scale=3)
-    ys, xs = torch.nonzero(canvas.px[..., 0] < 0.5, as_tuple=True)
-    assert (int(xs.min()), int(xs.max()) + 1, int(ys.min()), int(ys.max()) + 1) == (10, 10 + 15, 20, 20 + 21)
-    assert w == font.text_width("8", 3) == 15
-    assert font.text_width("ab", 2) == (5 + 1 + 5) * 2
-    canvas = plot.Canvas(80, 60)
-    font.draw_text(canvas, 70, 5, "-8", anchor="right")        # right-anchored: ink ends at x
-    assert int(torch.nonzero(canvas.px[..., 0] < 0.5)[:, 1].max()) == 69
-    canvas = plot.Canvas(60, 80)
-    font.draw_text_vertical(canvas, 5, 40, "Ab", scale=2)     # reads upwards, centred on y
-    ys, xs = torch.nonzero(canvas.px[..., 0] < 0.5, as_tuple=True)
-    assert int(xs.min()) == 5 and int(xs.max()) < 5 + font.ROWS * 2
-    assert abs((int(ys.min()) + int(ys.max()) + 1) / 2 - 40) <= 1
-    for ch in "AZaz09 .,:;-+/()%=_<>|°*#'":
-        assert ch in font.GLYPHS
+def _marks(root, cls, tag=None):
+    return [e for e in root.iter(tag and NS + tag) if e.get("class") == cls]
+
+
+def _points(line):
+    return [tuple(map(float, p.split(","))) for p in line.get("points").split()]
 
 
 def test_nice_ticks():
-    assert plot.nice_ticks(0, 10) == [0, 2, 4, 6, 8, 10]
-    assert plot.nice_limits(61.3, 97.0)[0] <= 61.3 and plot.nice_limits(61.3, 97.0)[-1] >= 97.0
+    assert charts.nice_ticks(0, 10) == [0, 2, 4, 6, 8, 10]
+    assert charts.nice_limits(61.3, 97.0)[0] <= 61.3 and charts.nice_limits(61.3, 97.0)[-1] >= 97.0
+    assert charts.fmt(-0.5) == "\u22120.5" and charts.fmt(150.0) == "150"
 
 
-def test_table_charts(scene, tmp_path):
+def test_svg_path_and_escaping(tmp_path):
+    assert charts.svg_path(tmp_path / "a.png") == tmp_path / "a.svg"
+    assert charts.svg_path(tmp_path / "a.SVG") == tmp_path / "a.SVG"
+    svg = charts.Svg(100, 50)
+    svg.text(10, 20, "a < b & c ± 1 \"q\"", class_="probe")
+    root = _svg(svg.save(tmp_path / "probe.png"))
+    assert (tmp_path / "probe.svg").exists() and not (tmp_path / "probe.png").exists()
+    assert _marks(root, "probe", "text")[0].text == "a < b & c ± 1 \"q\""
+
+
+def test_table_chart_bars_and_labels(tmp_path):
     paths = charts.table_charts(RESULT, tmp_path / "table.png")
-    assert [p.name for p in paths] == ["table.png", "table-scarcity.png"]
-    for p in paths:
-        _check(p)
+    assert [p.name for p in paths] == ["table.svg", "table-scarcity.svg"]
+    root = _svg(paths[0])
+    texts = _texts(root)
+    assert "Table 1: joint position error (mm)" in texts
+    assert "measured prediction mm (± std)" in texts
+    six = [r for r in RESULT["rows"] if r["sensors"] == 6]
+    assert all(texts.count(r["model"]) == 2 for r in six)          # under both panels
+    bars = _marks(root, "bar", "rect")
+    by_series = {}
+    for b in bars:
+        by_series.setdefault(b.get("data-series"), []).append(b)
+    # one bar per model and measure; dual6 has no paper figures, which shows as "n/a"
+    want = {"prediction_mm": 5, "reconstruction_mm": 5, "paper_error_mm": 4, "inference_ms": 5,
+            "paper_inference_ms": 4}
+    assert {k: len(v) for k, v in by_series.items()} == want
+    assert texts.count("n/a") == 2
+    assert [float(b.get("data-value")) for b in by_series["prediction_mm"]] == [r["prediction_mm"] for r in six]
+    assert [float(b.get("data-value")) for b in by_series["paper_error_mm"]] == [78.2, 74.97, 70.4, 65.37]
+    assert "95.0" in texts and "65.4" in texts                       # value labels on the bars
+    # heights are proportional to the values within a panel, and bars stand on one baseline
+    error = by_series["prediction_mm"] + by_series["reconstruction_mm"] + by_series["paper_error_mm"]
+    ratios = [float(b.get("height")) / float(b.get("data-value")) for b in error]
+    assert max(ratios) - min(ratios) < 0.02 * max(ratios)
+    assert len({round(float(b.get("y")) + float(b.get("height"))) for b in error}) == 1
+    # the measured std as whiskers, one per measured prediction bar
+    assert [float(e.get("data-value")) for e in _marks(root, "err")] == [20.0] * 5
 
 
-def test_training_curve(scene, tmp_path):
+def test_scarcity_chart(tmp_path):
+    root = _svg(charts.scarcity_chart(RESULT, tmp_path / "s.svg"))
+    (line,) = _marks(root, "series", "polyline")
+    assert line.get("data-label") == "BiRNN"
+    pts = _points(line)
+    assert len(pts) == 4 and [p[0] for p in pts] == sorted(p[0] for p in pts)
+    assert [p[1] for p in pts] == sorted(p[1] for p in pts)         # falling error: lower on the page each step
+    refs = _marks(root, "ref", "line")
+    assert [(r.get("data-label"), float(r.get("data-value"))) for r in refs] == [("DA-1", 82.0), ("DA-3", 77.0),
+                                                                               ("DA-6", 72.0)]
+    assert [float(r.get("y1")) for r in refs] == sorted(float(r.get("y1")) for r in refs)
+    texts = _texts(root)
+    assert "DA-3, 6 sensors: 77.0" in texts and "sensors" in texts and "prediction error mm" in texts
+
+
+def test_training_curve(tmp_path):
     history = [{"epoch": i, "train": 0.01 / i, "val": 0.012 / i} for i in range(1, 6)]
-    _check(charts.training_curve(history, tmp_path / "curve.png"))
+    root = _svg(charts.training_curve(history, tmp_path / "curve.svg"))
+    lines = {e.get("data-label"): _points(e) for e in _marks(root, "series", "polyline")}
+    assert set(lines) == {"train", "val"} and all(len(p) == 5 for p in lines.values())
+    # val above train (larger error, smaller y), both falling
+    assert all(v[1] < t[1] for v, t in zip(lines["val"], lines["train"], strict=True))
+    assert [p[1] for p in lines["train"]] == sorted(p[1] for p in lines["train"])
+    # y is linear in RMS mm: sqrt(0.01 / epoch) * 1000
+    rms = [math.sqrt(0.01 / i) * 1000 for i in range(1, 6)]
+    slope = (lines["train"][0][1] - lines["train"][-1][1]) / (rms[0] - rms[-1])
+    for (_, y), v in zip(lines["train"], rms, strict=True):
+        assert y == pytest.approx(lines["train"][0][1] + slope * (v - rms[0]), abs=0.15)
+    assert {"Training curve", "epoch", "RMS error mm", "train", "val"} <= set(_texts(root))
 
 
-def test_streams_labelled(scene, tmp_path):
+def test_streams_labelled(tmp_path):
     t = 240
     angle = torch.linspace(0, 3, t)
     rot = rotations.matrix_from_axis_angle(torch.stack([angle, 0 * angle, 0 * angle], -1))
     imu = torch.cat([rot.reshape(t, 1, 9).expand(t, 6, 9), torch.randn(t, 6, 6)], -1)
-    clip = {"imu": imu, "sites": ["pelvis", "head", "left_wrist", "right_wrist", "left_ankle", "right_ankle"],
-            "fps": 60}
-    px = _check(plot.streams(clip, tmp_path / "streams.png"))
-    assert (px[100:200, :120, :3].max(-1).values < 0.3).sum() > 50   # the site name beside the first row
+    sites = ["pelvis", "head", "left_wrist", "right_wrist", "left_ankle", "right_ankle"]
+    path = charts.streams({"imu": imu, "sites": sites, "fps": 60}, tmp_path / "streams.png")
+    assert path.name == "streams.svg"
+    root = _svg(path)
+    assert [e.text for e in _marks(root, "site", "text")] == [s.replace("_", " ") for s in sites]
+    texts = _texts(root)
+    assert "IMU streams: 6 sensors, 4.0 s at 60 Hz" in texts and "|a| m/s²" in texts and "|ω| rad/s" in texts
+    series = _marks(root, "series", "polyline")
+    assert len(series) == 6 * 5                                      # |a|, |w| and three angles per sensor
+    roll = next(e for e in series if e.get("data-label") == "pelvis angle x")
+    pts = _points(roll)
+    assert len(pts) == t and pts[-1][1] < pts[0][1]                  # the roll rises 0 -> 3 rad: upwards

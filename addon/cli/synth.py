@@ -21,7 +21,8 @@ def add_parser(sub):
     p.add_argument("--method", choices=("auto", "fast", "blender"), default="auto",
                    help="fast torch FK, or Blender's own evaluation (default: auto)")
     p.add_argument("--out", required=True, help="output folder")
-    p.add_argument("--plot", metavar="PNG", help="draw the first clip's streams to a PNG")
+    p.add_argument("--plot", metavar="FILE", help="draw the first clip's streams as SVG "
+                   "(a name not ending in .svg, e.g. streams.png, is written as the .svg beside it)")
     add_json_flag(p)
     p.set_defaults(run=run)
 
@@ -63,14 +64,16 @@ def run(args):
             frames += clip["imu"].shape[0]
             seconds += clip["imu"].shape[0] / clip["fps"]
             if args.plot and i == 0:
-                from ..blender import plot
-                plot.streams(clip, args.plot)
+                from ..core import charts
+                plot = str(charts.streams(clip, args.plot))
             progress.update(i + 1, obj.name)
     elapsed = time.perf_counter() - t0
     summary = {"clips": len(files), "frames": frames, "seconds": round(seconds, 2),
                "frames_per_s": round(frames / elapsed, 1), "files": files}
     if args.plot:
-        summary["plot"] = args.plot
+        summary["plot"] = plot
     if not args.json:
         print(f"{len(files)} clips, {frames} frames ({seconds:.1f} s of motion) -> {args.out}")
+        if args.plot:
+            print(f"streams chart -> {plot}")
     return summary

@@ -1,4 +1,4 @@
-"""`dualpose table`: reproduce Table 1 and the sensor-scarcity study, with PNG charts."""
+"""`dualpose table`: reproduce Table 1 and the sensor-scarcity study, with SVG charts."""
 import pathlib
 import sys
 
@@ -11,7 +11,9 @@ def add_parser(sub):
     p.add_argument("--data", nargs="+", default=["runs/data/cmu12"], metavar="DIR",
                    help="dataset folders synthesized with --layout 12 (default: runs/data/cmu12)")
     p.add_argument("--out", default="runs/table", help="folder for checkpoints and results")
-    p.add_argument("--png", help="chart of Table 1 (the scarcity chart goes next to it, *-scarcity.png)")
+    p.add_argument("--png", metavar="FILE",
+                   help="SVG chart of Table 1, and the scarcity chart next to it (*-scarcity.svg); "
+                        "a name not ending in .svg (table1.png) is written as the .svg beside it")
     p.add_argument("--quick", action="store_true", help="tiny training runs (for tests)")
     p.add_argument("--no-scarcity", action="store_true", help="skip the BiRNN 8/10/12-sensor runs")
     add_json_flag(p)
@@ -35,5 +37,7 @@ def run(args):
     (out / "table.json").write_text(json.dumps(result, indent=2))
     if args.png:
         from ..core import charts
-        result["png"] = [str(p) for p in charts.table_charts(result, args.png)]
+        result["png"] = [str(p) for p in charts.table_charts(result, args.png)]   # key kept: the JSON shape
+        if not args.json:
+            print("charts: " + ", ".join(result["png"]))
     return result

@@ -85,7 +85,7 @@ class Retarget:
 
     def bone_rotations(self, glob):
         """Inverse: canonical global Q [..., J, 3, 3] -> world rotations of the mapped bones."""
-        return glob @ self.C.transpose(-1, -2) @ self.rest_rot
+        return glob @ self.C.transpose(-1, -2).to(glob.dtype) @ self.rest_rot.to(glob.dtype)
 
 
 def to_local(glob):

@@ -168,3 +168,52 @@ def test_bake_range_reconstructs_every_frame(cmu, model_path):
     # History before the first window is the user's, then one key per reconstructed frame (every 2nd at 120 fps).
     baked = [x for x in keys if summary["first_frame"] - 1e-3 <= x <= summary["last_frame"] + 1e-3]
     assert len(baked) == summary["frames_baked"] and baked[1] - baked[0] == 2
+
+
+FAMILIES = {   # one clip of each rig family in ../shared/mocap (README: S1, S2, S3, S4, S8, S9, S6)
+    "cmu_cgspeed": "cmu_cgspeed_mb/02_01.bvh",
+    "cc3": "cmu_iclone_cc3_extra/006_09.bvh",
+    "cc3_rl_boneroot": "cmu_iclone_cc3/002_03.bvh",
+    "daz_friendly": "cmu_daz_przestr/09_03.bvh",
+    "daz21": "cmu_daz21_humanrobotgym/62_18.bvh",
+    "blender_exported_cmu": "cmu_fbx2bvh_isaacgym/49_08.bvh",
+    "bandai": "bandai_namco_nc/dataset-1_dash_active_001.bvh",
+    "mixamo_named": "cmu_cgspeed_mb/02_01.bvh",
+}
+
+
+def _mixamo(obj):
+    rename = {"LowerBack": "Spine", "Spine": "Spine1", "Spine1": "Spine2"}
+    for bone in list(obj.data.bones):
+        bone.name = "mixamorig:" + rename.get(bone.name, bone.name)
+
+
+def _keys_after(obj, action, frame):
+    return {(fc.data_path, fc.array_index): sum(1 for x in animdata.key_values(fc)[0] if x > frame + 1e-4)
+            for fc in animdata.fcurves(obj, action)}
+
+
+@pytest.mark.parametrize("family", list(FAMILIES))
+def test_bake_every_rig_family(family, scene, mocap, model_path):
+    """Exactly the requested predicted keys after the frame, and no original key there
+    (found on CC3/Bandai: a Float/Double crash; on CMU: 210 original keys kept after F)."""
+    obj, fps = mocap_io.import_bvh(mocap / FAMILIES[family])
+    scene.render.fps = int(round(fps))
+    if family == "mixamo_named":
+        _mixamo(obj)
+    sensors.place(obj, 6)
+    model, _ = checkpoint.load(model_path)
+    user = obj.animation_data.action
+    before = _keys(obj, user)
+    first = animdata.action_of(obj).frame_range[0]
+    frame = int(first + fps / 60 * 64)
+    summary = bake.bake(obj, model, frame, 12, "new-action")
+    new = obj.animation_data.action
+    assert new != user and _keys(obj, user) == before
+    after = _keys_after(obj, new, frame)
+    prefix = [f'pose.bones["{bpy.utils.escape_identifier(pb)}"].' for pb in bake.Applier(obj).order]
+    keyed = {k: n for k, n in after.items() if any(k[0].startswith(p) for p in prefix)
+             and (".rotation" in k[0] or k[0].startswith(prefix[0]))}
+    assert keyed and set(keyed.values()) == {12}, family
+    assert all(n == 0 for k, n in after.items() if k not in keyed), family   # none of the real future
+    assert summary["channels"] == len([k for k in keyed])

@@ -92,6 +92,42 @@ def remove_keys(fc, lo, hi):
         points.remove(points[i], fast=True)
 
 
+def hold_after(fc, frame):
+    """Drop every key after `frame`, keeping the curve's value there: a key at `frame` holds it
+    (the keys up to `frame` keep all their attributes; rewritten in bulk)."""
+    points = fc.keyframe_points
+    count = len(points)
+    if not count:
+        return
+    co = array("f", bytes(8 * count))
+    points.foreach_get("co", co)
+    xs = co[0::2]
+    keep = bisect.bisect_right(xs, frame + 1e-4)
+    if keep == count:
+        return
+    held = keep == 0 or abs(xs[keep - 1] - frame) > 1e-4
+    value = fc.evaluate(frame)
+    old = {}
+    for name, width, code in _KEEP:
+        buf = array(code, bytes(4 * width * count))
+        points.foreach_get(name, buf)
+        old[name] = buf[:keep * width]
+    if held:   # a new key at the frame, like the one before it
+        old["co"] += array("f", (frame, value))
+        old["handle_left"] += array("f", (frame, value))
+        old["handle_right"] += array("f", (frame, value))
+        interp = old["interpolation"]
+        old["interpolation"] += array("i", [interp[-1] if len(interp) else _interp_ids()["LINEAR"]])
+        old["handle_left_type"] += array("i", [_handle_id("AUTO_CLAMPED")])
+        old["handle_right_type"] += array("i", [_handle_id("AUTO_CLAMPED")])
+        old["easing"] += array("i", [_easing_id("AUTO")])
+    points.clear()
+    points.add(len(old["co"]) // 2)
+    for name, _, _ in _KEEP:
+        points.foreach_set(name, old[name])
+    fc.update()
+
+
 # Per-key attributes carried over for the keys that stay: (name, values per key, array type).
 _KEEP = (("co", 2, "f"), ("handle_left", 2, "f"), ("handle_right", 2, "f"), ("interpolation", 1, "i"),
          ("handle_left_type", 1, "i"), ("handle_right_type", 1, "i"), ("easing", 1, "i"))

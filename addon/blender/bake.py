@@ -39,7 +39,8 @@ def history(obj, action, frame, binding=None):
     if not first <= frame <= last:
         raise DualPoseError(f"frame {frame} is outside the action ({first}..{last}): bake inside it")
     lo = max(first, int(frame - step * (data.WINDOW + 2)) - 1)
-    clip = synth.synthesize(obj, action=action, frames=range(lo, int(frame) + 2),
+    # One 60 Hz sample past the frame's own, so that its finite differences exist.
+    clip = synth.synthesize(obj, action=action, frames=range(lo, int(frame + step) + 2),
                             drop_leading=None if lo == first else 0, binding=binding)
     return clip, lo
 
@@ -50,22 +51,31 @@ def predict(model, clip, index):
         raise DualPoseError(f"frame has only {max(index + 1, 0)} IMU frames of history; the model needs {need} "
                             f"(about {need / resample.RATE:.2f} s): bake at a later frame")
     if index >= clip["imu"].shape[0]:
-        raise DualPoseError("the frame is past the end of the action: bake at a frame inside it")
+        raise DualPoseError("the frame has no IMU sample after it (the IMU needs the next frame too): "
+                            "bake at an earlier frame")
     window = clip["imu"][index - data.WINDOW + 1:index + 1].unsqueeze(0)
     with torch.inference_mode():
         return matrix_from_sixd(model(window)[0]).double()   # [31, J, 3, 3] local
 
 
-def _target_action(obj, mode):
+def _target_action(obj, mode, frame=None):
+    """The action to key: the user's (insert/replace), or a copy of it holding the history up to
+    `frame` and no key after it (new-action: a prediction never contains the real future).
+    The user's action keeps a fake user, so it stays in the saved file, untouched."""
     ad = obj.animation_data or obj.animation_data_create()
     action = ad.action
     if mode == "new-action" or action is None:   # history up to F, then the prediction
         new = action.copy() if action is not None else bpy.data.actions.new(f"{obj.name} baked")
         new.name = f"{action.name if action else obj.name} predicted"
         slot = ad.action_slot
+        if action is not None:
+            action.use_fake_user = True
         ad.action = new
         if slot is not None and new.slots and ad.action_slot is None:
             ad.action_slot = new.slots[0]
+        if action is not None and frame is not None:
+            for fc in animdata.fcurves(obj, new):
+                animdata.hold_after(fc, frame)
         return new
     return action
 
@@ -106,7 +116,7 @@ def bake(obj, model, frame, count=30, mode="new-action", interpolation="LINEAR")
     index, step = imu_index(clip, frame, start)
     local = predict(model, clip, index)[1:count + 1]
     t1 = time.perf_counter()
-    action = _target_action(obj, mode)
+    action = _target_action(obj, mode, frame)
     frames = [frame + step * (i + 1) for i in range(count)]
     root = _root_locations(obj, applier, action, frame, frames)
     channels = key_pose(obj, action, applier, local, frames, root, interpolation,

@@ -1,6 +1,12 @@
-"""Renders the guide's pictures: `.venv/bin/python docs/make_pictures.py` (needs ../shared/mocap)."""
+"""Renders the guide's pictures: `.venv/bin/python docs/make_pictures.py` (needs ../shared/mocap).
+
+sensors.png is a Workbench render; streams.svg and the Table 1 charts are SVG from core/charts.py.
+`--charts` skips the render and redraws only the SVGs (Table 1 from the figures recorded in docs/benchmarks.md, which
+take about 40 minutes of training to measure again: `dualpose table --png docs/img/table1.svg`).
+"""
 
 import pathlib
+import re
 import sys
 
 import bpy
@@ -57,16 +63,40 @@ def sensors_picture():
 
 
 def streams_picture():
-    from dualpose.addon.blender import mocap, plot, sensors, synth
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    obj, fps = mocap.import_bvh(MOCAP / "cmu_cgspeed_mb" / "02_01.bvh")
-    sensors.place(obj, 6)
-    plot.streams(synth.synthesize(obj, fps=fps), IMG / "streams.png")
+    from dualpose.addon.blender import sources
+    from dualpose.addon.core import charts
+    charts.streams(sources.clip_from_bvh(MOCAP / "cmu_cgspeed_mb" / "02_01.bvh", 6), IMG / "streams.svg")
+
+
+def table_pictures():
+    """Table 1 and the scarcity chart from the table in docs/benchmarks.md (one row per model)."""
+    from dualpose.addon.core import charts
+    from dualpose.model import table
+
+    def num(cell):
+        return None if cell in ("–", "-", "") else float(cell)
+
+    rows = []
+    for line in (ROOT / "docs" / "benchmarks.md").read_text().splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        m = re.fullmatch(r"(birnn|seq|dual)(\d+)-(\d+)", cells[0])
+        if not m:
+            continue
+        arch, layers, sensors = m[1], int(m[2]), int(m[3])
+        pred, recon, std, _, _, ms, paper, paper_std, paper_ms = map(num, cells[2:11])
+        rows.append({"model": cells[0], "arch": arch, "layers": layers, "sensors": sensors, "prediction_mm": pred,
+                     "reconstruction_mm": recon, "std_mm": std, "inference_ms": ms, "paper_error_mm": paper,
+                     "paper_std_mm": paper_std, "paper_inference_ms": paper_ms})
+    want = len(table.TABLE_MODELS + table.SCARCITY_MODELS)
+    assert len(rows) == want, f"found {len(rows)} of {want} Table 1 rows in docs/benchmarks.md"
+    charts.table_charts({"rows": rows}, IMG / "table1.svg")
 
 
 if __name__ == "__main__":
     dualpose.register()
-    sensors_picture()
+    table_pictures()
+    if "--charts" not in sys.argv:
+        sensors_picture()
     streams_picture()
     print("pictures in", IMG, file=sys.stderr)
     import os

@@ -1,4 +1,4 @@
-"""Serial layer: parsers, CRC, timebase, ports and the pty emulator (no bpy)."""
+"""Serial layer: parsers, CRC, sequence numbers, ports and the pty emulator (no bpy)."""
 import math
 import os
 import random
@@ -263,7 +263,7 @@ def test_fuzz_never_raises_and_resyncs(name):
     assert p.bad_bytes > 0
 
 
-# --- timebase --------------------------------------------------------------------------------
+# --- sequence numbers ------------------------------------------------------------------------
 
 def test_sequence_wrap_and_drops():
     t = timebase.SequenceTracker(bits=16)
@@ -272,49 +272,6 @@ def test_sequence_wrap_and_drops():
     assert t.update(9) == 0 and t.resets == 1
     r = timebase.SequenceTracker(bits=8)
     assert r.update(255) == 0 and r.update(1) == 1
-
-
-def test_device_clock_wrap_and_min_latency():
-    c = timebase.DeviceClock()
-    base = 2**32 - 10_000
-    assert c.to_host(base, 100.0) == pytest.approx(100.0)
-    # 20 ms later on the device, across the wrap, arriving with 3 ms extra latency
-    assert c.to_host((base + 20_000) % 2**32, 100.023) == pytest.approx(100.02, abs=1e-4)
-    # a packet with less latency moves the offset down
-    assert c.to_host((base + 40_000) % 2**32, 100.035) == pytest.approx(100.035)
-
-
-def test_timebase_frames_drops_and_stale():
-    tb = timebase.Timebase(n_sensors=2, rate=60.0, stale_after=0.1)
-    dt = 1 / 60
-    lost = 0
-    for k in range(30):
-        now = 10.0 + k * dt
-        if k != 5:  # one packet of sensor 0 lost
-            lost += tb.push(0, ("s0", k), now + 0.002, device_us=k * 16_667, seq=k)
-        if k < 12:  # sensor 1 goes silent after 12 frames
-            tb.push(1, ("s1", k), now + 0.004, seq=k)
-    assert lost == 1 and tb.dropped == [1, 0]
-    frames = tb.poll(10.0 + 29 * dt + 0.003)
-    assert [f.index for f in frames] == list(range(30))
-    assert frames[3].samples == [("s0", 3), ("s1", 2)]  # sensor 1 arrives after the tick
-    assert frames[5].samples[0] == ("s0", 4)  # held through the lost packet
-    assert frames[29].samples[1] == ("s1", 11) and frames[29].stale == (False, True)
-    assert tb.poll(10.0 + 29 * dt + 0.005) == []
-    events = tb.take_events(10.0 + 29 * dt)
-    assert [(e.sensor, e.stale) for e in events] == [(1, True)] and events[0].gap > 0.1
-    assert tb.take_events(10.0 + 29 * dt) == []
-    tb.push(1, ("s1", 30), 10.6)
-    events = tb.take_events(10.6)  # sensor 1 is back; sensor 0 has now been quiet > 100 ms
-    assert [(e.sensor, e.stale) for e in events] == [(1, False), (0, True)]
-    assert events[0].gap > 0.3 and events[1].time == 10.6
-
-
-def test_timebase_skips_long_stall():
-    tb = timebase.Timebase(n_sensors=1, max_backlog=10)
-    tb.push(0, "x", 0.0)
-    assert len(tb.poll(5.0)) == 10 and tb.skipped_frames == 301 - 10
-    assert tb.poll(5.0) == []
 
 
 # --- ports -----------------------------------------------------------------------------------

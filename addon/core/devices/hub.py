@@ -23,6 +23,7 @@ CSV line (for hobby sketches)::
 Same fields and units; XX is two hex digits, the XOR of every character before '*'
 (as in NMEA). '\\r\\n' is accepted; blank lines and lines starting with '#' are ignored.
 """
+import binascii
 import math
 import struct
 from dataclasses import dataclass
@@ -51,23 +52,9 @@ class HubSample:
     gyro: tuple = None
 
 
-def _crc_table():
-    table = []
-    for b in range(256):
-        c = b << 8
-        for _ in range(8):
-            c = ((c << 1) ^ 0x1021) if c & 0x8000 else (c << 1)
-        table.append(c & 0xFFFF)
-    return tuple(table)
-
-
-_TABLE = _crc_table()
-
-
 def crc16_ccitt_false(data, crc=0xFFFF):
-    for b in data:
-        crc = ((crc << 8) & 0xFFFF) ^ _TABLE[(crc >> 8) ^ b]
-    return crc
+    """CRC-16/CCITT-FALSE: binascii's CRC-CCITT (poly 0x1021, no reflection) started at 0xFFFF."""
+    return binascii.crc_hqx(data, crc)
 
 
 def _finite(values):

@@ -1,5 +1,6 @@
 """The Live sub-panel of the DualPose tab: port bindings, settings, Start/Stop, status."""
 import os
+import textwrap
 import time
 
 import bpy
@@ -113,14 +114,8 @@ class DUALPOSE_PT_live(bpy.types.Panel):
 
 
 def _wrap(text, width=48):
-    words, lines, cur = text.split(), [], ""
-    for w in words:
-        if cur and len(cur) + 1 + len(w) > width:
-            lines.append(cur)
-            cur = w
-        else:
-            cur = f"{cur} {w}".strip()
-    return lines + ([cur] if cur else [])
+    # Whole words only, as before: a port path or file name stays on one line.
+    return textwrap.wrap(text, width, break_long_words=False, break_on_hyphens=False)
 
 
 CLASSES = (DUALPOSE_PT_live,)

@@ -3,6 +3,7 @@ import sys
 
 from ...model.errors import DualPoseError
 from ..core import torch_env
+from ..core.progress import Progress
 from .common import add_json_flag, existing_file
 
 
@@ -24,25 +25,25 @@ def add_parser(sub):
     p.set_defaults(run=run_eval)
 
 
-_last = [0.0]
+def _epoch_progress():
+    """Steps on one throttled Progress line per epoch; the validation error closes it on a line of its own."""
+    bars = {}
 
-
-def _progress_line(epoch, step, steps, train_loss, val_loss):
-    import time
-    if val_loss is None and time.monotonic() - _last[0] < 0.5:
-        return
-    _last[0] = time.monotonic()
-    val = f" val {val_loss * 1e4:.2f}" if val_loss is not None else ""
-    sys.stderr.write(f"\repoch {epoch + 1} [{step}/{steps}] train {train_loss * 1e4:.2f}{val} (x1e-4 m^2)")
-    if val_loss is not None:
-        sys.stderr.write("\n")
-    sys.stderr.flush()
+    def report(epoch, step, steps, train_loss, val_loss):
+        if epoch not in bars:
+            bars[epoch] = Progress(f"epoch {epoch + 1}", steps)
+        bars[epoch].update(step, f"train {train_loss * 1e4:.2f} (x1e-4 m^2)")
+        if val_loss is not None:
+            bars.pop(epoch).finish()
+            sys.stderr.write(f"epoch {epoch + 1}: train {train_loss * 1e4:.2f} val {val_loss * 1e4:.2f} (x1e-4 m^2)\n")
+            sys.stderr.flush()
+    return report
 
 
 def run_train(args):
     torch_env.require_torch()
     from ...model import train
-    summary = train.run(args, progress=_progress_line)
+    summary = train.run(args, progress=_epoch_progress())
     if not args.json:
         print(f"best validation {summary['best_val'] * 1e4:.2f} x1e-4 m^2 -> {summary['out']}")
     return summary

@@ -28,7 +28,6 @@ from .skeleton import JOINTS, SITE_SEGMENT
 
 REQUIRED = ("pelvis", "spine1", "head") + tuple(
     f"{s}_{j}" for j in ("hip", "knee", "ankle", "shoulder", "elbow", "wrist") for s in ("left", "right"))
-OPTIONAL = ("spine2", "spine3", "neck", "left_collar", "right_collar", "left_foot", "right_foot")
 
 # Sided roles, parent to child; each lists the name cores that may mean it.
 # A core listed for two roles (foot, shoulder) goes to the upper one first:
@@ -295,15 +294,6 @@ def detect(bones):
     if missing:
         raise BoneMapError(missing)
     return jm
-
-
-def is_humanoid(bones):
-    """True if detect() can map every required joint."""
-    try:
-        detect(bones)
-    except BoneMapError:
-        return False
-    return True
 
 
 def sites_from_map(jointmap, sites):

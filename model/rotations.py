@@ -44,10 +44,6 @@ def quat_mul(a, b):
     ), -1)
 
 
-def quat_conj(q):
-    return q * torch.tensor((1.0, -1.0, -1.0, -1.0), dtype=q.dtype, device=q.device)
-
-
 def slerp(a, b, t):
     """Spherical interpolation of unit quaternions, shortest path."""
     dot = (a * b).sum(-1, keepdim=True)

@@ -258,7 +258,6 @@ def test_not_humanoid_chain():
              ("c", "b", (0, 0, 2), (0, 0, 3))]
     with pytest.raises(bonemap.BoneMapError, match="not a humanoid armature"):
         bonemap.detect(bones)
-    assert not bonemap.is_humanoid(bones)
 
 
 def test_not_humanoid_quadruped():

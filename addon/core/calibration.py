@@ -165,10 +165,6 @@ class Calibration:
     def state(self):
         return {"heading": self.heading.clone(), "mount": self.mount.clone(), "pose": self.pose or ""}
 
-    @classmethod
-    def from_state(cls, d):
-        return cls(d["heading"], d["mount"], d["pose"] or None)
-
 
 def _check_hold(site, q, a):
     """Mean R_IS [3, 3] of a hold, after checking it is still, non-empty and Z up."""

@@ -6,6 +6,7 @@ ARCHS = ("dual", "seq", "birnn")
 DEFAULTS = {
     "arch": "dual", "layers": 3, "sensors": 6, "frames": 50, "features": 15,
     "joints": 22, "future": 30, "hidden": 256, "ffn": 2, "tail": 4, "basis": 10, "rnn": 512,
+    "root": False,   # contact + root-velocity heads (root translation); False: pose only, as Table 1
 }
 
 

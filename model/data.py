@@ -95,13 +95,14 @@ class Windows:
     """All (clip, frame) windows of a set of clips: 50 frames in, 1 + 30 frames of targets."""
 
     def __init__(self, clips, sites, stride=1):
-        self.imu, self.rot, self.pos = [], [], []
+        self.imu, self.rot, self.pos, self.labels = [], [], [], []
         self.index = []
         for ci, c in enumerate(clips):
             order = [c["sites"].index(s) for s in sites]
             self.imu.append(c["imu"][:, order].float())
             self.rot.append(c["rotations"].float())
             self.pos.append(fk.canonical_fk(c["rotations"].float())[0])
+            self.labels.append(_root_labels(c))
             t = c["imu"].shape[0]
             self.index.extend((ci, f) for f in range(WINDOW - 1, t - FUTURE, stride))
 
@@ -118,6 +119,20 @@ class Windows:
             p.append(self.pos[ci][f:f + FUTURE + 1])
             prev.append(self.pos[ci][f - 1])
         return torch.stack(x), torch.stack(r), torch.stack(p), torch.stack(prev)
+
+
+    def root_batch(self, ids):
+        """Root-motion targets of the same windows: (contact [B, 31, 2], velocity [B, 31, 3])."""
+        y = torch.stack([self.labels[ci][f:f + FUTURE + 1] for ci, f in (self.index[i] for i in ids)])
+        return y[..., :2], y[..., 2:]
+
+
+def _root_labels(clip):
+    """[T, 5]: contact (2) and root velocity (3) labels; NaN where a clip has none (hand-made)."""
+    t = clip["imu"].shape[0]
+    if "contact" not in clip or "root_velocity" not in clip:
+        return torch.full((t, 5), float("nan"))
+    return torch.cat((clip["contact"].float(), clip["root_velocity"].float()), -1)
 
 
 def check_sites(clips, sites):

@@ -7,8 +7,9 @@ import torch
 
 from .errors import DualPoseError
 
-FORMAT_VERSION = 1
-KEYS = ("imu", "sites", "fps", "joints", "rotations", "root", "source", "format_version")
+FORMAT_VERSION = 2   # 2: contact and root_velocity labels (root translation)
+KEYS = ("imu", "sites", "fps", "joints", "rotations", "root", "contact", "root_velocity", "source",
+        "format_version")
 
 # One IMU frame is [N, 15]: a row-major 3x3 world-from-sensor rotation, then acceleration
 # (m/s², world, gravity-free), then angular velocity (rad/s, world).
@@ -53,6 +54,7 @@ def load_clip(path):
                             "make it with `dualpose synth`") from None
     if not isinstance(clip, dict) or clip.get("format_version") != FORMAT_VERSION:
         found = clip.get("format_version") if isinstance(clip, dict) else "?"
-        raise DualPoseError(f"{path}: dataset format_version {found}, this DualPose reads "
-                            f"{FORMAT_VERSION}: synthesize it again")
+        why = " (it has no contact / root-velocity labels)" if found == 1 else ""
+        raise DualPoseError(f"{path}: dataset format_version {found}{why}, this DualPose reads "
+                            f"{FORMAT_VERSION}: re-run `dualpose synth` on its source to make it again")
     return clip

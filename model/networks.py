@@ -236,26 +236,61 @@ class PoseHead(nn.Module):
                 + rows * cols * self.joints * 6)
 
 
+class RootHead(nn.Module):
+    """Root-motion head (issue 12): per frame 0..future, two contact logits (left, right foot)
+    and the root velocity (m/s, that frame's heading frame). One hidden ReLU layer on the same
+    last `tail` frames' features as the pose head; one free output per frame (contacts switch
+    too fast for the pose head's smooth DCT basis). Starts at logits 0 and velocity 0."""
+
+    OUT = 5
+
+    def __init__(self, width, future, hidden, tail):
+        super().__init__()
+        self.tail, self.frames = tail, 1 + future
+        self.fc1 = nn.Linear(tail * width, hidden)
+        self.fc2 = nn.Linear(hidden, self.frames * self.OUT)
+        with torch.no_grad():
+            self.fc2.weight.mul_(0.01)
+            self.fc2.bias.zero_()
+
+    def forward(self, h):  # [B, S, D] -> [B, 1 + future, 5]
+        return self.fc2(fn.relu(self.fc1(h[:, -self.tail:].flatten(1)))).view(h.shape[0], self.frames, self.OUT)
+
+    def macs(self):
+        return self.fc1.in_features * self.fc1.out_features + self.fc2.in_features * self.fc2.out_features
+
+
 class PoseNet(nn.Module):
-    """Positional encoding, `layers` stacked attention blocks, fully connected head."""
+    """Positional encoding, `layers` stacked attention blocks, fully connected head
+    (and, with root=True, the root-motion head beside it: ``forward_root``)."""
 
     def __init__(self, arch="dual", layers=3, sensors=6, frames=50, features=15, joints=22,
-                 future=30, hidden=256, ffn=2, tail=4, basis=10):
+                 future=30, hidden=256, ffn=2, tail=4, basis=10, root=False):
         super().__init__()
         block = {"dual": DualAttentionBlock, "seq": SequentialAttentionBlock}[arch]
         self.sensors, self.frames, self.features = sensors, frames, features
         self.pe = PositionalEncoding(frames, sensors, features)
         self.blocks = nn.ModuleList(block(frames, sensors, features, ffn) for _ in range(layers))
         self.head = PoseHead(sensors * features, joints, future, hidden, min(tail, frames), basis)
+        self.root_head = RootHead(sensors * features, future, hidden, min(tail, frames)) if root else None
 
-    def forward(self, x):  # [B, S, N, F]
+    def trunk(self, x):  # [B, S, N, F] -> [B, S, N·F]
         h = self.blocks[0](self.pe(x), x)  # PE on the sequential input only (§4.4)
         for blk in self.blocks[1:]:
             h = blk(h)
-        return self.head(h.flatten(2))
+        return h.flatten(2)
+
+    def forward(self, x):  # [B, S, N, F]
+        return self.head(self.trunk(x))
+
+    def forward_root(self, x):
+        """(pose [B, 1 + future, J, 6], root [B, 1 + future, 5]) from one trunk pass."""
+        h = self.trunk(x)
+        return self.head(h), self.root_head(h)
 
     def macs(self):
-        return sum(b.macs() for b in self.blocks) + self.head.macs()
+        return sum(b.macs() for b in self.blocks) + self.head.macs() + (
+            self.root_head.macs() if self.root_head is not None else 0)
 
 
 class BiRNN(nn.Module):
@@ -267,16 +302,23 @@ class BiRNN(nn.Module):
     """
 
     def __init__(self, sensors=6, frames=50, features=15, joints=22, future=30, hidden=256,
-                 tail=4, basis=10, rnn=512):
+                 tail=4, basis=10, rnn=512, root=False):
         super().__init__()
         self.sensors, self.frames, self.features = sensors, frames, features
         self.embed = nn.Linear(sensors * features, rnn)
         self.lstm = nn.LSTM(rnn, rnn, num_layers=2, bidirectional=True, batch_first=True)
         self.head = PoseHead(2 * rnn, joints, future, hidden, min(tail, frames), basis)
+        self.root_head = RootHead(2 * rnn, future, hidden, min(tail, frames)) if root else None
+
+    def trunk(self, x):
+        return self.lstm(fn.relu(self.embed(x.flatten(2))))[0]
 
     def forward(self, x):  # [B, S, N, F]
-        h, _ = self.lstm(fn.relu(self.embed(x.flatten(2))))
-        return self.head(h)
+        return self.head(self.trunk(x))
+
+    def forward_root(self, x):
+        h = self.trunk(x)
+        return self.head(h), self.root_head(h)
 
     def macs(self):
         r, s = self.lstm.hidden_size, self.frames

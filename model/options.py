@@ -20,4 +20,6 @@ def add_train_arguments(p):
     p.add_argument("--no-mirror", action="store_true", help="do not mirror half of each batch left/right")
     p.add_argument("--patience", type=int, default=4, help="early stopping: epochs without a better validation")
     p.add_argument("--no-noise", action="store_true", help="no sensor noise / mounting-error augmentation")
+    p.add_argument("--no-root", action="store_true",
+                   help="pose only: no contact / root-velocity heads (Table 1's networks)")
     p.add_argument("--rot-weight", type=float, default=0.1, help="weight of the 6D rotation term added to Eq. 25")

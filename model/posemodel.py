@@ -27,10 +27,30 @@ class PoseModel(nn.Module):
             x, h = data.to_heading_frame(x, self.pelvis)
         return (x - self.mean) / self.std, h
 
-    def forward(self, x):
-        """x [B, 50, N, 15] raw -> [B, 31, J, 6]."""
+    @property
+    def has_root(self):
+        """True when the network has the root-motion heads (config "root")."""
+        return getattr(self.net, "root_head", None) is not None
+
+    def forward(self, x, root=False):
+        """x [B, 50, N, 15] raw -> [B, 31, J, 6]; root=True (a model with the heads): the tuple
+        of ``forward_root`` (one call, so DDP sees it)."""
         z, h = self.normalise(x)
-        out = self.net(z)
+        if not root:
+            return self._output(self.net(z), h, x)
+        pose, out = self.net.forward_root(z)
+        return self._output(pose, h, x), torch.sigmoid(out[..., :2]), out[..., 2:]
+
+    def _output(self, out, h, x):
+        """World-frame root, then the sensed segments set to what the sensors measure."""
+        return sensed.impose_sixd(self._unhead(out, h), x, self.sites, self.sensed)
+
+    def forward_root(self, x):
+        """x raw -> (pose [B, 31, J, 6], contact probabilities [B, 31, 2], root velocity
+        [B, 31, 3] m/s in each frame's heading frame). Only for a model with the heads."""
+        return self(x, root=True)
+
+    def _unhead(self, out, h):
         if h is None:
             return out
         # Turning the two 6D vectors by H turns their Gram-Schmidt frame by H: one small matmul.

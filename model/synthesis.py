@@ -5,7 +5,7 @@ Inputs are world transforms already sampled by Blender (reference path) or by
 """
 import torch
 
-from . import dataset, imu, resample, retarget
+from . import contacts, dataset, imu, resample, retarget
 
 
 def leading_reference_frames(rot, limit=10):
@@ -53,7 +53,11 @@ def synthesize(bone_world, fps, sensor_bone, sensor_offset, joint_bone, mapped, 
     root[:, :3, :3] = glob[:, 0]
     root[:, :3, 3] = j_pos[:, 0]
     root[:, 3, 3] = 1
+    contact = contacts.contact_labels(j_pos, resample.RATE, mapped, glob)          # root-motion labels (issue 12)
+    velocity = contacts.root_velocity(j_pos[:, 0], glob[:, 0], resample.RATE)
     return {
+        "contact": imu.interior(contact).float(),
+        "root_velocity": imu.interior(velocity).float(),
         "imu": feats.float(),
         "joints": imu.interior(j_pos).float(),
         "rotations": imu.interior(retarget.to_local(glob)).float(),

@@ -13,7 +13,7 @@ import time
 
 import torch
 
-from . import augment, checkpoint, data, dataset, fk, mirror, networks, skeleton
+from . import augment, checkpoint, data, dataset, fk, mirror, networks, skeleton, translation
 from .errors import DualPoseError
 from .options import add_train_arguments
 from .posemodel import PoseModel, feature_stats
@@ -52,7 +52,7 @@ def _dist():
 
 def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64, device="cpu", seed=0,
           epoch_windows=20000, patience=4, resume=None, progress=None, threads=None, heading=True, mirrored=True,
-          noise=True, rot_weight=ROT_WEIGHT, return_model=False):
+          noise=True, rot_weight=ROT_WEIGHT, return_model=False, root=True):
     rank, world = _dist()
     if threads:
         torch.set_num_threads(threads)
@@ -70,7 +70,7 @@ def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64,
         raise DualPoseError("too little data: training and validation each need clips of at least "
                             f"{data.WINDOW + data.FUTURE} frames at 60 Hz")
     mean, std = feature_stats(train_set, sites, heading=heading)
-    config = networks.model_config(arch=arch, layers=layers, sensors=sensors)
+    config = networks.model_config(arch=arch, layers=layers, sensors=sensors, root=bool(root))
     model = PoseModel(config, sites, mean, std, heading=heading).to(device)
     opt = torch.optim.Adam(model.parameters(), lr=1e-3)
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda e: 0.98 ** e)
@@ -92,7 +92,7 @@ def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64,
         "clips_val": [str(files[i]) for i in val_ids], "commit": git_commit(), "seed": seed,
         "train_windows": len(train_set), "val_windows": len(val_set),
         "licences": sorted({str(c["source"].get("licence")) for c in clips}),
-        "rot_weight": rot_weight, "heading": heading,
+        "rot_weight": rot_weight, "heading": heading, "root": bool(root),
         "augmentation": {"mirror": mirrored, "noise": augment.DEFAULTS if noise else None},
     }
     bad, t0 = 0, time.perf_counter()
@@ -104,14 +104,24 @@ def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64,
         total = 0.0
         for step in range(per_epoch):
             lo = (step * world + rank) * batch
-            x, rot, pos, _ = train_set.batch(order[lo:lo + batch])
+            ids = order[lo:lo + batch]
+            x, rot, pos, _ = train_set.batch(ids)
+            if root:
+                contact, vel = train_set.root_batch(ids)
             if mirrored:   # half of each batch reflected left/right: twice the motion variety
                 flip = torch.rand(x.shape[0], generator=g) < 0.5
                 x[flip], rot[flip] = mirror.mirror(x[flip], rot[flip], sites)
                 pos[flip] = fk.canonical_fk(rot[flip])[0]
+                if root:
+                    contact[flip], vel[flip] = translation.mirror_labels(contact[flip], vel[flip])
             if noise:   # real sensors are noisy and never strapped on exactly
                 x = augment.corrupt_windows(x, g)
-            loss, pos_loss = pose_loss(net(x.to(device)), rot.to(device), pos.to(device), rot_weight)
+            if root:   # root-motion heads (issue 12), trained with the pose loss
+                out, p_contact, p_vel = net(x.to(device), root=True)
+                loss, pos_loss = pose_loss(out, rot.to(device), pos.to(device), rot_weight)
+                loss = loss + translation.root_loss(p_contact, p_vel, contact.to(device), vel.to(device))[0]
+            else:
+                loss, pos_loss = pose_loss(net(x.to(device)), rot.to(device), pos.to(device), rot_weight)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
@@ -164,7 +174,7 @@ def run(args, progress=None):
                  epoch_windows=args.epoch_windows, patience=args.patience,
                  resume=args.out + ".last" if args.resume else None,
                  progress=progress, threads=args.threads, heading=not args.no_heading, mirrored=not args.no_mirror,
-                 noise=not args.no_noise, rot_weight=args.rot_weight)
+                 noise=not args.no_noise, rot_weight=args.rot_weight, root=not getattr(args, "no_root", False))
 
 
 def _line_progress(epoch, step, steps, train_loss, val_loss):

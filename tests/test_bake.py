@@ -217,3 +217,55 @@ def test_bake_every_rig_family(family, scene, mocap, model_path):
     assert keyed and set(keyed.values()) == {12}, family
     assert all(n == 0 for k, n in after.items() if k not in keyed), family   # none of the real future
     assert summary["channels"] == len([k for k in keyed])
+
+
+@pytest.fixture(scope="module")
+def root_model_path(tmp_path_factory):
+    """A model with the root-motion heads (issue 12), untrained but moving."""
+    torch.manual_seed(1)
+    model = PoseModel(networks.model_config(arch="dual", layers=1, root=True), skeleton.layout(6))
+    for p in model.net.parameters():
+        p.data.mul_(3.0)
+    networks.forget_folds(model)
+    return checkpoint.save(tmp_path_factory.mktemp("mr") / "mr.pt", model)
+
+
+def _evaluated_pelvis(obj, frames, bone="Hips"):
+    """World head of the pelvis bone at scene frames, as Blender's depsgraph evaluates it."""
+    scene = obj.users_scene[0]
+    out = []
+    for f in frames:
+        scene.frame_set(int(f))
+        out.append(list(obj.matrix_world @ obj.pose.bones[bone].head))
+    return torch.tensor(out, dtype=torch.float64)
+
+
+@pytest.mark.parametrize("which", ["root_model_path", "model_path"])
+def test_bake_range_root_keys_follow_the_fused_path(cmu, which, request):
+    """bake --range keys the root bone's location so that Blender's own evaluation puts the
+    pelvis on the fused trajectory: anchor + scale * (path - path[0]), with the scale from
+    the rig's rest bones. Both a model with heads and a pose-only one (the fallback)."""
+    from dualpose.addon.blender import synth
+    from dualpose.model import data, translation
+    model, _ = checkpoint.load(request.getfixturevalue(which))
+    clip = synth.synthesize(cmu, action=cmu.animation_data.action, recipe=model.synthesis)
+    summary = bake.reconstruct_range(cmu, model)
+    assert summary["root_motion"] == ("heads" if model.has_root else "fallback")
+    assert summary["root_keys"] == "bone"
+    # The reference trajectory, straight from the model and the fusion.
+    windows = clip["imu"].unfold(0, data.WINDOW, 1).permute(0, 3, 1, 2)
+    with torch.inference_mode():
+        local, contact, vel, _ = translation.root_outputs(model, windows)
+    path = translation.fuse(local[:, 0], contact[:, 0], vel[:, 0])
+    bones = cmu.data.bones
+    mw = cmu.matrix_world
+    rest_pelvis = mw @ bones["Hips"].head_local
+    ankles = [(mw @ bones[b].head_local).z for b in ("LeftFoot", "RightFoot")]   # BVH bone = segment below
+    scale = (rest_pelvis.z - sum(ankles) / 2) / 0.89
+    anchor = clip["root"][data.WINDOW - 1, :3, 3].double()   # metres; 02_01 imports in metres
+    expected = anchor + scale * (path - path[0])
+    frames = [summary["first_frame"] + 2 * i for i in (0, 10, 40, 80, 120)]
+    got = _evaluated_pelvis(cmu, frames)
+    want = expected[[0, 10, 40, 80, 120]]
+    assert (got - want).norm(dim=-1).max() < 1e-3   # metres
+    assert (path[-1] - path[0])[:2].norm() > 0.01 or not model.has_root   # the heads' path moves

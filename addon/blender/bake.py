@@ -13,7 +13,7 @@ import torch
 from ...model import data, resample
 from ...model.errors import DualPoseError
 from ...model.rotations import matrix_from_sixd
-from . import animdata, rig, sensors, synth
+from . import animdata, rig, rootkeys, sensors, synth
 from .animdata import BAKE_MODES as MODES
 from .keying import Applier, key_pose
 
@@ -80,21 +80,6 @@ def _target_action(obj, mode, frame=None):
     return action
 
 
-def _root_locations(obj, applier, action, frame, frames):
-    """Root-bone location keys that carry the root on at its velocity over the last 5 scene frames."""
-    pb = applier.pose_bones[applier.root]
-    curves = {fc.array_index: fc for fc in animdata.fcurves(obj, action)
-              if fc.data_path == f'pose.bones["{bpy.utils.escape_identifier(pb.name)}"].location'}
-    if not curves:
-        return None
-    now = torch.tensor([curves[i].evaluate(frame) if i in curves else 0.0 for i in range(3)], dtype=torch.float64)
-    back = torch.tensor([curves[i].evaluate(frame - 5) if i in curves else 0.0 for i in range(3)],
-                        dtype=torch.float64)
-    vel = (now - back) / 5
-    steps = torch.tensor(frames, dtype=torch.float64) - frame
-    return now + steps[:, None] * vel
-
-
 def bake(obj, model, frame, count=30, mode="new-action", interpolation="LINEAR"):
     """Predict `count` frames after `frame` and key them. Returns the JSON summary."""
     rig.require_armature(obj)
@@ -118,31 +103,36 @@ def bake(obj, model, frame, count=30, mode="new-action", interpolation="LINEAR")
     t1 = time.perf_counter()
     action = _target_action(obj, mode, frame)
     frames = [frame + step * (i + 1) for i in range(count)]
-    root = _root_locations(obj, applier, action, frame, frames)
-    channels = key_pose(obj, action, applier, local, frames, root, interpolation,
+    path, root_source = rootkeys.future_path(model, clip, index)   # fused root translation (issue 12)
+    channels = key_pose(obj, action, applier, local, frames, None, interpolation,
                           replace_after=frame if mode != "insert" else None)
+    anchor = path[0] / rig.unit_scale(obj)
+    channels += rootkeys.key_path(obj, action, applier, path[:count + 1], anchor, frames, interpolation, skip=1)[0]
     t2 = time.perf_counter()
     return {"frames_baked": count, "bones": len(applier.pose_bones), "channels": channels, "action": action.name,
-            "first_frame": frames[0], "last_frame": frames[-1],
+            "first_frame": frames[0], "last_frame": frames[-1], "root_motion": root_source,
             "ms": {"inference": round((t1 - t0) * 1e3, 2), "writing": round((t2 - t1) * 1e3, 2)}}
 
 
-def reconstruct(obj, model, take_imu, start_frame=1, mode="new-action", interpolation="LINEAR", step=1.0):
-    """Bake range: the current-frame pose of every window of a take [T, N, 15] (frames 50..T)."""
+def reconstruct(obj, model, take_imu, start_frame=1, mode="new-action", interpolation="LINEAR", step=1.0,
+                anchor=None):
+    """Bake range: the current-frame pose of every window of a take [T, N, 15] (frames 50..T),
+    and the fused root path from ``anchor`` (world, scene units; default: the rig's rest pelvis)."""
     rig.require_armature(obj)
     check_writable(obj)
     if take_imu.shape[0] < data.WINDOW:
         raise DualPoseError(f"the take has {take_imu.shape[0]} frames; reconstruction needs at least {data.WINDOW}")
     windows = take_imu.unfold(0, data.WINDOW, 1).permute(0, 3, 1, 2)
-    with torch.inference_mode():
-        out = torch.cat([model(windows[i:i + 256])[:, 0] for i in range(0, windows.shape[0], 256)])
-    local = matrix_from_sixd(out).double()
+    local, path, root_source = rootkeys.range_outputs(model, windows)
     applier = Applier(obj)
     action = _target_action(obj, mode)
     frames = [start_frame + step * (data.WINDOW - 1 + i) for i in range(local.shape[0])]
     key_pose(obj, action, applier, local, frames, None, interpolation)
+    if anchor is None:
+        anchor = rootkeys.RootKeys(obj, applier).rest_pelvis
+    _, root_mode = rootkeys.key_path(obj, action, applier, path, anchor, frames, interpolation)
     return {"frames_baked": len(frames), "bones": len(applier.pose_bones), "action": action.name,
-            "first_frame": frames[0], "last_frame": frames[-1]}
+            "first_frame": frames[0], "last_frame": frames[-1], "root_motion": root_source, "root_keys": root_mode}
 
 
 def reconstruct_range(obj, model, take_path=None, mode="new-action", interpolation="LINEAR"):
@@ -158,7 +148,8 @@ def reconstruct_range(obj, model, take_path=None, mode="new-action", interpolati
     clip = synth.synthesize(obj, action=source)
     step = clip["source"]["fps"] / resample.RATE
     start = rig.frame_range(obj, source)[0] + step * (clip["dropped_frames"] + 1)
-    return reconstruct(obj, model, clip["imu"], start, mode, interpolation, step)
+    first = clip["root"][data.WINDOW - 1, :3, 3].double() / rig.unit_scale(obj)   # the action's own pelvis there
+    return reconstruct(obj, model, clip["imu"], start, mode, interpolation, step, anchor=first)
 
 
 def predicted_joints(obj, model, frame):

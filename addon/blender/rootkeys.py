@@ -1,0 +1,115 @@
+"""Root translation onto a rig (issue 12): the fused canonical pelvis path -> the root bone's
+location channels, or the armature object's where the rig's root bone cannot move
+(connected, or every location channel locked).
+
+The canonical path is in metres on the canonical skeleton; the rig's legs may be longer
+or shorter, so the travel is scaled by the ratio of the rig's rest pelvis-over-ankle
+height to the canonical one (0.89 m), which also converts metres to the scene's units.
+The path is anchored: ``target(t) = anchor + scale * (path(t) - path(0))``, with the
+anchor the pelvis bone's world head where the keyed stretch begins.
+"""
+import bpy
+import torch
+from mathutils import Vector
+
+from ...model import skeleton
+from . import animdata
+
+CANONICAL_HEIGHT = -(skeleton.OFFSETS[1][2] + skeleton.OFFSETS[4][2] + skeleton.OFFSETS[7][2])  # 0.89 m
+
+
+class RootKeys:
+    def __init__(self, obj, applier):
+        self.obj, self.applier = obj, applier
+        pb = applier.pose_bones[applier.root]
+        self.root_bone = pb
+        movable = not pb.bone.use_connect and not all(pb.lock_location)
+        self.mode = "bone" if movable else "object"
+        names = applier.binding.bones
+        pelvis = names[skeleton.INDEX["pelvis"]]
+        self.pelvis = obj.pose.bones[pelvis]
+        mw = obj.matrix_world
+        heads = [mw @ obj.data.bones[names[skeleton.INDEX[j]]].head_local for j in ("left_ankle", "right_ankle")]
+        rest_pelvis = mw @ obj.data.bones[pelvis].head_local
+        self.rest_pelvis = torch.tensor(tuple(rest_pelvis), dtype=torch.float64)
+        height = rest_pelvis.z - (heads[0].z + heads[1].z) / 2
+        self.scale = height / CANONICAL_HEIGHT if height > 1e-6 else 1.0
+
+    def pelvis_world(self):
+        """The pelvis bone's head in the world as Blender evaluates it now."""
+        return self.obj.matrix_world @ self.pelvis.head
+
+    def targets(self, path, anchor):
+        """World pelvis targets [T, 3] for a canonical path [T, 3] (m) anchored at ``anchor``."""
+        path = torch.as_tensor(path, dtype=torch.float64)
+        a = torch.tensor(tuple(anchor), dtype=torch.float64)
+        return a + self.scale * (path - path[0])
+
+    def values(self, targets):
+        """(data path, group, [T, 3] channel values) that put the pelvis head on ``targets``."""
+        obj = self.obj
+        if self.mode == "object":
+            # location such that matrix_world @ head = target, for an unparented object:
+            # target = loc + R S head_arm  ->  loc = target - (matrix_world @ head - location)
+            base = torch.tensor(tuple(obj.matrix_world @ self.pelvis.head - obj.matrix_world.translation),
+                                dtype=torch.float64)
+            return "location", "Object Transforms", targets - base
+        inv = obj.matrix_world.inverted()
+        rest = self.root_bone.bone.matrix_local.to_3x3()
+        # With zero root location the pelvis head sits at its rest head (the applier keeps the
+        # in-between bones' rotation identity and a bone's rotation never moves its own head).
+        head0 = obj.data.bones[self.pelvis.name].head_local
+        rest_t = torch.tensor([list(r) for r in rest.inverted()], dtype=torch.float64)
+        arm = torch.stack([torch.tensor(tuple(inv @ Vector(t.tolist()) - head0), dtype=torch.float64)
+                           for t in targets])
+        path = f'pose.bones["{bpy.utils.escape_identifier(self.root_bone.name)}"].location'
+        return path, self.root_bone.name, (rest_t @ arm.unsqueeze(-1)).squeeze(-1)
+
+    def key(self, action, targets, frames, interpolation="LINEAR"):
+        """Writes the location keys (bulk); returns the channel count."""
+        path, group, vals = self.values(targets)
+        for i in range(3):
+            animdata.write_keys(self.obj, action, path, i, list(frames), vals[:, i].tolist(), interpolation,
+                                group=group)
+        return 3
+
+    def apply(self, target):
+        """Live: put the pelvis on one world target now (no keys)."""
+        _, _, vals = self.values(torch.as_tensor(target, dtype=torch.float64).reshape(1, 3))
+        if self.mode == "object":
+            self.obj.location = vals[0].tolist()
+        else:
+            self.root_bone.location = vals[0].tolist()
+
+
+def future_path(model, clip, index):
+    """Fused canonical pelvis path [31, 3] over the window ending at ``index`` (frame 0: now),
+    started at the clip's own pelvis, and the estimate's source ("heads" or "fallback")."""
+    from ...model import data, translation
+    window = clip["imu"][index - data.WINDOW + 1:index + 1].unsqueeze(0)
+    with torch.inference_mode():
+        local, contact, vel, source = translation.root_outputs(model, window)
+    start = clip["root"][index, :3, 3].double()
+    path = translation.fuse(local[0], contact[0], vel[0], origin=(0.0, 0.0))
+    return path - path[0] + start, source
+
+
+def range_outputs(model, windows, batch=256):
+    """(local [W, J, 3, 3], fused path [W, 3], source) of every window's current frame."""
+    from ...model import translation
+    locs, cons, vels = [], [], []
+    with torch.inference_mode():
+        for i in range(0, windows.shape[0], batch):
+            local, contact, vel, source = translation.root_outputs(model, windows[i:i + batch])
+            locs.append(local[:, 0])
+            cons.append(contact[:, 0])
+            vels.append(vel[:, 0])
+    local = torch.cat(locs)
+    return local, translation.fuse(local, torch.cat(cons), torch.cat(vels)), source
+
+
+def key_path(obj, action, applier, path, anchor, frames, interpolation="LINEAR", skip=0):
+    """Key a canonical path [T, 3] (m), anchored with path[0] at a world point (scene units),
+    at ``frames`` (for path[skip:]). Returns (channels written, "bone" or "object")."""
+    rk = RootKeys(obj, applier)
+    return rk.key(action, rk.targets(path, anchor)[skip:], frames, interpolation), rk.mode

@@ -1,0 +1,118 @@
+"""Root-translation metrics (issue 12) over whole clips: the current-frame output of every
+window, fused into a trajectory (model/translation.py) and compared with the mocap root.
+
+* translation_mm: per 2 s segment (120 frames, one starting every STRIDE frames), the estimate is aligned to
+  the truth at the segment's first frame (position, and heading about Z); the error is the
+  world distance between the two roots 120 frames later; the mean over all segments.
+* still_translation_mm: the same for a root that stays where it was (the truth's travel).
+* foot_skate_mm_s: the mean horizontal speed of the estimated foot (midpoint of ankle and
+  ball) over frame pairs where the truth says that foot is in contact; foot_skate_truth_mm_s:
+  the same measured on the truth's own feet.
+* contact_accuracy / contact_f1: contact probability > 0.5 against the labels.
+"""
+import math
+
+import torch
+
+from . import contacts, data, fk, translation
+
+SEGMENT = 120
+STRIDE = 30   # segments start every 0.5 s (overlapping): short mocap walks still give several
+
+
+def _yaw(rot):
+    """Heading angle (rad) of root rotations [..., 3, 3] (data.heading's yaw)."""
+    h = data.heading(rot)
+    return torch.atan2(h[..., 1, 0], h[..., 0, 0])
+
+
+@torch.no_grad()
+def trajectories(model, clip, batch=256):
+    """Per frame from the first full window on: dict of estimated and true root positions
+    [T', 3], estimated / true foot midpoints [T', 2, 3], contact probabilities and labels."""
+    order = [clip["sites"].index(s) for s in model.sites]
+    imu = clip["imu"][:, order].float()
+    if imu.shape[0] < data.WINDOW:
+        return None
+    windows = imu.unfold(0, data.WINDOW, 1).permute(0, 3, 1, 2)
+    locs, cons, vels = [], [], []
+    for lo in range(0, windows.shape[0], batch):
+        local, contact, vel, source = translation.root_outputs(model, windows[lo:lo + batch])
+        locs.append(local[:, 0])
+        cons.append(contact[:, 0])
+        vels.append(vel[:, 0])
+    local, contact, vel = torch.cat(locs), torch.cat(cons), torch.cat(vels)
+    first = data.WINDOW - 1
+    true = clip["root"][first:, :3, 3].double()
+    true_rot = clip["root"][first:, :3, :3].double()
+    est = translation.fuse(local, contact, vel, origin=tuple(true[0, :2].tolist()))
+    est_feet = (est[:, None, None] + translation.feet_relative(local)).mean(2)
+    _, glob = fk.canonical_fk(clip["rotations"][first:].double())
+    true_feet = contacts.foot_points(clip["joints"][first:].double(), None, glob).mean(2)
+    labels = clip.get("contact")
+    return {"est": est, "true": true, "est_rot": local[:, 0], "true_rot": true_rot, "est_feet": est_feet,
+            "true_feet": true_feet, "contact": contact, "labels": None if labels is None else labels[first:].double(),
+            "source": source}
+
+
+def segment_errors(est, true, est_rot, true_rot, segment=SEGMENT, stride=STRIDE):
+    """(errors [K] m of the aligned estimate, still errors [K] m), one per 2 s segment."""
+    errs, still = [], []
+    for s in range(0, est.shape[0] - segment, stride):
+        e = s + segment
+        turn = float(_yaw(true_rot[s]) - _yaw(est_rot[s]))
+        c, si = math.cos(turn), math.sin(turn)
+        rz = torch.tensor([[c, -si, 0.0], [si, c, 0.0], [0.0, 0.0, 1.0]], dtype=est.dtype)
+        aligned = true[s] + rz @ (est[e] - est[s])
+        errs.append(float((aligned - true[e]).norm()))
+        still.append(float((true[e] - true[s]).norm()))
+    return torch.tensor(errs, dtype=torch.float64), torch.tensor(still, dtype=torch.float64)
+
+
+def skate(feet, labels, fps=60.0):
+    """(sum of horizontal speeds m/s, count) over frame pairs in contact for both frames."""
+    if labels is None:
+        return 0.0, 0
+    both = (labels[1:] > 0.5) & (labels[:-1] > 0.5)             # [T-1, 2]
+    v = (feet[1:, :, :2] - feet[:-1, :, :2]).norm(dim=-1) * fps
+    return float(v[both].sum()), int(both.sum())
+
+
+def evaluate_root(model, clips, segment=SEGMENT):
+    """The metrics above over clips (segments and frames pooled)."""
+    errs, still = [], []
+    skate_est = skate_true = 0.0
+    pairs = 0
+    tp = fp = fn = tn = 0
+    source = None
+    for clip in clips:
+        tr = trajectories(model, clip)
+        if tr is None:
+            continue
+        source = tr["source"]
+        e, s = segment_errors(tr["est"], tr["true"], tr["est_rot"], tr["true_rot"], segment)
+        errs.append(e)
+        still.append(s)
+        a, n = skate(tr["est_feet"], tr["labels"])
+        b, _ = skate(tr["true_feet"], tr["labels"])
+        skate_est, skate_true, pairs = skate_est + a, skate_true + b, pairs + n
+        if tr["labels"] is not None:
+            pred, lab = tr["contact"] > 0.5, tr["labels"] > 0.5
+            tp += int((pred & lab).sum())
+            fp += int((pred & ~lab).sum())
+            fn += int((~pred & lab).sum())
+            tn += int((~pred & ~lab).sum())
+    errs = torch.cat(errs) if errs else torch.zeros(0)
+    still = torch.cat(still) if still else torch.zeros(0)
+    total = tp + fp + fn + tn
+    nan = float("nan")
+    return {
+        "translation_mm": float(errs.mean()) * 1000 if len(errs) else nan,
+        "still_translation_mm": float(still.mean()) * 1000 if len(still) else nan,
+        "translation_segments": int(len(errs)),
+        "foot_skate_mm_s": skate_est / pairs * 1000 if pairs else nan,
+        "foot_skate_truth_mm_s": skate_true / pairs * 1000 if pairs else nan,
+        "contact_accuracy": (tp + tn) / total if total else nan,
+        "contact_f1": 2 * tp / (2 * tp + fp + fn) if tp + fp + fn else nan,
+        "root_source": source or "-",
+    }

@@ -1,0 +1,143 @@
+"""Root translation: the fusion of foot contact and regressed root velocity (pure torch).
+
+Per frame, from the pose (canonical local rotations, root orientation in the world),
+the contact probabilities of the two feet and the root velocity in the heading frame:
+
+* a foot in contact stays put: the root moves by that foot's displacement relative to
+  the pelvis, reversed (p_t - p_{t-1} = f_{t-1} - f_t), feet weighted by probability;
+* with no contact the regressed velocity moves it (turned into the world by the
+  pose's heading);
+* the two blend smoothly: s = smoothstep((max contact - LOW) / (HIGH - LOW));
+* height: in contact the lowest foot point stands on the floor; in flight the
+  velocity carries it; no foot ever goes below the floor (TransPose's gravity rule).
+
+``RootTracker`` is the online form (live, one frame at a time), ``fuse`` runs it over
+a clip (bake range, eval). ``root_outputs`` gives a pose-only model's fallback:
+contacts from the pose (the lower foot is planted), zero velocity.
+"""
+import torch
+
+from . import contacts, fk, skeleton
+
+LOW, HIGH = 0.5, 0.9   # contact probability where the foot term starts / fully takes over
+FPS = 60.0
+_FEET = [skeleton.INDEX[j] for pair in contacts.FEET for j in pair]   # l ankle, l ball, r ankle, r ball
+
+
+def feet_relative(local):
+    """Foot points [..., 2, 2, 3] relative to the pelvis, in world axes, from local [..., J, 3, 3]."""
+    pos, _ = fk.canonical_fk(local)
+    return pos[..., _FEET, :].reshape(*pos.shape[:-2], 2, 2, 3)
+
+
+def smoothstep(x):
+    x = x.clamp(0.0, 1.0)
+    return x * x * (3 - 2 * x)
+
+
+class RootTracker:
+    """Online fusion. ``step`` returns the pelvis world position [3] of the frame."""
+
+    def __init__(self, origin=(0.0, 0.0), floor=0.0, fps=FPS, low=LOW, high=HIGH):
+        self.fps, self.low, self.high = float(fps), low, high
+        self.reset(origin, floor)
+
+    def reset(self, origin=None, floor=None):
+        """Start again at ``origin`` (x, y on the floor; default: where it was set last)."""
+        if origin is not None:
+            self.origin = torch.tensor([float(origin[0]), float(origin[1])], dtype=torch.float64)
+        if floor is not None:
+            self.floor = float(floor)
+        self.position = None
+        self._feet = None
+
+    def state(self):
+        return (None if self.position is None else self.position.clone(),
+                None if self._feet is None else self._feet.clone())
+
+    def restore(self, state):
+        self.position, self._feet = (None if s is None else s.clone() for s in state)
+
+    def step(self, feet, contact, velocity, root_rot):
+        """feet [2, 2, 3] foot points relative to the pelvis (world axes), contact [2] in 0..1,
+        velocity [3] m/s in the heading frame of root_rot [3, 3] (the pose's root orientation)."""
+        feet = feet.to(torch.float64)
+        contact = contact.to(torch.float64).clamp(0.0, 1.0)
+        lowest = feet[..., 2].amin()
+        ground = self.floor - lowest                     # pelvis height with the lowest foot on the floor
+        if self.position is None:
+            self.position = torch.cat((self.origin, ground.reshape(1)))
+            self._feet = feet
+            return self.position.clone()
+        # each foot's planted point: its lower one now
+        k = feet[..., 2].argmin(-1)                       # [2]
+        now = feet[torch.arange(2), k]
+        before = self._feet[torch.arange(2), k]
+        weight = contact.sum()
+        foot_step = ((before - now) * contact[:, None]).sum(0) / weight.clamp(min=1e-6)
+        vel_step = contacts.world_velocity(velocity.to(torch.float64), root_rot.to(torch.float64)) / self.fps
+        s = smoothstep((contact.max() - self.low) / (self.high - self.low))
+        step = s * foot_step + (1 - s) * vel_step
+        p = self.position + step
+        z = s * ground + (1 - s) * p[2]
+        p[2] = torch.maximum(z, ground)
+        self.position, self._feet = p, feet
+        return p.clone()
+
+
+def fuse(local, contact, velocity, origin=(0.0, 0.0), floor=0.0, fps=FPS, tracker=None):
+    """Pelvis world positions [T, 3] over a clip: local [T, J, 3, 3] (root global),
+    contact [T, 2] probabilities, velocity [T, 3] heading frame. ``tracker``: go on from it."""
+    tracker = tracker or RootTracker(origin, floor, fps)
+    feet = feet_relative(local.to(torch.float64))
+    out = [tracker.step(feet[t], contact[t], velocity[t], local[t, 0]) for t in range(local.shape[0])]
+    return torch.stack(out) if out else torch.zeros(0, 3, dtype=torch.float64)
+
+
+def fallback(local):
+    """(contact [..., 2], velocity [..., 3]) for a pose-only model: the lower foot is planted
+    (``contacts.fallback_contacts``), velocity zero."""
+    z = feet_relative(local.to(torch.float64))[..., 2].amin(-1)
+    c = contacts.fallback_contacts(z)
+    return c, torch.zeros(c.shape[:-1] + (3,), dtype=c.dtype)
+
+
+def root_outputs(model, windows):
+    """(local [B, 31, J, 3, 3], contact [B, 31, 2], velocity [B, 31, 3], source) of a model on
+    raw windows; source is "heads" (the network's own) or "fallback" (pose-only checkpoint)."""
+    from .rotations import matrix_from_sixd
+    if getattr(model, "has_root", False):
+        pose, contact, velocity = model.forward_root(windows)
+        return matrix_from_sixd(pose).double(), contact.double(), velocity.double(), "heads"
+    local = matrix_from_sixd(model(windows)).double()
+    contact, velocity = fallback(local)
+    return local, contact, velocity, "fallback"
+
+
+def source_of(model):
+    """Which root-motion estimate a model gives, in words (for CLI output)."""
+    if getattr(model, "has_root", False):
+        return "root motion: the network's contact and velocity heads"
+    return "root motion: fallback for a pose-only model (the lower foot is planted, velocity zero)"
+
+
+CONTACT_WEIGHT, VELOCITY_WEIGHT = 0.01, 0.1   # beside Eq. 25's m^2 (docs/model.md, root translation)
+
+
+def root_loss(contact_prob, velocity, contact, true_velocity):
+    """BCE on contacts + MSE on velocity (m/s)^2, skipping label-less (NaN) windows.
+    Returns (weighted total, BCE, velocity MSE)."""
+    ok = torch.isfinite(contact).all(-1) & torch.isfinite(true_velocity).all(-1)
+    if not bool(ok.any()):
+        zero = contact_prob.sum() * 0
+        return zero, zero, zero
+    bce = torch.nn.functional.binary_cross_entropy(contact_prob[ok].clamp(1e-6, 1 - 1e-6), contact[ok])
+    mse = ((velocity[ok] - true_velocity[ok]) ** 2).sum(-1).mean()
+    return CONTACT_WEIGHT * bce + VELOCITY_WEIGHT * mse, bce, mse
+
+
+def mirror_labels(contact, velocity):
+    """Left/right mirror (model/mirror.py reflects X): feet swap, heading-frame x flips."""
+    v = velocity.clone()
+    v[..., 0] = -v[..., 0]
+    return contact.flip(-1), v

@@ -117,8 +117,8 @@ def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64,
             if noise:   # real sensors are noisy and never strapped on exactly
                 x = augment.corrupt_windows(x, g)
             if root:   # root-motion heads (issue 12), trained with the pose loss
-                out, p_contact, p_vel = net(x.to(device), root=True)
-                loss, pos_loss = pose_loss(out, rot.to(device), pos.to(device), rot_weight)
+                pred, p_contact, p_vel = net(x.to(device), root=True)   # not `out`: that is the path
+                loss, pos_loss = pose_loss(pred, rot.to(device), pos.to(device), rot_weight)
                 loss = loss + translation.root_loss(p_contact, p_vel, contact.to(device), vel.to(device))[0]
             else:
                 loss, pos_loss = pose_loss(net(x.to(device)), rot.to(device), pos.to(device), rot_weight)

@@ -1,0 +1,158 @@
+"""Root translation (issue 12): labels on a hand-made clip, the fusion on hand-made contact
+sequences, the metrics on hand-computed paths, heads behind the config key, old clips."""
+import math
+
+import pytest
+import torch
+from dualpose.model import config, contacts, dataset, rootmetrics, skeleton, translation
+from dualpose.model.errors import DualPoseError
+from dualpose.model.posemodel import PoseModel
+
+FPS = 60.0
+
+
+def _feet_clip(left, right):
+    """Joints [T, 22, 3]: every joint at the pelvis except the ankles/balls, given per frame."""
+    t = left.shape[0]
+    j = torch.zeros(t, 22, 3, dtype=torch.float64)
+    j[:, :, 2] = 0.9
+    for (ankle, ball), p in zip(contacts.FEET, (left, right), strict=True):
+        j[:, skeleton.INDEX[ankle]] = p
+        j[:, skeleton.INDEX[ball]] = p + torch.tensor([0.0, -0.15, -0.05], dtype=torch.float64)
+    return j
+
+
+def test_contact_labels_on_a_hand_made_clip():
+    t = 120
+    # Left foot planted at ankle height 0.1 m. Right foot: 40 frames planted, 40 frames
+    # swinging forward at 1 m/s on the floor (fast: no contact), 40 frames held still 0.3 m up.
+    left = torch.tensor([0.1, 0.0, 0.1], dtype=torch.float64).repeat(t, 1)
+    right = torch.tensor([-0.2, 0.0, 0.1], dtype=torch.float64).repeat(t, 1)
+    right[40:80, 1] = -torch.arange(1, 41, dtype=torch.float64) / FPS   # 1 m/s
+    right[80:, 1] = right[79, 1]
+    right[80:, 2] = 0.4
+    c = contacts.contact_labels(_feet_clip(left, right), FPS)
+    assert c[:, 0].eq(1).all()
+    assert c[2:38, 1].eq(1).all()          # planted
+    assert c[42:78, 1].eq(0).all()         # 1 m/s > SPEED = 0.4 m/s
+    assert c[82:, 1].eq(0).all()           # still, but 0.3 m > HEIGHT = 0.08 m above the floor
+    # The thresholds themselves: 0.3 m/s is slow enough, 0.05 m up is low enough.
+    right2 = torch.tensor([-0.2, 0.0, 0.15], dtype=torch.float64).repeat(t, 1)
+    right2[:, 1] = -torch.arange(t, dtype=torch.float64) * 0.3 / FPS
+    assert contacts.contact_labels(_feet_clip(left, right2), FPS)[5:-5, 1].eq(1).all()
+
+
+def test_root_velocity_is_in_the_heading_frame():
+    # Walking along +X at 1.2 m/s while facing +X: the character's forward is -Y in its own
+    # frame (canonical rest faces -Y), so the heading frame reads (0, -1.2, 0).
+    t = 10
+    pos = torch.zeros(t, 3, dtype=torch.float64)
+    pos[:, 0] = torch.arange(t, dtype=torch.float64) * 1.2 / FPS
+    a = math.pi / 2   # yaw +90 deg turns -Y (forward) onto +X
+    rz = torch.tensor([[math.cos(a), -math.sin(a), 0], [math.sin(a), math.cos(a), 0], [0, 0, 1]],
+                      dtype=torch.float64)
+    v = contacts.root_velocity(pos, rz.expand(t, 3, 3), FPS)
+    assert torch.allclose(v, torch.tensor([0.0, -1.2, 0.0], dtype=torch.float64).expand(t, 3), atol=1e-9)
+    assert torch.allclose(contacts.world_velocity(v, rz.expand(t, 3, 3))[:, 0], torch.full((t,), 1.2,
+                          dtype=torch.float64))
+
+
+def _feet_rel(left, right):
+    """[2, 2, 3] foot points relative to the pelvis: ankle and a ball 5 cm lower."""
+    down = torch.tensor([0.0, 0.0, -0.05], dtype=torch.float64)
+    return torch.stack([torch.stack((p, p + down)) for p in (left, right)])
+
+
+def test_fusion_contact_foot_does_not_slide():
+    """Stance: the left foot (contact 1) slides back relative to the pelvis by 2 cm a frame; the
+    root must move forward by exactly that, so the foot's world position stays put."""
+    tr = translation.RootTracker(origin=(0.0, 0.0), floor=0.0)
+    eye = torch.eye(3, dtype=torch.float64)
+    world_feet = []
+    for t in range(30):
+        left = torch.tensor([0.1, 0.3 - 0.02 * t, -0.85], dtype=torch.float64)
+        right = torch.tensor([-0.1, -0.3 + 0.02 * t, -0.75], dtype=torch.float64)   # swinging, lifted
+        p = tr.step(_feet_rel(left, right), torch.tensor([1.0, 0.0]), torch.tensor([5.0, 5.0, 0.0]), eye)
+        world_feet.append(p + left)
+    w = torch.stack(world_feet)
+    assert (w - w[0]).norm(dim=-1).max() < 1e-9        # the planted ankle never moves
+    assert abs(float(w[0, 2]) - 0.05) < 1e-9           # its ball (5 cm lower) stands on the floor
+
+
+def test_fusion_flight_keeps_its_velocity_and_blends():
+    tr = translation.RootTracker(origin=(1.0, 2.0), floor=0.0)
+    eye = torch.eye(3, dtype=torch.float64)
+    feet = _feet_rel(torch.tensor([0.1, 0.0, -0.8], dtype=torch.float64),
+                     torch.tensor([-0.1, 0.0, -0.8], dtype=torch.float64))
+    p0 = tr.step(feet, torch.zeros(2), torch.zeros(3), eye)
+    assert torch.allclose(p0, torch.tensor([1.0, 2.0, 0.85], dtype=torch.float64))
+    v = torch.tensor([0.0, -3.0, 0.6], dtype=torch.float64)   # heading frame: forward 3 m/s, up 0.6 m/s
+    yaw = math.pi   # facing +Y: heading-frame -Y is world +Y
+    rz = torch.tensor([[math.cos(yaw), -math.sin(yaw), 0], [math.sin(yaw), math.cos(yaw), 0], [0, 0, 1]],
+                      dtype=torch.float64)
+    for _ in range(60):   # one second of flight, no contact
+        p = tr.step(feet, torch.zeros(2), v, rz)
+    assert torch.allclose(p, torch.tensor([1.0, 5.0, 1.45], dtype=torch.float64), atol=1e-9)
+    # Half-way contact probability: the blend weight is the smoothstep of (0.7-0.5)/0.4 = 0.5 -> 0.5.
+    before = p.clone()
+    p = tr.step(feet, torch.tensor([0.7, 0.0]), v, rz)
+    assert abs(float(p[1] - before[1]) - 0.5 * 3.0 / 60) < 1e-6   # 0.7 given in float32
+    # Never below the floor: a strong downward velocity stops with the lowest foot on it.
+    for _ in range(120):
+        p = tr.step(feet, torch.zeros(2), torch.tensor([0.0, 0.0, -5.0]), eye)
+    assert abs(float(p[2]) - 0.85) < 1e-9
+
+
+def test_fallback_contacts_plant_the_lower_foot():
+    c = contacts.fallback_contacts(torch.tensor([[-0.9, -0.8], [-0.8, -0.9], [-0.85, -0.85]]))
+    assert c[0, 0] == 1 and c[0, 1] < 0.01
+    assert c[1, 1] == 1 and c[1, 0] < 0.01
+    assert torch.allclose(c[2], torch.ones(2))
+
+
+def test_segment_errors_hand_computed():
+    # The truth walks 1 m/s along +X; the estimate walks 0.5 m/s along +Y with a heading 90 deg
+    # off, so aligned by heading it walks along +X at half speed: error 1 m after 2 s.
+    t = 241
+    s = torch.arange(t, dtype=torch.float64) / FPS
+    true = torch.stack((s, torch.zeros(t), torch.zeros(t)), -1)
+    est = torch.stack((torch.zeros(t), 0.5 * s, torch.zeros(t)), -1)
+    eye = torch.eye(3, dtype=torch.float64).expand(t, 3, 3)
+    rz = torch.tensor([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]], dtype=torch.float64).expand(t, 3, 3)
+    err, still = rootmetrics.segment_errors(est, true, rz, eye)
+    assert len(err) == len(range(0, t - 120, rootmetrics.STRIDE))
+    assert torch.allclose(err, torch.ones_like(err)) and torch.allclose(still, 2 * torch.ones_like(still))
+
+
+def test_heads_behind_the_config_key():
+    sites = skeleton.layout(6)
+    pose_only = PoseModel(config.model_config(layers=1), sites)
+    assert not pose_only.has_root and not any("root_head" in k for k in pose_only.state_dict())
+    with_root = PoseModel(config.model_config(layers=1, root=True), sites)
+    x = torch.randn(3, 50, 6, 15)
+    pose, contact, vel = with_root.forward_root(x)
+    assert pose.shape == (3, 31, 22, 6) and contact.shape == (3, 31, 2) and vel.shape == (3, 31, 3)
+    assert torch.equal(pose, with_root(x)) and ((contact > 0) & (contact < 1)).all()
+    # A pose-only model runs through the same call with the fallback.
+    local, c, v, source = translation.root_outputs(pose_only.eval(), x)
+    assert source == "fallback" and v.abs().max() == 0 and c.shape == (3, 31, 2)
+
+
+def test_root_loss_and_mirror():
+    p = torch.full((2, 31, 2), 0.5)
+    v = torch.zeros(2, 31, 3)
+    c = torch.ones(2, 31, 2)
+    tv = torch.ones(2, 31, 3)
+    total, bce, mse = translation.root_loss(p, v, c, tv)
+    assert abs(float(bce) - math.log(2)) < 1e-5 and abs(float(mse) - 3.0) < 1e-6
+    nan = torch.full_like(c, float("nan"))
+    assert float(translation.root_loss(p, v, nan, tv)[0]) == 0.0   # hand-made clips carry no labels
+    mc, mv = translation.mirror_labels(torch.tensor([[1.0, 0.0]]), torch.tensor([[0.3, -1.0, 0.1]]))
+    assert mc.tolist() == [[0.0, 1.0]] and torch.allclose(mv, torch.tensor([[-0.3, -1.0, 0.1]]))
+
+
+def test_old_clips_name_the_fix(tmp_path):
+    path = tmp_path / "old.pt"
+    torch.save({"format_version": 1, "imu": torch.zeros(3, 6, 15)}, path)
+    with pytest.raises(DualPoseError, match=r"format_version 1 .*re-run `dualpose synth`"):
+        dataset.load_clip(path)

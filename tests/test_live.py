@@ -703,3 +703,36 @@ def test_a_sensor_gap_is_filled_by_prediction_up_to_30_frames(tmp_path):
     writer.close()
     take = load(tmp_path / "g.take")
     assert int(take["filled"].sum()) == s.stats.filled and take["gap"][:, 2].any()
+
+
+@pytest.mark.slow
+def test_root_moves_on_a_replayed_walk_and_stays_on_a_stand(scene, clip, tmp_path):
+    """Root motion "world" over ptys (issue 12): the replayed CMU 02_01 walk carries the avatar's
+    pelvis forward; the same rig on a replayed stand (the walk's first frame held) stays put.
+    No checkpoint here: the direct predictor's pose and the fallback (lower foot planted)."""
+    travel = {}
+    for name, fr in (("walk", readings(clip)), ("stand", [readings(clip)[0]] + [readings(clip)[1]] * 170)):
+        bpy.ops.wm.read_factory_settings(use_empty=True)
+        obj = avatar.build_avatar()
+        pelvis = Binding(obj).bones[0]
+        seen = []
+
+        def on_pose(pose, obj=obj, pelvis=pelvis, seen=seen):
+            bpy.context.view_layer.update()
+            seen.append(list(obj.matrix_world @ obj.pose.bones[pelvis].head))
+        p = protocols.get("witmotion")
+        emu = Emulator(fr, p.emulator, per_sensor_ports=p.per_port, rate=60.0, hold_seconds=1.5)
+        paths = emu.open()
+        lp = live.make_loop(SITES, portmap.bind(SITES, paths, "witmotion"), "witmotion", obj=obj, on_pose=on_pose)
+        assert lp.session.root_motion.mode == "world"
+        lp.session.calibrate(None, "tpose", 1.0)
+        lp.open()
+        emu.start()
+        try:
+            lp.run_headless(1.5 + len(fr) / 60 + 0.4)
+        finally:
+            emu.stop()
+        path = torch.tensor(seen[-120:], dtype=torch.float64)
+        travel[name] = float((path[-1, :2] - path[0, :2]).norm())
+    assert travel["walk"] > 0.3, travel
+    assert travel["stand"] < 0.02, travel

@@ -92,6 +92,8 @@ def make_loop(sites, bindings, protocol, obj=None, baud=None, predictor=None, ca
         from .keying import Applier
         try:
             applier = Applier(obj)
+            from .rootkeys import RootKeys
+            applier.root_driver = RootKeys(obj, applier)   # live root motion onto the rig
             ghost_applier = Applier(ghost_object(obj)) if ghost else None
         except (DualPoseError, ValueError) as exc:  # BoneMapError is a ValueError
             if recorder is not None:

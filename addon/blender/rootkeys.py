@@ -15,6 +15,7 @@ from mathutils import Vector
 from ...model import skeleton
 from . import animdata
 
+STANDING = 0.94   # m: the canonical rest pelvis over the floor (ankle 0.89 + ball 0.05 below it)
 CANONICAL_HEIGHT = -(skeleton.OFFSETS[1][2] + skeleton.OFFSETS[4][2] + skeleton.OFFSETS[7][2])  # 0.89 m
 
 
@@ -72,6 +73,12 @@ class RootKeys:
             animdata.write_keys(self.obj, action, path, i, list(frames), vals[:, i].tolist(), interpolation,
                                 group=group)
         return 3
+
+    def apply_live(self, root):
+        """Live: the tracker's pelvis position (canonical m, origin (0, 0), floor z = 0) onto
+        the rig, the origin at the rig's rest pelvis standing on its floor."""
+        root = torch.as_tensor(root, dtype=torch.float64)
+        self.apply(self.rest_pelvis + self.scale * (root - torch.tensor([0.0, 0.0, STANDING])))
 
     def apply(self, target):
         """Live: put the pelvis on one world target now (no keys)."""

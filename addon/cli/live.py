@@ -37,6 +37,8 @@ def add_parser(sub):
     p.add_argument("--record", metavar="OUT.blend", help="bake the shown poses into an action, save the .blend")
     p.add_argument("--take", metavar="OUT.take", help="record the raw take (written as it happens)")
     p.add_argument("--ahead", type=int, default=0, help="show the prediction K frames ahead (0-30)")
+    p.add_argument("--root-motion", choices=("world", "in_place"), default="world",
+                   help="world: the avatar travels (foot contact + root velocity); in_place: on the spot")
     p.add_argument("--list-ports", action="store_true", help="list serial ports and exit")
     add_json_flag(p)
     p.set_defaults(run=run)
@@ -88,6 +90,10 @@ def run(args):
         take_path = os.path.join(tempfile.gettempdir(), f"dualpose-{os.getpid()}.take")
     loop = live.make_loop(sites, bound, args.protocol, obj=obj, baud=args.baud, predictor=predictor,
                              calibration=calibration, ahead=args.ahead, take_path=take_path)
+    loop.session.root_motion.set_mode(args.root_motion)
+    if args.root_motion == "world":
+        from ..core.rootmotion import describe
+        what += "; " + describe(predictor)
     if args.calibrate != "none":
         loop.session.calibrate(None, args.calibrate, args.hold, args.countdown, args.heading)
     if not args.json:

@@ -142,6 +142,9 @@ class LiveLoop:
         if pose is not None:
             if self.applier is not None:
                 self.applier.apply(pose.local)
+                driver = getattr(self.applier, "root_driver", None)   # root translation (issue 12)
+                if driver is not None and getattr(pose, "root", None) is not None:
+                    driver.apply_live(pose.root)
             if self.ghost is not None and pose.ghost is not None:
                 self.ghost.apply(pose.ghost[-1])
             self.session.applied(time.monotonic())

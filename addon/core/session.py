@@ -16,6 +16,7 @@ from ...model.rotations import matrix_from_sixd, matrix_to_quat
 from . import frames
 from .calibration import Calibration, CalibrationError
 from .protocols import PortEvent
+from .rootmotion import RootMotion
 from .ticks import TickAssembler
 
 LATENCY_WINDOW = 100_000  # latencies kept for the percentiles (bounded: memory stays flat)
@@ -28,6 +29,7 @@ class Pose:
     complete: float
     local: torch.Tensor  # [J, 3, 3] canonical local rotations, `ahead` frames ahead
     ghost: torch.Tensor = None  # [future, J, 3, 3] predicted frames, when asked for
+    root: torch.Tensor = None  # [3] fused pelvis position (canonical m, floor z = 0); None: in place
 
 
 class Stats:
@@ -66,6 +68,7 @@ class LiveSession:
         self.ahead = 0
         self.set_ahead(ahead)
         self.ghost = ghost
+        self.root_motion = RootMotion()  # root translation (issue 12): "world" or "in_place"
         self.stats = Stats(self.sites)
         self.recorder = recorder
         self.messages = collections.deque(maxlen=50)  # (time, kind, text) for the UI and CLI
@@ -91,6 +94,7 @@ class LiveSession:
         self.calibration = cal
         self.builder = frames.FrameBuilder(cal, 1.0 / self.builder.dt)
         self.predictor.reset()  # its window holds frames of the old calibration
+        self.root_motion.reset()  # calibration sets the origin
         if self.recorder is not None and now is not None:
             self.recorder.calibration(now, cal.state())
 
@@ -238,7 +242,8 @@ class LiveSession:
         self._pending.append(tick.complete)
         if self.recorder is not None:
             self.recorder.frame(tick.index, tick.time, frame, tick.fresh, matrix_to_quat(local))
-        return Pose(tick.index, tick.time, tick.complete, local, ghost)
+        root = self.root_motion.step(local, self.predictor)
+        return Pose(tick.index, tick.time, tick.complete, local, ghost, root=root)
 
     def _fill(self, tick, frame):
         """A stale sensor: show the last prediction's next frame instead of inventing input,
@@ -258,7 +263,7 @@ class LiveSession:
         self._pending.append(tick.complete)
         if self.recorder is not None:
             self.recorder.frame(tick.index, tick.time, frame, tick.fresh, matrix_to_quat(local), filled=True)
-        return Pose(tick.index, tick.time, tick.complete, local, None)
+        return Pose(tick.index, tick.time, tick.complete, local, None, root=self.root_motion.step(local))
 
     # --- report ---
     def summary(self, recent=False):

@@ -71,6 +71,7 @@ class DUALPOSE_PT_live(bpy.types.Panel):
         col = layout.column(align=True)
         col.prop(settings, "ahead")
         col.prop(settings, "ghost")
+        col.prop(settings, "root_motion", expand=True)
         col.prop(settings, "pose")
         col.prop(settings, "heading")
         col.prop(settings, "take")
@@ -106,6 +107,7 @@ class DUALPOSE_PT_live(bpy.types.Panel):
         row = layout.row(align=True)
         row.operator("dualpose.live_calibrate", icon="ARMATURE_DATA")
         row.operator("dualpose.live_calibrate", text="Yaw Reset", icon="ORIENTATION_GIMBAL").yaw_only = True
+        layout.operator("dualpose.live_root_reset", icon="EMPTY_AXIS")
         row = layout.row(align=True)
         recording = s.recorder is not None
         row.operator("dualpose.live_record", text="End Recording" if recording else "Record",

@@ -108,6 +108,7 @@ class DUALPOSE_OT_live_start(bpy.types.Operator):
             lp = live.make_loop(sites, bound, obj.dualpose.protocol, obj=obj, baud=obj.dualpose.baud,
                                    predictor=predictor, calibration=live.stored_calibration(obj, sites),
                                    ahead=settings.ahead, ghost=settings.ghost)
+            lp.session.root_motion.set_mode(settings.root_motion)
             lp.start(bpy.app.timers)
         except (DualPoseError, ValueError, DeviceError) as exc:
             return _fail(self, exc)
@@ -180,6 +181,16 @@ class DUALPOSE_OT_live_stop(_WhileLive, bpy.types.Operator):
         return {"FINISHED"}
 
 
+class DUALPOSE_OT_live_root_reset(_WhileLive, bpy.types.Operator):
+    """Put the avatar's root back on the origin (calibrating does too)"""
+    bl_idname = "dualpose.live_root_reset"
+    bl_label = "Reset to Origin"
+
+    def execute(self, context):
+        _running().session.root_motion.reset()
+        return {"FINISHED"}
+
+
 class DUALPOSE_OT_live_calibrate(_WhileLive, bpy.types.Operator):
     """Calibrate: after the countdown, hold the T-pose (or N-pose) still"""
     bl_idname = "dualpose.live_calibrate"
@@ -243,4 +254,4 @@ class DUALPOSE_OT_list_ports(bpy.types.Operator):
 
 
 CLASSES = (DUALPOSE_OT_live_start, DUALPOSE_OT_live_stop, DUALPOSE_OT_live_calibrate, DUALPOSE_OT_live_record,
-           DUALPOSE_OT_list_ports)
+           DUALPOSE_OT_list_ports, DUALPOSE_OT_live_root_reset)

@@ -61,6 +61,13 @@ class DualPoseSettings(bpy.types.PropertyGroup):
     progress: bpy.props.FloatProperty(name="Progress", subtype="PERCENTAGE", min=0, max=100)
     status: bpy.props.StringProperty(name="Status")
 
+def _set_root_motion(mode):
+    from ..core import loop
+    lp = loop.current()
+    if lp is not None:
+        lp.session.root_motion.set_mode(mode)
+
+
 class DualPoseLiveSettings(bpy.types.PropertyGroup):
     model: bpy.props.StringProperty(name="Model", subtype="FILE_PATH",
                                     description="Checkpoint (.pt); empty: each sensor drives its own segment")
@@ -68,6 +75,10 @@ class DualPoseLiveSettings(bpy.types.PropertyGroup):
                                  description="Show the prediction this many 60 Hz frames ahead (latency compensation)")
     ghost: bpy.props.BoolProperty(name="Ghost", default=False,
                                   description="Show the prediction 0.5 s ahead as a wire copy of the armature")
+    root_motion: bpy.props.EnumProperty(
+        name="Root motion", default="world", update=lambda self, _ctx: _set_root_motion(self.root_motion),
+        items=[("world", "World", "The avatar travels through the scene (foot contact + root velocity)"),
+               ("in_place", "In place", "The avatar walks on the spot")])
     pose: bpy.props.EnumProperty(name="Pose", items=[("tpose", "T-pose", "Arms out sideways"),
                                                      ("npose", "N-pose", "Arms down, palms on the thighs")])
     heading: bpy.props.EnumProperty(name="Heading", items=[

@@ -63,7 +63,7 @@ def test_bake_keys_equal_the_model_through_blender(cmu, model_path):
     for fc in baked:
         assert sum(1 for k in fc.keyframe_points if k.co.x > frame) == 30, fc.data_path
     # Blender's evaluation of the baked frames gives back the model's rotations.
-    clip, start = bake.history(cmu, user_action, frame)
+    clip, start = bake.history(cmu, user_action, frame, recipe=getattr(model, "synthesis", None))
     index, step = bake.imu_index(clip, frame, start)
     expected = retarget.to_global(bake.predict(model, clip, index)[1:])
     b = Binding(cmu)

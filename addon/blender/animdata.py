@@ -75,21 +75,32 @@ def ensure_fcurve(obj, action, data_path, index, group=None):
     return fc
 
 
-def _frames_of(points):
-    co = array("f", bytes(8 * len(points)))
-    points.foreach_get("co", co)
-    import torch
-    return torch.frombuffer(co, dtype=torch.float32)[0::2]
-
-
 def remove_keys(fc, lo, hi):
-    """Delete the keys with lo <= frame <= hi (found in bulk, removed from the end)."""
+    """Delete the keys with lo <= frame <= hi; the others keep every attribute (one bulk rewrite)."""
     points = fc.keyframe_points
-    if not len(points):
+    count = len(points)
+    if not count:
         return
-    xs = _frames_of(points)
-    for i in reversed(((xs >= lo) & (xs <= hi)).nonzero().flatten().tolist()):
-        points.remove(points[i], fast=True)
+    co = array("f", bytes(8 * count))
+    points.foreach_get("co", co)
+    xs = co[0::2]
+    a, b = bisect.bisect_left(xs, lo), bisect.bisect_right(xs, hi)
+    if a == b:
+        return
+    if b - a <= 4:   # a few keys: remove them one by one
+        for i in reversed(range(a, b)):
+            points.remove(points[i], fast=True)
+        return
+    kept = {}
+    for name, width, code in _KEEP:
+        buf = co if name == "co" else array(code, bytes(4 * width * count))
+        if name != "co":
+            points.foreach_get(name, buf)
+        kept[name] = buf[:a * width] + buf[b * width:]
+    points.clear()
+    points.add(count - (b - a))
+    for name, _, _ in _KEEP:
+        points.foreach_set(name, kept[name])
 
 
 def hold_after(fc, frame):
@@ -128,6 +139,19 @@ def hold_after(fc, frame):
     fc.update()
 
 
+def _search(points, x, left):
+    """bisect_left (left) or bisect_right over the keys' frames, reading O(log n) keys."""
+    a, b = 0, len(points)
+    while a < b:
+        m = (a + b) // 2
+        km = points[m].co.x
+        if km < x if left else km <= x:
+            a = m + 1
+        else:
+            b = m
+    return a
+
+
 # Per-key attributes carried over for the keys that stay: (name, values per key, array type).
 _KEEP = (("co", 2, "f"), ("handle_left", 2, "f"), ("handle_right", 2, "f"), ("interpolation", 1, "i"),
          ("handle_left_type", 1, "i"), ("handle_right_type", 1, "i"), ("easing", 1, "i"))
@@ -144,6 +168,30 @@ def write_keys(obj, action, data_path, index, frames, values, interpolation="LIN
     fc = ensure_fcurve(obj, action, data_path, index, group)
     points = fc.keyframe_points
     count, n = len(points), len(frames)
+    lo, hi = _search(points, frames[0] - 1e-4, True), _search(points, frames[-1] + 1e-4, False)
+    if hi - lo == n or lo == count:
+        # The common bakes touch only their own keys: re-baking a dense range (same key count:
+        # frames, values and interpolation change) or appending after the last key (new-action
+        # after the held frame). A few per-key writes beat rewriting every key's attributes;
+        # the one O(keys) step left is Blender's handle update.
+        append = lo == count
+        if append:
+            points.add(n)
+        for i, (f, v) in enumerate(zip(frames, values, strict=True)):
+            p = points[lo + i]
+            co = p.co
+            if append or abs(co.x - f) > 1e-6:
+                p.co = (f, v)
+            else:
+                co.y = v
+            if append:
+                p.handle_left = p.handle_right = (f, v)
+                p.handle_left_type = p.handle_right_type = "AUTO_CLAMPED"
+                p.easing = "AUTO"
+            if p.interpolation != interpolation:
+                p.interpolation = interpolation
+        fc.update()
+        return fc
 
     def read(name, width, code):
         buf = array(code, bytes(4 * width * count))
@@ -151,9 +199,6 @@ def write_keys(obj, action, data_path, index, frames, values, interpolation="LIN
         return buf
 
     old = {"co": read("co", 2, "f")}
-    xs = old["co"][0::2]
-    lo = bisect.bisect_left(xs, frames[0] - 1e-4)
-    hi = bisect.bisect_right(xs, frames[-1] + 1e-4)
     # Same number of keys in the range (re-baking a dense action): only frames, values and
     # interpolation change. Otherwise every attribute is spliced.
     names = ("co", "interpolation") if hi - lo == n else [k[0] for k in _KEEP]
@@ -174,9 +219,14 @@ def write_keys(obj, action, data_path, index, frames, values, interpolation="LIN
     return fc
 
 
+_ENUMS = {}
+
+
 def _enum(prop, name):
-    from bpy.types import Keyframe
-    return Keyframe.bl_rna.properties[prop].enum_items[name].value
+    if (prop, name) not in _ENUMS:
+        from bpy.types import Keyframe
+        _ENUMS[prop, name] = Keyframe.bl_rna.properties[prop].enum_items[name].value
+    return _ENUMS[prop, name]
 
 
 def _handle_id(name):

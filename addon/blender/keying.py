@@ -144,13 +144,15 @@ def key_pose(obj, action, applier, local, frames, root_loc=None, interpolation="
     """Key local [n, J, 3, 3] at scene `frames` on every bone of the applier's chain, in bulk."""
     basis = applier.basis(local)
     channels = 0
+    curves = {(fc.data_path, fc.array_index): fc for fc in animdata.fcurves(obj, action)} \
+        if replace_after is not None else {}
     for b, pb in enumerate(applier.pose_bones):
         mats = [Matrix(m) for m in basis[:, b].tolist()]
         suffix, values = rotation_channels(pb, mats)
         path = f'pose.bones["{bpy.utils.escape_identifier(pb.name)}"].{suffix}'
         for i, vals in enumerate(values):
             if replace_after is not None:
-                _clear_after(obj, action, path, i, replace_after)
+                _clear_after(curves, path, i, replace_after)
             animdata.write_keys(obj, action, path, i, frames, list(vals), interpolation, group=pb.name)
             channels += 1
     if root_loc is not None:
@@ -158,7 +160,7 @@ def key_pose(obj, action, applier, local, frames, root_loc=None, interpolation="
         path = f'pose.bones["{bpy.utils.escape_identifier(pb.name)}"].location'
         for i in range(3):
             if replace_after is not None:
-                _clear_after(obj, action, path, i, replace_after)
+                _clear_after(curves, path, i, replace_after)
             animdata.write_keys(obj, action, path, i, frames, root_loc[:, i].tolist(), interpolation, group=pb.name)
             channels += 1
     return channels
@@ -174,11 +176,11 @@ def key_pose_one_by_one(applier, local, frames):
             pb.keyframe_insert(rotation_channels(pb, [Matrix.Identity(3)])[0], frame=frame)
 
 
-def _clear_after(obj, action, path, index, frame):
-    for fc in animdata.fcurves(obj, action):
-        if fc.data_path == path and fc.array_index == index:
-            animdata.remove_keys(fc, frame + 1e-4, float("inf"))
-            fc.update()
+def _clear_after(curves, path, index, frame):
+    fc = curves.get((path, index))
+    if fc is not None and len(fc.keyframe_points) and fc.keyframe_points[-1].co.x > frame + 1e-4:
+        animdata.remove_keys(fc, frame + 1e-4, float("inf"))
+        fc.update()
 
 
 def record_action(obj, take, name=None, start_frame=None):

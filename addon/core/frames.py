@@ -15,13 +15,28 @@ from ...model.rotations import axis_angle_from_matrix, quat_to_matrix
 FEATURES = 15
 
 
+# Plausible ranges per quantity, above any supported sensor's full scale (WitMotion: 16 g and
+# 2000 deg/s per axis). A value finite on the wire but beyond these (1e39 as text, 3e38 in binary)
+# would overflow float32 and turn the pose into NaN.
+QUAT_NORM = (0.5, 1.5)        # a unit quaternion, with room for int16 rounding
+ACC_MAX = 64 * 9.80665        # m/s^2, |specific force|
+GYRO_MAX = math.radians(4000)  # rad/s, |angular rate|
+
+
 def finite_sample(raw):
-    """True when every number of a RawSample is finite and its quaternion has a usable norm.
-    Anything else is dropped (and counted) before it can reach a frame."""
-    values = tuple(raw.quat) + tuple(raw.acc) + tuple(raw.gyro or ())
-    if len(raw.quat) != 4 or len(raw.acc) != 3 or not all(math.isfinite(v) for v in values):
+    """True when every number of a RawSample is finite and in range: a unit quaternion, |a| and
+    |omega| within ACC_MAX and GYRO_MAX. Anything else is dropped (and counted) before it can
+    reach a frame; the tick's gap filling holds the sensor's last good sample."""
+    if len(raw.quat) != 4 or len(raw.acc) != 3 or (raw.gyro is not None and len(raw.gyro) != 3):
         return False
-    return sum(c * c for c in raw.quat) > 1e-6
+    values = tuple(raw.quat) + tuple(raw.acc) + tuple(raw.gyro or ())
+    if not all(math.isfinite(v) and abs(v) < 1e6 for v in values):
+        return False
+
+    def norm(v):
+        return math.sqrt(sum(c * c for c in v))
+    return (QUAT_NORM[0] <= norm(raw.quat) <= QUAT_NORM[1] and norm(raw.acc) <= ACC_MAX
+            and (raw.gyro is None or norm(raw.gyro) <= GYRO_MAX))
 
 
 class FrameBuilder:

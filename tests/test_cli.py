@@ -23,8 +23,9 @@ def test_info_json():
 
 def test_usage_errors_exit_2():
     assert run("no-such-command").returncode == 2
-    proc = run("info", "--no-such-flag")
-    assert proc.returncode == 2 and "usage" in proc.stderr
+    proc = run("info", "--no-such-flag")   # one line: the problem and where the usage is
+    assert proc.returncode == 2 and proc.stderr.strip().splitlines() == [
+        "dualpose: error: unrecognized arguments: --no-such-flag (see dualpose --help)"]
 
 
 def test_help_exits_0():

@@ -10,6 +10,7 @@ import os
 import sys
 
 from . import bake, bench, demo, info, live, package, replay, synth, table, train
+from .common import strict_json
 
 PROG = "dualpose"
 # One module per subcommand; each has add_parser(sub) and sets `run`.
@@ -17,9 +18,8 @@ COMMANDS = (info, package, synth, train, table, live, replay, bake, demo, bench)
 
 
 class _Parser(argparse.ArgumentParser):
-    def error(self, message):
-        self.print_usage(sys.stderr)
-        raise _UsageError(f"{self.prog}: error: {message}")
+    def error(self, message):   # one line: the problem, and where the usage is
+        raise _UsageError(f"{self.prog}: error: {message} (see {self.prog} --help)")
 
 
 class _UsageError(Exception):
@@ -57,6 +57,6 @@ def main(argv=None):
             raise
         print(f"{PROG} {args.command}: error: {exc}", file=sys.stderr)
         return 1
-    if getattr(args, "json", False):
-        print(json.dumps(summary, default=str))
+    if getattr(args, "json", False):   # strict JSON: NaN and infinities are written as null
+        print(json.dumps(strict_json(summary), default=str, allow_nan=False))
     return 0

@@ -1,6 +1,7 @@
 """`dualpose bake`: predicted future frames written as keyframes, saved to a .blend."""
 import bpy
 
+from ...model.argtypes import int_in
 from ...model.errors import DualPoseError
 from ..blender.animdata import BAKE_MODES
 from .common import add_json_flag
@@ -17,7 +18,7 @@ def add_parser(sub):
     p.add_argument("--range", action="store_true",
                    help="bake range: reconstruct every frame from the IMU (the offline clean-up workflow)")
     p.add_argument("--take", metavar="FILE.take", help="with --range: the IMU of a recorded take instead of the action")
-    p.add_argument("--frames", type=int, default=30, help="how many predicted frames (1..30)")
+    p.add_argument("--frames", type=int_in(1, 30), default=30, help="how many predicted frames (1..30)")
     p.add_argument("--mode", choices=BAKE_MODES, default="new-action",
                    help="new-action keeps the user's action untouched; insert/replace write into it")
     p.add_argument("--interpolation", choices=("CONSTANT", "LINEAR", "BEZIER"), default="LINEAR")

@@ -13,6 +13,7 @@ import sys
 import threading
 import time
 
+from ...model.argtypes import float_in, positive_float
 from ...model.errors import DualPoseError
 from ..core import protocols
 from .common import add_json_flag, existing_file
@@ -26,14 +27,15 @@ def add_parser(sub):
     p.add_argument("--protocol", choices=protocols.NAMES, default="hub-bin")
     p.add_argument("--ports", type=int, choices=(1, 6), default=None,
                    help="1 (hub protocols) or 6 (one per sensor; WitMotion and RVC need 6)")
-    p.add_argument("--rate", type=float, default=60.0, help="frames per second")
-    p.add_argument("--garbage-rate", type=float, default=0.0, help="chance of junk bytes before a sample")
-    p.add_argument("--drop-rate", type=float, default=0.0, help="chance a sample is not sent")
+    p.add_argument("--rate", type=positive_float(), default=60.0, help="frames per second")
+    p.add_argument("--garbage-rate", type=float_in(0.0, 1.0), default=0.0, help="chance of junk bytes before a sample")
+    p.add_argument("--drop-rate", type=float_in(0.0, 1.0), default=0.0, help="chance a sample is not sent")
     p.add_argument("--split", action="store_true", help="split writes at random points")
-    p.add_argument("--unplug-after", type=float, default=None, metavar="S", help="unplug every port after S s")
-    p.add_argument("--replug-delay", type=float, default=0.5, help="seconds unplugged")
-    p.add_argument("--seconds", type=float, default=None, help="stop after S s (the take loops if shorter)")
-    p.add_argument("--hold", type=float, default=2.5, help="seconds of calibration pose first")
+    p.add_argument("--unplug-after", type=positive_float(), default=None, metavar="S",
+                   help="unplug every port after S s")
+    p.add_argument("--replug-delay", type=float_in(0.0), default=0.5, help="seconds unplugged")
+    p.add_argument("--seconds", type=positive_float(), default=None, help="stop after S s (the take loops if shorter)")
+    p.add_argument("--hold", type=float_in(0.0), default=2.5, help="seconds of calibration pose first")
     p.add_argument("--hold-pose", choices=("tpose", "npose", "first"), default=None,
                    help="pose of the hold (default: tpose for --bvh, the first frame for --take)")
     p.add_argument("--mount", type=int, default=0, metavar="SEED",

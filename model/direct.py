@@ -21,6 +21,9 @@ class DirectPredictor:
     def reset(self):
         pass
 
+    def append(self, frame):
+        """A frame whose pose will not be shown (a backlog): nothing to keep."""
+
     def push(self, frame):
         """frame [N, 15] -> [1 + future, J, 6] 6D local rotations (the future repeats the present)."""
         rot = frame[:, :9].reshape(-1, 3, 3)

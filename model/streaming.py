@@ -26,16 +26,92 @@ class StreamingPredictor:
         self.count = 0
         self.pos = 0
 
-    def push(self, frame):
-        """Add one [N, F] frame; None until S frames are in, then [1 + future, J, 6]."""
+    def _check(self, frame):
         if tuple(frame.shape) != tuple(self.buffer.shape[1:]):
             raise ValueError(f"frame shape {tuple(frame.shape)}, expected {tuple(self.buffer.shape[1:])}")
+
+    def append(self, frame):
+        """Add one [N, F] frame to the window without running the model (a backlog)."""
+        self._check(frame)
         s = self.frames
         with torch.inference_mode():
             self.buffer[self.pos].copy_(frame)
             self.buffer[self.pos + s].copy_(frame)
-            self.pos = (self.pos + 1) % s
-            self.count = min(self.count + 1, s)
-            if self.count < s:
-                return None
+        self.pos = (self.pos + 1) % s
+        self.count = min(self.count + 1, s)
+
+    def push(self, frame):
+        """Add one [N, F] frame; None until S frames are in, then [1 + future, J, 6]."""
+        self.append(frame)
+        if self.count < self.frames:
+            return None
+        s = self.frames
+        with torch.inference_mode():
             return self.model(self.buffer[self.pos:self.pos + s].unsqueeze(0))[0]
+
+
+class FastStreamingPredictor:
+    """StreamingPredictor's outputs (within float rounding) with the folded network
+    (fastnet.FastPoseModel) and incremental input: each frame is normalised, split by
+    heading and projected through the first block's sequential weights once, when it
+    arrives (fastnet.FrameCache); per tick only the window-wide work remains.
+
+    Falls back to normalising the whole window per tick (still the folded network) when the
+    model's normalisation is not the heading one FrameCache reproduces.
+    """
+
+    def __init__(self, model, frames=None, imu="fp32"):
+        from .fastnet import FastPoseModel, FrameCache
+        frames = frames or model.frames
+        if frames != model.frames:
+            raise ValueError(f"model takes {model.frames}-frame windows, not {frames}")
+        self.model = model.eval()
+        self.fast = FastPoseModel(model, imu=imu)
+        self.frames, self.future = frames, self.fast.future
+        self.incremental = FrameCache.exact(model)
+        self.cache = FrameCache(self.fast) if self.incremental else None
+        width = self.cache.parts(torch.zeros(model.sensors, model.features)).shape[1] if self.cache else 0
+        self.raw = torch.zeros(2 * frames, model.sensors, model.features)
+        self.parts = torch.zeros(2 * frames, 3, width)
+        self.reset()
+
+    def reset(self):
+        self.count = 0
+        self.pos = 0
+        self._last = None
+
+    def append(self, frame):
+        if tuple(frame.shape) != tuple(self.raw.shape[1:]):
+            raise ValueError(f"frame shape {tuple(frame.shape)}, expected {tuple(self.raw.shape[1:])}")
+        s = self.frames
+        with torch.inference_mode():
+            self.raw[self.pos].copy_(frame)
+            self.raw[self.pos + s].copy_(frame)
+            if self.cache is not None:
+                p = self.cache.parts(frame)
+                self.parts[self.pos].copy_(p)
+                self.parts[self.pos + s].copy_(p)
+        self._last = frame
+        self.pos = (self.pos + 1) % s
+        self.count = min(self.count + 1, s)
+
+    def push(self, frame):
+        self.append(frame)
+        if self.count < self.frames:
+            return None
+        s, lo = self.frames, self.pos
+        with torch.inference_mode():
+            raw = self.raw[lo:lo + s]
+            if self.cache is None:
+                z, h = self.model.normalise(raw.unsqueeze(0))
+                out = self.fast.window(z[0], None if h is None else h[0], raw=raw)
+            else:
+                c = self.cache
+                coef, h = c.coefficients(frame)
+                mixed = torch.matmul(coef, self.parts[lo:lo + s])        # [S, N·F + 3d]
+                z = mixed[:, :c.width]
+                seq_qv = mixed[:, c.width:] + c.pe_proj
+                out = self.fast.window(z.reshape(s, self.fast.sensors, -1), h, seq_qv, raw=raw)
+            if self.fast.root_out is not None:
+                self.root_out = self.fast.root_out
+            return out

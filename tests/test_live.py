@@ -398,7 +398,7 @@ def test_model_with_another_layout_is_an_error(tmp_path):
     from dualpose.model.posemodel import PoseModel
     cfg = model_config(layers=1, hidden=16, basis=4)
     path = checkpoint.save(tmp_path / "m.pt", PoseModel(cfg, SITES))
-    predictor, what = live.predictor_for(SITES, path)
+    predictor, what, _ = live.predictor_for(SITES, path)
     assert predictor.push(torch.zeros(6, 15)) is None and "model" in what
     with pytest.raises(DualPoseError, match="the model expects sensors"):
         live.predictor_for(SITES[::-1], path)

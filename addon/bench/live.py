@@ -1,10 +1,12 @@
 """`dualpose bench live`: 6 sensors at 60 Hz through pseudo-terminals into the live loop.
 
 The emulator runs in a child process (plain Python, devices/ only), as real sensors would:
-outside DualPose's interpreter, so it does not share our GIL. The loop runs the network
-(an untrained 3-layer dual-attention model unless one is given, same cost as a trained one)
-and, when bpy is importable, poses the default avatar. Latency is per tick, from the
-arrival of the sample that completed it to the pose being applied.
+outside DualPose's interpreter, so it does not share our GIL. The loop runs the bundled
+model (or the checkpoint given; ``direct=True``: no network) on its inference worker thread
+and, when bpy is importable, poses the default avatar on the main thread. Latency is per
+tick, from the arrival of the sample that completed it to the pose being applied;
+main_thread_ms is the time each pump holds the main thread; ui_load_ms adds a simulated
+viewport redraw of that many ms after each pump (loop.busy).
 """
 import os
 import pathlib
@@ -60,23 +62,25 @@ def _child(protocol, per_port, seconds):
     return proc, paths
 
 
-def bench_live(seconds=10.0, protocol="witmotion", model=None, pose=True, threads=1):
-    """{fps, frames_dropped, latency p50/p99 ms, memory start/end MB, ...} for 6 sensors at 60 Hz.
+def bench_live(seconds=10.0, protocol="witmotion", model=None, pose=True, threads=1, ui_load_ms=0.0,
+               direct=False, worker=True, fast=True):
+    """{fps, frames_dropped, latency/main-thread/inference p50/p99 ms, memory MB, ...} for 6
+    sensors at 60 Hz.
 
     protocol: witmotion (6 ports, 6 reader threads) or a hub protocol (1 port). model: a
-    PoseModel/network (default: untrained dual attention, 3 layers). pose: also pose the
-    default avatar (needs bpy). threads: torch intra-op threads while live (as LiveLoop).
+    checkpoint path (default: the bundled one). pose: also pose the default avatar (needs
+    bpy). threads: torch intra-op threads while live (as LiveLoop). worker=False: the old
+    path, inference inside the main-thread pump (for comparison). fast=False: the plain
+    StreamingPredictor instead of the folded, incremental one.
     """
     import torch
 
     from ...model import skeleton
-    from ...model.networks import build_model, model_config
-    from ...model.streaming import StreamingPredictor
     from ..blender import live
+    from ..core import loop as live_loop
     from ..core import portmap, protocols
     sites = list(skeleton.layout(6))
-    net = model if model is not None else build_model(model_config())
-    predictor = StreamingPredictor(net, net.frames)
+    predictor, _, name = live.predictor_for(sites, model, direct=direct, fast=fast)
     obj = None
     if pose:
         from ..blender import avatar, sources
@@ -87,7 +91,8 @@ def bench_live(seconds=10.0, protocol="witmotion", model=None, pose=True, thread
     proc, paths = _child(protocol, per_port, seconds + 1.0)
     try:
         bound = portmap.bind(sites, paths, protocol)
-        lp = live.make_loop(sites, bound, protocol, obj=obj, predictor=predictor, threads=threads)
+        lp = live.make_loop(sites, bound, protocol, obj=obj, predictor=predictor, threads=threads, model=name,
+                            worker=worker)
         lp.open()
         proc.stdin.write("go\n")
         proc.stdin.flush()
@@ -95,7 +100,9 @@ def bench_live(seconds=10.0, protocol="witmotion", model=None, pose=True, thread
         mem_warm = None
         try:
             while time.monotonic() - t0 < seconds:
-                lp.pump(wait=0.004)
+                lp.pump(wait=live_loop.POLL_S)
+                if ui_load_ms:
+                    live_loop.busy(ui_load_ms / 1000.0)
                 if mem_warm is None and time.monotonic() - t0 > 1.0:
                     mem_warm = rss_mb()  # after one-time allocations (first inference, buffers)
                 if lp.fatal:
@@ -107,14 +114,20 @@ def bench_live(seconds=10.0, protocol="witmotion", model=None, pose=True, thread
     finally:
         proc.kill()
         proc.wait()
-    summary = lp.session.summary()
+    summary = lp.summary()
     stats = lp.session.stats
+    shown = len(stats.latency)  # poses the main thread applied (a superseded one is not)
     return {
-        "protocol": protocol, "sensors": len(sites), "seconds": round(elapsed, 2),
+        "protocol": protocol, "sensors": len(sites), "seconds": round(elapsed, 2), "model": name,
+        "worker": worker, "ui_load_ms": ui_load_ms,
         "fps": round((stats.applied + stats.warmup) / max(elapsed - 0.05, 1e-9), 2),
-        "frames_received": sum(stats.received), "frames_applied": stats.applied,
-        "frames_dropped": summary["frames_dropped"], "gaps": stats.gaps,
+        "applied_fps": round(shown / max(elapsed - 0.05 - stats.warmup / 60.0, 1e-9), 2),
+        "frames_received": sum(stats.received), "frames_applied": stats.applied, "poses_shown": shown,
+        "frames_dropped": summary["frames_dropped"], "late": stats.late, "gaps": stats.gaps,
         "latency_p50_ms": summary["latency_ms"]["p50"], "latency_p99_ms": summary["latency_ms"]["p99"],
+        "latency_ms": summary["latency_ms"], "main_thread_ms": summary["main_thread_ms"],
+        "inference_ms": summary["inference_ms"],
+        "frame_ms": round(1000 / 60, 3),
         "memory_start_mb": round(mem_start, 1), "memory_warm_mb": round(mem_warm or mem_end, 1),
         "memory_end_mb": round(mem_end, 1),
         "posed": obj is not None, "torch_threads": threads or torch.get_num_threads(),

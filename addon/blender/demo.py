@@ -42,9 +42,9 @@ def _stream_live(obj, clip, model_path, take_path, progress):
     readings = _readings(clip)
     emu = Emulator(readings, "witmotion", per_sensor_ports=True, rate=resample.RATE, hold_seconds=HOLD_S)
     ports = emu.open()
-    predictor, _ = live.predictor_for(sites, model_path)
+    predictor, _, name = live.predictor_for(sites, model_path)
     loop = live.make_loop(sites, portmap.bind(sites, ports, PROTOCOL), PROTOCOL, obj=obj,
-                             predictor=predictor, take_path=take_path)
+                             predictor=predictor, take_path=take_path, model=name)
     loop.session.calibrate(None, "tpose", HOLD_S - 0.5)
     loop.open()
     emu.start()
@@ -142,7 +142,11 @@ def run(out_dir, bvh=None, model_path=None, progress=print):
     bpy.ops.wm.save_as_mainfile(filepath=str(blend))
     summary = {"frames": int(loop.take["posed"].sum()), "reconstruction_mm": round(report["reconstruction_mm"], 1),
                "prediction_mm": round(report["prediction_mm"], 1), "baked_prediction_mm": round(bake_mm, 1),
-               "latency_ms": live["latency_ms"], "frames_dropped": live["frames_dropped"],
+               "latency_ms": live["latency_ms"], "main_thread_ms": live["main_thread_ms"],
+               "inference_ms": live["inference_ms"], "frame_ms": round(1000 / resample.RATE, 3),
+               "latency_p99_frames": None if live["latency_ms"]["p99"] is None
+               else round(live["latency_ms"]["p99"] * resample.RATE / 1000, 3),
+               "frames_dropped": live["frames_dropped"], "late": live["late"],
                "calibrated": live["calibrated"], "blend": str(blend), "png": str(png),
                "seconds": round(time.perf_counter() - t0, 1), "source": clip["source"].get("file")}
     (out / "demo.json").write_text(json.dumps(summary, indent=2))

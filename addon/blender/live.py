@@ -15,16 +15,28 @@ from ..core.take import TakeWriter
 GHOST_SUFFIX = " ghost"
 
 
-def predictor_for(sites, model_path=None, device="cpu"):
-    """(predictor, description). No model: DirectPredictor, each sensor drives its segment."""
-    if not model_path:
-        return DirectPredictor(sites), "direct (no model: each sensor drives its own segment)"
+DIRECT = "direct"
+
+
+def predictor_for(sites, model_path=None, device="cpu", direct=False, fast=True):
+    """(predictor, description, name): the checkpoint ``model_path``, or the bundled one when
+    None; ``direct``: no network, each sensor drives its own segment (DirectPredictor).
+    ``name`` is what the live JSON reports: the checkpoint's path, or "direct".
+    fast: the folded, incremental predictor (same outputs; streaming.FastStreamingPredictor)."""
+    if direct:
+        return DirectPredictor(sites), "direct (no network: each sensor drives its own segment)", DIRECT
     from ...model import checkpoint
-    from ...model.streaming import StreamingPredictor
-    model, ckpt = checkpoint.load(model_path, sites=list(sites), device=device)
-    predictor = StreamingPredictor(model, model.frames)
+    from ...model.streaming import FastStreamingPredictor, StreamingPredictor
+    from .sources import resolve
+    path = str(resolve(model_path))
+    model, ckpt = checkpoint.load(path, sites=list(sites), device=device)
+    if fast and ckpt["config"].get("arch") in ("dual", "seq") and device == "cpu":
+        predictor = FastStreamingPredictor(model)
+    else:
+        predictor = StreamingPredictor(model, model.frames)
     predictor.future = ckpt["config"].get("future", 30)
-    return predictor, f"model {model_path} ({ckpt['config'].get('arch')}, {len(ckpt['sites'])} sensors)"
+    bundled = "" if model_path else "the bundled "
+    return predictor, f"{bundled}model {path} ({ckpt['config'].get('arch')}, {len(ckpt['sites'])} sensors)", path
 
 
 def stored_calibration(obj, sites):

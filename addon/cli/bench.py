@@ -8,7 +8,12 @@ def add_parser(sub):
     p.add_argument("what", choices=("synth", "infer", "live", "bake", "all"))
     p.add_argument("--bvh", nargs="+", help="clips for the synth benchmark "
                    "(default: a 100-bone CC3 and a 43-bone Daz clip from ../shared/mocap)")
-    p.add_argument("--model", help="checkpoint for bake (default: the bundled one)")
+    p.add_argument("--model", help="checkpoint for bake and live (default: the bundled one)")
+    p.add_argument("--ui-load", type=float, default=0.0, metavar="MS",
+                   help="live: a simulated viewport redraw of MS ms after each main-thread pump")
+    p.add_argument("--direct", action="store_true", help="live: no network (sensors drive their segments)")
+    p.add_argument("--no-worker", action="store_true",
+                   help="live: inference on the main thread, as before the worker (for comparison)")
     p.add_argument("--seconds", type=float, default=20.0, help="duration of the live benchmark")
     p.add_argument("--runs", type=int, default=200, help="timed runs for infer and bake")
     add_json_flag(p)
@@ -26,7 +31,8 @@ def run(args):
         out["infer"] = infer.bench_infer(args.runs)
     if args.what in ("live", "all"):
         from ..bench import live
-        out["live"] = live.bench_live(seconds=args.seconds)
+        out["live"] = live.bench_live(seconds=args.seconds, model=args.model, ui_load_ms=args.ui_load,
+                                      direct=args.direct, worker=not args.no_worker)
     if args.what in ("bake", "all"):
         from ..bench import bake
         out["bake"] = bake.bench_bake(args.model, runs=args.runs)

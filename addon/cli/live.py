@@ -1,7 +1,8 @@
 """`dualpose live`: real (or replayed) IMUs on serial ports drive an armature, headless.
 
 The JSON summary has exactly: frames_received (per site), frames_applied, frames_dropped,
-stale_events, latency_ms {p50, p99}, calibrated. See docs/live.md.
+stale_events, latency_ms {p50, p99}, inference_ms {p50, p99}, main_thread_ms {p50, p99}, late,
+calibrated, model (the checkpoint's path, or "direct"). See docs/live.md.
 """
 import os
 import tempfile
@@ -25,7 +26,11 @@ def add_parser(sub):
     p.add_argument("--ids", default=None, help="hub sensor ids per site, comma-separated (default 0,1,2...)")
     p.add_argument("--blend", metavar="IN.blend", help="a .blend holding the armature to drive")
     p.add_argument("--armature", help="armature object name (with --blend)")
-    p.add_argument("--model", metavar="model.pt", help="checkpoint (default: sensors drive their segments directly)")
+    p.add_argument("--model", metavar="model.pt", help="checkpoint (default: the bundled one)")
+    p.add_argument("--direct", action="store_true",
+                   help="no network: each sensor's rotation drives its own segment")
+    p.add_argument("--ui-load", type=float, default=0.0, metavar="MS",
+                   help="simulate a busy Blender: MS ms of main-thread work after each pump")
     p.add_argument("--calibrate", choices=("tpose", "npose", "none"), default="tpose",
                    help="pose held for the first --hold seconds (none: the armature's stored calibration)")
     p.add_argument("--hold", type=float, default=2.0, help="calibration hold, seconds")
@@ -83,13 +88,16 @@ def run(args):
     if not 0 <= args.ahead <= 30:
         raise DualPoseError(f"--ahead {args.ahead}: choose 0 to 30 frames")
     obj = _armature(args)
-    predictor, what = live.predictor_for(sites, args.model)
+    if args.direct and args.model:
+        raise DualPoseError("--direct runs no network: drop --model, or drop --direct")
+    predictor, what, name = live.predictor_for(sites, args.model, direct=args.direct)
     calibration = live.stored_calibration(obj, sites) if args.calibrate == "none" else None
     take_path = args.take
     if args.record and not take_path:
         take_path = os.path.join(tempfile.gettempdir(), f"dualpose-{os.getpid()}.take")
     loop = live.make_loop(sites, bound, args.protocol, obj=obj, baud=args.baud, predictor=predictor,
-                             calibration=calibration, ahead=args.ahead, take_path=take_path)
+                             calibration=calibration, ahead=args.ahead, take_path=take_path, model=name,
+                          ui_load=args.ui_load / 1000.0)
     loop.session.root_motion.set_mode(args.root_motion)
     if args.root_motion == "world":
         from ..core.rootmotion import describe
@@ -116,5 +124,7 @@ def run(args):
         lat = summary["latency_ms"]
         print(f"received {sum(summary['frames_received'].values())} samples, applied {summary['frames_applied']} "
               f"frames, dropped {summary['frames_dropped']}, stale events {summary['stale_events']}, "
-              f"latency p50 {lat['p50']} ms / p99 {lat['p99']} ms, calibrated {summary['calibrated']}")
+              f"latency p50 {lat['p50']} ms / p99 {lat['p99']} ms, main thread p99 "
+              f"{summary['main_thread_ms']['p99']} ms, inference p99 {summary['inference_ms']['p99']} ms, "
+              f"calibrated {summary['calibrated']}")
     return summary

@@ -15,7 +15,7 @@ def add_parser(sub):
     p.set_defaults(run=run_train)
 
     p = sub.add_parser("eval", help="evaluate a checkpoint on clips or BVH files")
-    p.add_argument("--model", required=True, help="checkpoint (.pt)")
+    p.add_argument("--model", help="checkpoint (.pt; default: the bundled one)")
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--data", nargs="+", metavar="DIR", help="dataset folders")
     src.add_argument("--bvh", nargs="+", metavar="FILE", help="BVH files, synthesized with the model's layout")
@@ -61,7 +61,7 @@ def run_eval(args):
 
     from ...model import data, dataset, evaluate
     from ..blender import sources
-    model, _ = sources.load_checkpoint(existing_file(args.model))
+    model, _ = sources.load_checkpoint(existing_file(args.model) if args.model else None)
     if args.bvh:
         clips = clips_from_bvh(args.bvh, model.sites)
     else:

@@ -5,7 +5,14 @@ timer callback; ``stop()`` unregisters it, so no timer is left behind. The CLI c
 ``run_headless(seconds)``, which pumps the very same ``pump()`` in a plain loop. The timer
 polls faster than 60 Hz because ticks are event-driven: a tick is handled as soon as it is
 complete, and a 60 Hz timer would add up to a frame of waiting.
+
+With ``worker=True`` (the default) the session's compute (ticks, frames, the network) runs
+on an InferenceWorker thread (worker.py) and ``pump()`` only takes the newest finished pose
+and applies it: the main thread never waits for inference. ``main_thread_ms`` times each
+pump (what a bpy timer callback holds Blender's main thread for).
 """
+import collections
+import contextlib
 import queue
 import sys
 import time
@@ -14,6 +21,8 @@ from ...model.errors import DualPoseError
 from . import protocols
 from .devices import ports as devports
 from .readers import PortReader
+from .session import ms_percentiles
+from .worker import InferenceWorker
 
 POLL_S = 1.0 / 240.0
 SWITCH_S = 0.0005
@@ -35,7 +44,8 @@ class LiveLoop:
     apply.Applier or None (headless benchmarks), ``ghost`` a second Applier for the prediction."""
 
     def __init__(self, session, bindings, protocol, baud=None, applier=None, ghost=None, on_pose=None,
-                 open_port=devports.open_port, retry=0.25, threads=1, no_frame_after=2.0):
+                 open_port=devports.open_port, retry=0.25, threads=1, no_frame_after=2.0, worker=True,
+                 model="direct", ui_load=0.0):
         self.session = session
         self.bindings = bindings
         self.protocol = protocols.get(protocol)
@@ -53,6 +63,10 @@ class LiveLoop:
         # workers starve the reader threads on small machines. Restored at stop().
         self.threads, self._threads_before = threads, None
         self._switch_before = None
+        self.use_worker, self.worker = worker, None
+        self.model = model  # what the JSON names: a checkpoint path or "direct"
+        self.main_ms = collections.deque(maxlen=100_000)  # s per pump (main-thread time)
+        self.ui_load = ui_load  # s of simulated redraw after each headless pump (busy()), not in main_ms
 
     # --- life cycle ---
     def open(self):
@@ -79,6 +93,8 @@ class LiveLoop:
             import torch
             self._threads_before = torch.get_num_threads()
             torch.set_num_threads(self.threads)
+        if self.use_worker:
+            self.worker = InferenceWorker(self.session, self.queue, on_items=self._watch, threads=self.threads).start()
         # A reader parsing or the take writer encoding holds the GIL for up to the switch
         # interval (5 ms by default) before the main thread gets it back: keep that short.
         self._switch_before = sys.getswitchinterval()
@@ -101,6 +117,8 @@ class LiveLoop:
             if self._timers.is_registered(self._timer):
                 self._timers.unregister(self._timer)
             self._timer = None
+        if self.worker is not None:
+            self.worker.stop()  # a round in flight (an inference) finishes first
         for r in self.readers:
             r.stop()
         self.readers = []
@@ -118,7 +136,25 @@ class LiveLoop:
         recorder, self.session.recorder = self.session.recorder, None
         if recorder is not None:
             self.take = recorder.close()
-        return self.session.summary()
+        return self.summary()
+
+    def summary(self):
+        """The session's summary plus the loop's own figures: main_thread_ms and the model."""
+        out = self.session.summary()
+        out["main_thread_ms"] = ms_percentiles(self.main_ms)
+        out["model"] = self.model
+        return out
+
+    def locked(self):
+        """Hold this while changing the session from the main thread (calibrate, record):
+        the worker steps it between two pumps."""
+        return self.worker.session_lock if self.worker is not None else contextlib.nullcontext()
+
+    def swap_recorder(self, recorder):
+        """Sets the session's recorder; returns the previous one (None if none)."""
+        with self.locked():
+            old, self.session.recorder = self.session.recorder, recorder
+        return old
 
     # --- the step ---
     def drain(self, wait=0.0):
@@ -132,27 +168,48 @@ class LiveLoop:
         return items
 
     def pump(self, wait=0.0):
-        """Drain, step, apply: the one function both drivers call. Returns the applied Pose or None."""
+        """The one function both drivers call: with the worker, take its newest pose and apply
+        it; without, drain, step and apply here. Returns the applied Pose or None."""
+        if self.worker is not None:
+            if wait > 0:
+                self.worker.wait(wait)
+            t0 = time.perf_counter()
+            if self.worker.error is not None:
+                raise self.worker.error
+            pose = self.worker.take()
+            if pose is not None:
+                self._apply(pose, flush=False)
+            self.main_ms.append(time.perf_counter() - t0)
+            return pose
         items = self.drain(wait)
+        t0 = time.perf_counter()
+        self._watch(items)
+        pose = self.session.step(time.monotonic(), items)
+        if pose is not None:
+            self._apply(pose)
+        elif self.session.recorder is not None:
+            self.session.recorder.maybe_flush(time.monotonic())
+        self.main_ms.append(time.perf_counter() - t0)
+        return pose
+
+    def _apply(self, pose, flush=True):
+        if self.applier is not None:
+            self.applier.apply(pose.local)
+            driver = getattr(self.applier, "root_driver", None)   # root translation (issue 12)
+            if driver is not None and getattr(pose, "root", None) is not None:
+                driver.apply_live(pose.root)
+        if self.ghost is not None and pose.ghost is not None:
+            self.ghost.apply(pose.ghost[-1])
+        self.session.applied(time.monotonic(), pose, flush=flush)
+        if self.on_pose is not None:
+            self.on_pose(pose)
+
+    def _watch(self, items):
+        """A fatal port event (a permission error, a port that never sent a frame) stops the loop."""
         for it in items:
             if isinstance(it, protocols.PortEvent) and it.kind in ("error", "no_frames") and self.fatal is None:
                 if it.kind == "error" or not self._heard_from(it.sensors):
                     self.fatal = it.message
-        pose = self.session.step(time.monotonic(), items)
-        if pose is not None:
-            if self.applier is not None:
-                self.applier.apply(pose.local)
-                driver = getattr(self.applier, "root_driver", None)   # root translation (issue 12)
-                if driver is not None and getattr(pose, "root", None) is not None:
-                    driver.apply_live(pose.root)
-            if self.ghost is not None and pose.ghost is not None:
-                self.ghost.apply(pose.ghost[-1])
-            self.session.applied(time.monotonic())
-            if self.on_pose is not None:
-                self.on_pose(pose)
-        elif self.session.recorder is not None:
-            self.session.recorder.maybe_flush(time.monotonic())
-        return pose
 
     def _heard_from(self, sensors):
         return any(self.session.stats.received[s] for s in sensors)
@@ -183,7 +240,9 @@ class LiveLoop:
                 self.open()
             end = None if seconds is None else time.monotonic() + seconds
             while end is None or time.monotonic() < end:
-                self.pump(wait=0.004)
+                self.pump(wait=POLL_S)
+                if self.ui_load:
+                    busy(self.ui_load)
                 problem = self.fatal or self.session.failure  # headless, a failed calibration is fatal too
                 if problem and stop_on_fatal:
                     raise DualPoseError(problem)
@@ -191,7 +250,15 @@ class LiveLoop:
             pass
         finally:
             self.stop()
-        return self.session.summary()
+        return self.summary()
+
+
+def busy(seconds):
+    """A simulated viewport redraw: the main thread computes for ``seconds``, holding the GIL
+    like Python draw code (a worst case: Blender's own C drawing releases it)."""
+    end = time.perf_counter() + seconds
+    while time.perf_counter() < end:
+        pass
 
 
 def stop_current():

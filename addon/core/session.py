@@ -8,7 +8,8 @@ the predicted frames for a ghost. The caller applies it and then calls ``applied
 which measures latency from each tick's completion to that moment (inference included).
 """
 import collections
-from dataclasses import dataclass
+import time
+from dataclasses import dataclass, field
 
 import torch
 
@@ -29,7 +30,16 @@ class Pose:
     complete: float
     local: torch.Tensor  # [J, 3, 3] canonical local rotations, `ahead` frames ahead
     ghost: torch.Tensor = None  # [future, J, 3, 3] predicted frames, when asked for
+    pending: list = field(default_factory=list)  # completion times of the ticks this pose answers
     root: torch.Tensor = None  # [3] fused pelvis position (canonical m, floor z = 0); None: in place
+
+
+def ms_percentiles(seconds):
+    """{p50, p99} in ms of a sequence of durations in seconds (None when empty)."""
+    xs = sorted(seconds)
+    if not xs:
+        return {"p50": None, "p99": None}
+    return {f"p{p}": round(xs[min(len(xs) - 1, int(p / 100 * len(xs)))] * 1e3, 3) for p in (50, 99)}
 
 
 class Stats:
@@ -47,11 +57,13 @@ class Stats:
         self.filled = 0  # ticks shown from the prediction while a sensor was stale
         self.unfilled = 0  # ticks of a stale gap longer than the prediction reaches
         self.waiting = 0  # ticks before every sensor had sent once (nothing to hold for the others)
+        self.late = 0  # ticks whose pose was never shown: skipped in a backlog or superseded
         self.latency = collections.deque(maxlen=LATENCY_WINDOW)
+        self.inference = collections.deque(maxlen=LATENCY_WINDOW)  # s per network run
         self.recent = collections.deque(maxlen=600)  # the last 10 s, cheap enough for a panel redraw
 
-    def percentile(self, p, recent=False):
-        xs = sorted(self.recent if recent else self.latency)
+    def percentile(self, p, recent=False, of=None):
+        xs = sorted(of if of is not None else self.recent if recent else self.latency)
         return xs[min(len(xs) - 1, int(p / 100 * len(xs)))] if xs else None
 
 
@@ -130,8 +142,10 @@ class LiveSession:
         return "hold", max(0.0, self._hold["end"] - now)
 
     # --- the step ---
-    def step(self, now, items=()):
-        """Ingest queued items, run every tick that is complete; the last tick's Pose or None."""
+    def step(self, now, items=(), newest_only=False):
+        """Ingest queued items, run every tick that is complete; the last tick's Pose or None.
+        newest_only: of a backlog of ticks, run the network on the newest only; the older ones
+        enter the model's window (``predictor.append``) and count as late (inference worker)."""
         for item in items:
             if isinstance(item, PortEvent):
                 self._port_event(item)
@@ -139,8 +153,12 @@ class LiveSession:
                 self._ingest(item.sensor, item.sample, item.arrival)
         self._finish_hold(now)
         pose = None
-        for tick in self.ticks.poll(now):
-            pose = self._process(tick) or pose
+        ticks = list(self.ticks.poll(now))
+        for k, tick in enumerate(ticks):
+            skip = newest_only and k < len(ticks) - 1 and hasattr(self.predictor, "append")
+            pose = self._process(tick, skip) or pose
+        if pose is not None:
+            pose.pending, self._pending = self._pending, []
         for ev in self.ticks.take_events():
             if ev.stale:
                 self.stats.stale_events += 1
@@ -149,13 +167,13 @@ class LiveSession:
                       f" ({ev.gap * 1000:.0f} ms since its last sample)")
         return pose
 
-    def applied(self, t):
-        """The pose of the last step is on screen at time t: record latencies."""
-        for c in self._pending:
+    def applied(self, t, pose=None, flush=True):
+        """``pose`` (the last step's) is on screen at time t: record its ticks' latencies.
+        flush=False: the inference worker flushes the recorder on its own thread."""
+        for c in (pose.pending if pose is not None else ()):
             self.stats.latency.append(t - c)
             self.stats.recent.append(t - c)
-        self._pending.clear()
-        if self.recorder is not None:
+        if flush and self.recorder is not None:
             self.recorder.maybe_flush(t)
 
     # --- internals ---
@@ -214,7 +232,7 @@ class LiveSession:
         what = "yaw reset" if hold["yaw_only"] else f"calibrated ({hold['pose']}, heading {hold['heading']})"
         self._say(now, "calibrated", what)
 
-    def _process(self, tick):
+    def _process(self, tick, skip=False):
         if any(s is None for s in tick.samples):
             self.stats.waiting += 1  # a sensor has not sent anything yet: nothing to hold for it
             return None
@@ -229,7 +247,16 @@ class LiveSession:
             self._say(tick.time, "gap", f"sensor gap over: {min(self._gap, self.future)} frames filled by prediction"
                       + (f", {self._gap - self.future} not filled" if self._gap > self.future else ""))
             self._gap = 0
+        if skip:  # a backlog: the frame enters the window, the network runs on a newer tick
+            self.predictor.append(frame)
+            self.stats.late += 1
+            if self.recorder is not None:
+                self.recorder.frame(tick.index, tick.time, frame, tick.fresh, None)
+            return None
+        t0 = time.perf_counter()
         out = self.predictor.push(frame)
+        if out is not None:
+            self.stats.inference.append(time.perf_counter() - t0)
         self._last_out = out
         if out is None:
             self.stats.warmup += 1
@@ -276,13 +303,16 @@ class LiveSession:
             "stale_events": self.stats.stale_events,
             "latency_ms": {"p50": None if p50 is None else round(p50 * 1e3, 3),
                            "p99": None if p99 is None else round(p99 * 1e3, 3)},
+            "inference_ms": ms_percentiles(self.stats.inference),
+            "late": self.stats.late,
             "calibrated": self.calibrated,
         }
 
     def dropped(self):
-        """Samples DualPose received but discarded: invalid, backlog overflow, realignment.
-        (Decimating a faster-than-60 Hz sensor is rate conversion, reported in details().)"""
-        return self.stats.invalid + sum(self.ticks.overflow) + sum(self.ticks.realigned)
+        """Samples DualPose received but discarded (invalid, backlog overflow, realignment) and
+        ticks whose pose came too late to show (``late``). (Decimating a faster-than-60 Hz
+        sensor is rate conversion, reported in details().)"""
+        return self.stats.invalid + sum(self.ticks.overflow) + sum(self.ticks.realigned) + self.stats.late
 
     def details(self):
         s, t = self.stats, self.ticks

@@ -10,8 +10,10 @@ from ..core import torch_env
 
 def _model_problem(settings):
     """(text, fix) when no usable model is set, else None."""
+    if settings.direct:
+        return ("No network: each sensor drives its own segment", "Untick it to run the model")
     if not settings.model:
-        return ("No model: each sensor drives its own segment", "Set a checkpoint (train one: dualpose train)")
+        return ("The bundled model runs (DA-3, CMU data)", "Set a checkpoint to run your own")
     if not os.path.isfile(bpy.path.abspath(settings.model)):
         return ("Model file not found", "Pick an existing .pt checkpoint")
     return None
@@ -64,6 +66,7 @@ class DUALPOSE_PT_live(bpy.types.Panel):
             layout.label(text=f"{p.device}  {p.vid_pid}  {p.description}"[:60])
         col = layout.column(align=True)
         col.prop(settings, "model")
+        col.prop(settings, "direct")
         problem = _model_problem(settings)
         if problem:
             col.label(text=problem[0], icon="INFO")

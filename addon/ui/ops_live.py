@@ -71,7 +71,7 @@ def finish_recording(lp, take=None):
     """Bakes a finished take into a new action on the driven armature; returns the action or None."""
     from ..blender.keying import record_action
     if take is None:
-        recorder, lp.session.recorder = lp.session.recorder, None
+        recorder = lp.swap_recorder(None)
         take = recorder.close() if recorder is not None else None
     if take is None or lp.applier is None or not bool(take["posed"].any()):
         return None
@@ -103,11 +103,11 @@ class DUALPOSE_OT_live_start(bpy.types.Operator):
             settings = context.scene.dualpose_live
             sites, ports, ids = site_bindings(obj)
             bound = portmap.bind(sites, ports, obj.dualpose.protocol, ids)
-            model = bpy.path.abspath(settings.model) if settings.model else None
-            predictor, what = live.predictor_for(sites, model)
+            model = bpy.path.abspath(settings.model) if settings.model else None  # None: the bundled one
+            predictor, what, name = live.predictor_for(sites, model, direct=settings.direct)
             lp = live.make_loop(sites, bound, obj.dualpose.protocol, obj=obj, baud=obj.dualpose.baud,
                                    predictor=predictor, calibration=live.stored_calibration(obj, sites),
-                                   ahead=settings.ahead, ghost=settings.ghost)
+                                   ahead=settings.ahead, ghost=settings.ghost, model=name)
             lp.session.root_motion.set_mode(settings.root_motion)
             lp.start(bpy.app.timers)
         except (DualPoseError, ValueError, DeviceError) as exc:
@@ -203,10 +203,11 @@ class DUALPOSE_OT_live_calibrate(_WhileLive, bpy.types.Operator):
         s = context.scene.dualpose_live
         lp = _running()
         try:
-            if self.yaw_only:
-                lp.session.calibrate(time.monotonic(), s.pose, 0.5, s.countdown, yaw_only=True)
-            else:
-                lp.session.calibrate(time.monotonic(), s.pose, s.hold, s.countdown, s.heading)
+            with lp.locked():  # the inference worker steps the session between timer calls
+                if self.yaw_only:
+                    lp.session.calibrate(time.monotonic(), s.pose, 0.5, s.countdown, yaw_only=True)
+                else:
+                    lp.session.calibrate(time.monotonic(), s.pose, s.hold, s.countdown, s.heading)
         except ValueError as exc:
             return _fail(self, exc)
         what = "face forward in the" if self.yaw_only else "hold the"
@@ -225,7 +226,7 @@ class DUALPOSE_OT_live_record(_WhileLive, bpy.types.Operator):
         if lp.session.recorder is None:
             path = take_path(context.scene.dualpose_live.take)
             try:
-                lp.session.recorder = TakeWriter(path, lp.session.sites, lp.protocol.name)
+                lp.swap_recorder(TakeWriter(path, lp.session.sites, lp.protocol.name))
             except OSError as exc:
                 return _fail(self, DualPoseError(f"cannot write the take {path}: {exc}"))
             self.report({"INFO"}, f"Recording to {path}")

@@ -70,7 +70,9 @@ def _set_root_motion(mode):
 
 class DualPoseLiveSettings(bpy.types.PropertyGroup):
     model: bpy.props.StringProperty(name="Model", subtype="FILE_PATH",
-                                    description="Checkpoint (.pt); empty: each sensor drives its own segment")
+                                    description="Checkpoint (.pt); empty: the bundled one")
+    direct: bpy.props.BoolProperty(name="No network (direct)", default=False,
+                                   description="Each sensor's rotation drives its own segment, no model runs")
     ahead: bpy.props.IntProperty(name="Frames ahead", min=0, max=30, default=0,
                                  description="Show the prediction this many 60 Hz frames ahead (latency compensation)")
     ghost: bpy.props.BoolProperty(name="Ghost", default=False,

@@ -1,0 +1,287 @@
+"""Inference off the main thread (issue 11): the worker's ordering and dropping with explicit
+clocks, stop/start and unplug while an inference is in flight, bpy only on the main thread,
+and the folded network giving the plain module's outputs on the bundled checkpoint.
+"""
+import queue
+import sys
+import threading
+
+import bpy
+import pytest
+import torch
+from dualpose.addon.blender import avatar, live
+from dualpose.addon.core import loop, portmap, session
+from dualpose.addon.core.devices.emulator import Emulator
+from dualpose.addon.core.protocols import Packet, PortEvent, RawSample
+from dualpose.addon.core.worker import InferenceWorker
+from dualpose.model import skeleton
+from dualpose.model.rotations import sixd_from_matrix
+
+SITES = list(skeleton.layout(6))
+G = 9.80665
+WAIT = 10.0  # an upper bound for a thread to answer, never a sleep
+
+
+@pytest.fixture(scope="module", autouse=True)
+def registered():
+    import dualpose
+    dualpose.register()
+    yield
+    dualpose.unregister()
+
+
+def raw():
+    return RawSample((1.0, 0.0, 0.0, 0.0), (0.0, 0.0, G), (0.0, 0.0, 0.0))
+
+
+def tick_items(k, now=False):
+    """Six samples of tick k, arriving at k/60 (now=True: at the host's clock, for a running worker)."""
+    import time
+    t = time.monotonic() if now else k / 60
+    return [Packet(i, raw(), t) for i in range(6)]
+
+
+class Counting:
+    """Output n (1-based push count) is n degrees about z at every joint; `append` counts too.
+    gate: a threading.Event each push waits on (an inference held in flight)."""
+    future = 30
+
+    def __init__(self, gate=None):
+        self.pushes = self.appends = 0
+        self.gate, self.entered = gate, threading.Event()
+        self.threads = set()
+
+    def reset(self):
+        pass
+
+    def append(self, frame):
+        self.appends += 1
+
+    def push(self, frame):
+        self.threads.add(threading.current_thread().name)
+        self.pushes += 1
+        if self.gate is not None:
+            self.entered.set()
+            assert self.gate.wait(WAIT)
+        a = torch.tensor(float(self.pushes)).deg2rad()
+        m = torch.tensor([[a.cos(), -a.sin(), 0.0], [a.sin(), a.cos(), 0.0], [0.0, 0.0, 1.0]])
+        return sixd_from_matrix(m).expand(31, 22, 6)
+
+
+def angle(pose):
+    return round(float(torch.atan2(pose.local[0, 1, 0], pose.local[0, 0, 0]).rad2deg()), 3)
+
+
+# --- ordering and dropping, explicit clocks ---------------------------------------------------
+
+def test_worker_publishes_in_order_and_drops_superseded_results():
+    pred = Counting()
+    s = session.LiveSession(pred, SITES)
+    w = InferenceWorker(s, queue.Queue(), clock=lambda: pytest.fail("the test gives every time"))
+    assert w.take() is None
+    first = w.process(tick_items(0), now=0.0)
+    assert w.take() is first and angle(first) == 1.0 and w.take() is None
+    # Two results before the main thread takes one: the older is dropped, counted, never shown.
+    w.process(tick_items(1), now=1 / 60)
+    newer = w.process(tick_items(2), now=2 / 60)
+    assert w.superseded == 1 and s.stats.late == 1
+    got = w.take()
+    assert got is newer and angle(got) == 3.0 and got.index == 2
+    # Latency is measured for what was shown only: tick 2 completed at 2/60, shown at 2/60 + 5 ms.
+    s.applied(2 / 60 + 0.005, got)
+    assert s.stats.latency[-1] == pytest.approx(0.005)
+    assert s.dropped() == 1 and s.summary()["late"] == 1
+
+
+def test_a_backlog_runs_the_network_once_on_the_newest_tick():
+    pred = Counting()
+    s = session.LiveSession(pred, SITES)
+    w = InferenceWorker(s, queue.Queue(), clock=lambda: 0.0)
+    items = [p for k in range(4) for p in tick_items(k)]  # four ticks queued at once (a stall)
+    pose = w.process(items, now=4 / 60)
+    assert pred.pushes == 1 and pred.appends == 3 and pose.index == 3
+    assert s.stats.late == 3 and s.stats.applied == 1
+    assert len(s.stats.inference) == 1
+
+
+def test_session_step_keeps_every_tick_without_the_worker():
+    pred = Counting()
+    s = session.LiveSession(pred, SITES)
+    items = [p for k in range(3) for p in tick_items(k)]
+    pose = s.step(3 / 60, items)
+    assert pred.pushes == 3 and pred.appends == 0 and s.stats.late == 0 and len(pose.pending) == 3
+
+
+# --- stop/start and unplug while an inference is in flight --------------------------------------
+
+def _loop(pred, tmp_path=None):
+    from dualpose.addon.core.take import TakeWriter
+    rec = TakeWriter(tmp_path / "w.take", SITES) if tmp_path is not None else None
+    s = session.LiveSession(pred, SITES, recorder=rec)
+    return loop.LiveLoop(s, {}, "witmotion", worker=True, threads=0)
+
+
+def test_stop_while_an_inference_is_in_flight_then_start_again(tmp_path):
+    gate = threading.Event()
+    pred = Counting(gate)
+    lp = _loop(pred, tmp_path).open()
+    try:
+        for it in tick_items(0, now=True):
+            lp.queue.put(it)
+        assert pred.entered.wait(WAIT)          # the worker is inside the network now
+        stopper = threading.Thread(target=lp.stop)
+        stopper.start()
+        gate.set()                              # the inference finishes; stop() joins after it
+        stopper.join(WAIT)
+        assert not stopper.is_alive() and not lp.running and not lp.worker.alive()
+        assert lp.take is not None and int(lp.take["posed"].sum()) == 1  # recorded before the close
+        # Start again: a fresh worker thread on the same session.
+        pred.gate = None
+        lp.open()
+        for it in tick_items(1, now=True):
+            lp.queue.put(it)
+        assert lp.worker.wait(WAIT)
+        pose = lp.pump()
+        assert pose is not None and angle(pose) == 2.0
+    finally:
+        gate.set()
+        lp.stop()
+    assert pred.threads == {"dualpose-infer"}
+
+
+def test_unplug_while_an_inference_is_in_flight():
+    gate = threading.Event()
+    pred = Counting(gate)
+    lp = _loop(pred).open()
+    try:
+        for it in tick_items(0, now=True):
+            lp.queue.put(it)
+        assert pred.entered.wait(WAIT)
+        lp.queue.put(PortEvent("/dev/imu2", "lost", "unplugged", 0.01, (2,)))
+        gate.set()
+        assert lp.worker.wait(WAIT)
+        assert lp.pump() is not None
+        # The loss reaches the session on the worker's next round; the loop keeps running.
+        lp.queue.put(PortEvent("/dev/imu2", "reconnected", "back", 0.02, (2,)))
+        for it in tick_items(1, now=True):
+            lp.queue.put(it)
+        assert lp.worker.wait(WAIT)
+        assert lp.pump() is not None and lp.running and lp.fatal is None and lp.worker.error is None
+        assert lp.session.stats.port_losses == 1 and lp.session.stats.reconnects == 1
+    finally:
+        gate.set()
+        lp.stop()
+
+
+def test_a_worker_error_reaches_the_main_thread():
+    class Broken(Counting):
+        def push(self, frame):
+            raise RuntimeError("boom")
+    lp = _loop(Broken()).open()
+    try:
+        for it in tick_items(0, now=True):
+            lp.queue.put(it)
+        assert lp.worker.wait(WAIT)
+        with pytest.raises(RuntimeError, match="boom"):
+            lp.pump()
+    finally:
+        lp.stop()
+
+
+# --- bpy only on the main thread ---------------------------------------------------------------
+
+class _MainOnly:
+    """Stands in for bpy (or a pose bone): every attribute access records the thread."""
+
+    def __init__(self, target, log):
+        object.__setattr__(self, "_t", target)
+        object.__setattr__(self, "_log", log)
+
+    def _check(self):
+        self._log.append(threading.current_thread() is threading.main_thread())
+
+    def __getattr__(self, name):
+        self._check()
+        return getattr(self._t, name)
+
+    def __setattr__(self, name, value):
+        self._check()
+        setattr(self._t, name, value)
+
+
+@pytest.mark.slow
+def test_no_bpy_call_off_the_main_thread(monkeypatch, tmp_path):
+    """A live run with the worker and the real (bundled) network over WitMotion ptys: every
+    module-level `bpy` of the extension and every pose bone the applier writes is wrapped
+    to record the calling thread; all of them must be the main thread."""
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    obj = avatar.build_avatar(mesh=False)
+    log = []
+    for name, mod in list(sys.modules.items()):
+        if name.startswith("dualpose") and getattr(mod, "bpy", None) is bpy:
+            monkeypatch.setattr(mod, "bpy", _MainOnly(bpy, log))
+    frames = [[((1.0, 0.0, 0.0, 0.0), (0.0, 0.0, G), (0.0, 0.0, 0.1))] * 6] * 150
+    emu = Emulator(frames, "witmotion", per_sensor_ports=True, rate=60.0)
+    paths = emu.open()
+    predictor, _, name = live.predictor_for(SITES)
+    lp = live.make_loop(SITES, portmap.bind(SITES, paths, "witmotion"), "witmotion", obj=obj,
+                        predictor=predictor, model=name, take_path=tmp_path / "t.take")
+    lp.applier.pose_bones = [_MainOnly(pb, log) for pb in lp.applier.pose_bones]
+    lp.applier.posed = [_MainOnly(pb, log) for pb in lp.applier.posed]
+    lp.open()
+    emu.start()
+    try:
+        summary = lp.run_headless(150 / 60 + 0.3)
+    finally:
+        emu.stop()
+    assert summary["frames_applied"] > 40 and summary["model"].endswith("dualpose-da3.pt")
+    assert summary["inference_ms"]["p50"] is not None and summary["main_thread_ms"]["p99"] is not None
+    assert log and all(log), f"{log.count(False)} of {len(log)} bpy accesses off the main thread"
+
+
+# --- the folded network: the plain module's outputs on today's checkpoint -------------------------
+
+def _window(frames=80, seed=0):
+    from dualpose.model.rotations import quat_to_matrix
+    g = torch.Generator().manual_seed(seed)
+    x = torch.randn(frames, 6, 15, generator=g)
+    q = torch.nn.functional.normalize(torch.randn(frames, 6, 4, generator=g), dim=-1)
+    x[..., :9] = quat_to_matrix(q.double()).float().reshape(frames, 6, 9)
+    return x
+
+
+def test_fast_network_equals_the_plain_module_on_the_bundled_checkpoint():
+    from dualpose.addon.blender import sources
+    from dualpose.model.fastnet import FastPoseModel, FrameCache
+    from dualpose.model.streaming import FastStreamingPredictor, StreamingPredictor
+    model, _ = sources.load_checkpoint()
+    x = _window()
+    assert FrameCache.exact(model)
+    with torch.inference_mode():
+        ref = model(torch.stack([x[:50], x[10:60]]))
+    assert torch.allclose(FastPoseModel(model)(torch.stack([x[:50], x[10:60]])), ref, atol=1e-4)
+    plain, fast = StreamingPredictor(model), FastStreamingPredictor(model)
+    assert fast.incremental
+    compared = 0
+    for t in range(x.shape[0]):
+        a, b = plain.push(x[t]), fast.push(x[t])
+        assert (a is None) == (b is None)
+        if a is not None:
+            assert torch.allclose(a, b, atol=1e-4), (t, (a - b).abs().max())
+            compared += 1
+    assert compared == 31
+
+
+def test_fast_network_falls_back_when_the_normalisation_is_not_the_heading_one():
+    from dualpose.model.networks import model_config
+    from dualpose.model.posemodel import PoseModel
+    from dualpose.model.streaming import FastStreamingPredictor, StreamingPredictor
+    torch.manual_seed(0)
+    model = PoseModel(model_config(layers=1, hidden=16, basis=4), SITES).eval()
+    model.normalise = lambda x: ((x - model.mean) / model.std * 0.5, None)  # not what FrameCache splits
+    fast, plain = FastStreamingPredictor(model), StreamingPredictor(model)
+    assert not fast.incremental
+    x = _window(60, seed=1)
+    for t in range(60):
+        a, b = plain.push(x[t]), fast.push(x[t])
+    assert torch.allclose(a, b, atol=1e-5)

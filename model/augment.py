@@ -1,9 +1,14 @@
 """Training augmentation: what real IMUs do that synthetic ones don't.
 
-Defaults are typical of consumer MEMS parts (BNO055/ICM-20948 class) at 60 Hz.
+Defaults come from the still first second of the real x-io log in
+../shared/mocap/xio_imu_mocap_real_imu (`dualpose bench fidelity` reads it): white noise
+std 0.02-0.07 m/s^2 and 0.003-0.024 rad/s, offsets up to 0.06 m/s^2 and 0.013 rad/s per
+sensor. Position jitter is not modelled: through Eq. 1 even 1 mm becomes 9 m/s^2 per axis,
+far above what a sensor reads; accelerations get their noise directly.
 """
 import torch
 
+from . import dataset
 from .rotations import matrix_from_axis_angle
 
 DEFAULTS = {
@@ -11,13 +16,14 @@ DEFAULTS = {
     "gyro_noise": 0.01,       # rad/s white noise
     "acc_bias_walk": 0.002,   # m/s^2 per frame random-walk step
     "gyro_bias_walk": 0.0005,  # rad/s per frame
+    "acc_bias": 0.03,         # m/s^2 constant offset per sensor and clip (std)
+    "gyro_bias": 0.008,       # rad/s
     "orient_noise": 0.01,     # rad, per-frame orientation jitter
     "mount_error": 0.09,      # rad (about 5 deg), one fixed rotation per sensor and clip
-    "pos_jitter": 0.001,      # m, position jitter (enters acceleration through Eq. 1)
 }
 
 
-def corrupt(imu, seed=0, params=None, fps=60.0):
+def corrupt(imu, seed=0, params=None):
     """imu [T, N, 15] -> a noisy copy, reproducible from `seed`."""
     p = dict(DEFAULTS, **(params or {}))
     g = torch.Generator().manual_seed(seed)
@@ -26,18 +32,16 @@ def corrupt(imu, seed=0, params=None, fps=60.0):
     def randn(*shape):
         return torch.randn(*shape, generator=g, dtype=imu.dtype)
 
-    rot = imu[..., :9].reshape(t, n, 3, 3)
-    acc, gyro = imu[..., 9:12], imu[..., 12:15]
+    rot, acc, gyro = dataset.split(imu)
     mount = matrix_from_axis_angle(randn(n, 3) * p["mount_error"])        # sensor-to-true-sensor
     jitter = matrix_from_axis_angle(randn(t, n, 3) * p["orient_noise"])
     rot = jitter @ rot @ mount
     gyro = (mount.transpose(-1, -2) @ gyro.unsqueeze(-1)).squeeze(-1)
-    dt = 1.0 / fps
-    pos = randn(t + 2, n, 3) * p["pos_jitter"]
-    acc = acc + (pos[:-2] + pos[2:] - 2 * pos[1:-1]) / (dt * dt)
-    acc = acc + randn(t, n, 3) * p["acc_noise"] + torch.cumsum(randn(t, n, 3) * p["acc_bias_walk"], 0)
-    gyro = gyro + randn(t, n, 3) * p["gyro_noise"] + torch.cumsum(randn(t, n, 3) * p["gyro_bias_walk"], 0)
-    return torch.cat((rot.reshape(t, n, 9), acc, gyro), -1)
+    acc = acc + randn(n, 3) * p["acc_bias"] + randn(t, n, 3) * p["acc_noise"] \
+        + torch.cumsum(randn(t, n, 3) * p["acc_bias_walk"], 0)
+    gyro = gyro + randn(n, 3) * p["gyro_bias"] + randn(t, n, 3) * p["gyro_noise"] \
+        + torch.cumsum(randn(t, n, 3) * p["gyro_bias_walk"], 0)
+    return dataset.join(rot, acc, gyro)
 
 
 def corrupt_windows(x, generator, params=None):

@@ -3,7 +3,7 @@ import pathlib
 
 import torch
 
-from . import skeleton
+from . import imu, skeleton
 from .errors import DualPoseError
 from .posemodel import PoseModel
 
@@ -18,6 +18,7 @@ def save(path, model, meta=None, optimizer=None, epoch=None):
         "config": dict(model.config),
         "sites": list(model.sites),
         "heading": model.use_heading,
+        "output": {"sensed": model.sensed, "smooth": model.smooth},
         "skeleton": {"joints": list(skeleton.JOINTS), "parents": list(skeleton.PARENTS),
                      "offsets": [list(o) for o in skeleton.OFFSETS]},
         "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
@@ -28,10 +29,38 @@ def save(path, model, meta=None, optimizer=None, epoch=None):
         ckpt["epoch"] = epoch
     path = pathlib.Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    torch.save(ckpt, tmp)
-    tmp.replace(path)   # never leave a half-written checkpoint behind
-    return path
+    from . import files
+    return files.save_torch(ckpt, path)   # never a half-written checkpoint; a full disk is named
+
+
+# Config values a checkpoint may hold (a huge `hidden` would allocate gigabytes before failing).
+BOUNDS = {"layers": (1, 12), "sensors": (1, 32), "frames": (1, 600), "features": (15, 15), "joints": (1, 64),
+          "future": (0, 120), "hidden": (1, 4096), "ffn": (1, 16), "tail": (0, 64), "basis": (1, 64),
+          "rnn": (1, 4096)}
+
+
+def _check(path, ckpt):
+    """Keys, types and config bounds of a raw checkpoint dict, before any tensor is allocated."""
+    missing = [k for k in ("config", "sites", "state_dict") if k not in ckpt]
+    if missing:
+        raise DualPoseError(f"{path.name} is a damaged DualPose checkpoint: no {', '.join(missing)}; "
+                            "train it again with `dualpose train`")
+    config, sites, state = ckpt["config"], ckpt["sites"], ckpt["state_dict"]
+    if not isinstance(config, dict) or not isinstance(state, dict) or not isinstance(sites, (list, tuple)) \
+            or not all(isinstance(x, str) for x in sites):
+        raise DualPoseError(f"{path.name} is a damaged DualPose checkpoint (config, sites or weights of the "
+                            "wrong type); train it again with `dualpose train`")
+    for key, (lo, hi) in BOUNDS.items():
+        value = config.get(key)
+        if value is not None and (isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi):
+            raise DualPoseError(f"{path.name}: config {key}={value!r} is outside {lo}..{hi}; the file is "
+                                "damaged or not made by DualPose, train it again")
+    bad = [k for k, v in state.items() if not isinstance(v, torch.Tensor)
+           or (v.is_floating_point() and not bool(torch.isfinite(v).all()))]
+    if bad:
+        raise DualPoseError(f"{path.name} has non-finite (NaN/inf) or missing weights ({bad[0]}"
+                            f"{f' and {len(bad) - 1} more' if len(bad) > 1 else ''}): it was saved from a "
+                            "diverged training run; train it again")
 
 
 def read(path):
@@ -49,6 +78,7 @@ def read(path):
     if ckpt.get("format_version") != FORMAT_VERSION:
         raise DualPoseError(f"{path.name} has checkpoint format {ckpt.get('format_version')}, this DualPose "
                             f"reads {FORMAT_VERSION}: retrain it or update DualPose")
+    _check(path, ckpt)
     if ckpt.get("skeleton", {}).get("joints") != list(skeleton.JOINTS):
         raise DualPoseError(f"{path.name} was trained for a different skeleton; retrain it for this version")
     if len(ckpt["sites"]) != ckpt["config"].get("sensors"):
@@ -69,6 +99,10 @@ def load(path, sites=None, device="cpu"):
     except RuntimeError as exc:
         raise DualPoseError(f"{pathlib.Path(path).name}: weights do not fit its config "
                             f"({str(exc).splitlines()[0]}); the file is damaged, retrain it") from None
+    # Checkpoints from before the recipe was recorded were trained on Eq. 1 as printed.
+    model.synthesis = dict(ckpt.get("meta", {}).get("synthesis") or {**imu.PAPER, "version": 1})
+    output = ckpt.get("output") or {}
+    model.sensed, model.smooth = output.get("sensed", "off"), float(output.get("smooth", 1.0))
     from .networks import forget_folds
     forget_folds(model)
     return model.to(device).eval(), ckpt

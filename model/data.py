@@ -10,6 +10,7 @@ from .dataset import ACC, ROT
 from .errors import DualPoseError
 
 WINDOW, FUTURE = 50, 30
+MIN_HISTORY = 20   # frames a padded short training clip must have before a window's last frame
 
 
 def clip_files(dirs):
@@ -43,11 +44,19 @@ def subject_of(source):
     return stem
 
 
-def split_by_subject(clips, val_fraction=0.1, seed=0):
-    """Indices (train, val): whole subjects go to validation until it holds >= val_fraction of frames."""
+def split_by_subject(clips, val_fraction=0.1, seed=0, val_subjects=None):
+    """Indices (train, val): whole subjects go to validation until it holds >= val_fraction of
+    frames; or exactly ``val_subjects`` (subject_of keys) when given, the split that stays put."""
     groups = {}
     for i, c in enumerate(clips):
         groups.setdefault(subject_of(c["source"]), []).append(i)
+    if val_subjects:
+        val = [i for k in val_subjects for i in groups.get(k, [])]
+        train = [i for i in range(len(clips)) if i not in set(val)]
+        if not train or not val:
+            raise DualPoseError(f"validation subjects {list(val_subjects)}: need clips of them and of others "
+                                f"(subjects here: {sorted(groups)})")
+        return train, val
     keys = sorted(groups)
     random.Random(seed).shuffle(keys)
     size = {k: sum(clips[i]["imu"].shape[0] for i in groups[k]) for k in keys}
@@ -94,7 +103,9 @@ def to_heading_frame(x, pelvis):
 class Windows:
     """All (clip, frame) windows of a set of clips: 50 frames in, 1 + 30 frames of targets."""
 
-    def __init__(self, clips, sites, stride=1):
+    def __init__(self, clips, sites, stride=1, pad_short=False):
+        """pad_short: a clip too short for a full window (but with MIN_HISTORY frames of history)
+        still gives windows, its history padded with its first frame (training only)."""
         self.imu, self.rot, self.pos, self.labels = [], [], [], []
         self.index = []
         for ci, c in enumerate(clips):
@@ -104,7 +115,8 @@ class Windows:
             self.pos.append(fk.canonical_fk(c["rotations"].float())[0])
             self.labels.append(_root_labels(c))
             t = c["imu"].shape[0]
-            self.index.extend((ci, f) for f in range(WINDOW - 1, t - FUTURE, stride))
+            first = MIN_HISTORY - 1 if pad_short and t < WINDOW + FUTURE else WINDOW - 1
+            self.index.extend((ci, f) for f in range(first, t - FUTURE, stride))
 
     def __len__(self):
         return len(self.index)
@@ -114,7 +126,8 @@ class Windows:
         x, r, p, prev = [], [], [], []
         for i in ids:
             ci, f = self.index[i]
-            x.append(self.imu[ci][f - WINDOW + 1:f + 1])
+            w = self.imu[ci][max(f - WINDOW + 1, 0):f + 1]
+            x.append(torch.cat((w[:1].expand(WINDOW - w.shape[0], *w.shape[1:]), w)) if w.shape[0] < WINDOW else w)
             r.append(self.rot[ci][f:f + FUTURE + 1])
             p.append(self.pos[ci][f:f + FUTURE + 1])
             prev.append(self.pos[ci][f - 1])

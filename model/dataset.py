@@ -38,12 +38,28 @@ def clip_name(source):
     return re.sub(r"[^A-Za-z0-9_.-]+", "_", name)
 
 
-def save_clip(clip, out_dir):
+def unique_names(sources):
+    """clip_name of each source, made unique within one run ('a b.bvh' and 'a_b.bvh' both give a_b:
+    the second becomes a_b-2), so that no clip overwrites another."""
+    seen, out = set(), []
+    for source in sources:
+        base = name = clip_name(source)
+        k = 1
+        while name.lower() in seen:
+            k += 1
+            name = f"{base}-{k}"
+        seen.add(name.lower())
+        out.append(name)
+    return out
+
+
+def save_clip(clip, out_dir, name=None):
+    """Write the clip as OUT/NAME.pt (default name: clip_name), whole or not at all."""
+    from . import files
     out_dir = pathlib.Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    path = out_dir / f"{clip_name(clip['source'])}.pt"
-    torch.save({k: clip[k] for k in KEYS}, path)
-    return path
+    path = out_dir / f"{name or clip_name(clip['source'])}.pt"
+    return files.save_torch({k: clip[k] for k in KEYS}, path)
 
 
 def load_clip(path):

@@ -199,7 +199,7 @@ class FastPoseModel:
         return self.model._unhead(out, hb)[0] if hb is not None else out[0]
 
     def __call__(self, x):
-        with torch.inference_mode():
+        with torch.no_grad():  # not inference_mode: evaluate() post-processes the outputs in place
             z, h = self.model.normalise(x)
             return torch.stack([self.window(z[b], None if h is None else h[b], raw=x[b]) for b in range(x.shape[0])])
 

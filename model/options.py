@@ -1,5 +1,6 @@
 """Training options, shared by `dualpose train` and `python -m dualpose.model.train` (no torch import)."""
 
+from .argtypes import float_in, int_in
 from .config import ARCHS
 
 
@@ -10,16 +11,20 @@ def add_train_arguments(p):
     p.add_argument("--sensors", type=int, choices=(6, 8, 10, 12), default=6)
     p.add_argument("--out", required=True, help="checkpoint to write")
     p.add_argument("--device", default="cpu", help="cpu, cuda or mps")
-    p.add_argument("--epochs", type=int, default=30)
-    p.add_argument("--batch", type=int, default=64)
-    p.add_argument("--epoch-windows", type=int, default=20000, help="windows drawn per epoch")
+    p.add_argument("--epochs", type=int_in(1), default=30)
+    p.add_argument("--batch", type=int_in(1), default=64)
+    p.add_argument("--epoch-windows", type=int_in(1), default=20000, help="windows drawn per epoch")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--threads", type=int, default=None, help="CPU threads for torch")
+    p.add_argument("--val-subjects", nargs="+", metavar="S", default=None,
+                   help="hold out exactly these subjects (e.g. cmu8 cmu10 indian, the bundled model's split); "
+                        "default: whole subjects drawn by --seed until 10%% of the frames")
+    p.add_argument("--threads", type=int_in(1), default=None, help="CPU threads for torch")
     p.add_argument("--resume", action="store_true", help="continue from OUT.last if it exists")
     p.add_argument("--no-heading", action="store_true", help="do not normalise inputs to the pelvis heading")
     p.add_argument("--no-mirror", action="store_true", help="do not mirror half of each batch left/right")
-    p.add_argument("--patience", type=int, default=4, help="early stopping: epochs without a better validation")
+    p.add_argument("--patience", type=int_in(1), default=4, help="early stopping: epochs without a better validation")
     p.add_argument("--no-noise", action="store_true", help="no sensor noise / mounting-error augmentation")
     p.add_argument("--no-root", action="store_true",
                    help="pose only: no contact / root-velocity heads (Table 1's networks)")
-    p.add_argument("--rot-weight", type=float, default=0.1, help="weight of the 6D rotation term added to Eq. 25")
+    p.add_argument("--rot-weight", type=float_in(0.0), default=0.1,
+                   help="weight of the 6D rotation term added to Eq. 25")

@@ -7,7 +7,7 @@ share one call.
 import torch
 from torch import nn
 
-from . import data, networks
+from . import data, imu, networks, sensed
 
 
 class PoseModel(nn.Module):
@@ -20,6 +20,10 @@ class PoseModel(nn.Module):
         self.register_buffer("mean", torch.zeros(n, f) if mean is None else mean.float())
         self.register_buffer("std", torch.ones(n, f) if std is None else std.float())
         self.pelvis = self.sites.index("pelvis") if "pelvis" in self.sites else 0
+        # The IMU recipe its training data was synthesized with (model/imu.py); checkpoint.load sets it.
+        self.synthesis = dict(imu.RECIPE)
+        # Output post-steps (model/sensed.py, smoothing.OutputFilter); checkpoint.load sets them.
+        self.sensed, self.smooth = "off", 1.0
 
     def normalise(self, x):
         h = None

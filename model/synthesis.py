@@ -26,11 +26,12 @@ def leading_reference_frames(rot, limit=10):
 
 
 def synthesize(bone_world, fps, sensor_bone, sensor_offset, joint_bone, mapped, rest_rot, rest_head,
-               drop_leading=None):
+               drop_leading=None, recipe=None):
     """bone_world [T, B, 4, 4] world transforms (metres) of the bones used;
     sensor_bone [N] and joint_bone [J] index into B; sensor_offset [N, 4, 4]
     in bone space; mapped/rest_rot/rest_head describe the canonical joints.
     drop_leading: frames to drop, or None to detect leading reference frames.
+    recipe: the IMU synthesis recipe (imu.RECIPE by default, imu.PAPER for Eq. 1 as printed).
     """
     bone_world = bone_world.to(torch.float64)
     if drop_leading is None:
@@ -46,7 +47,7 @@ def synthesize(bone_world, fps, sensor_bone, sensor_offset, joint_bone, mapped, 
     j_rot, j_pos = resample.resample(joints[..., :3, :3], joints[..., :3, 3], fps)
     if s_rot.shape[0] < 3:
         raise ValueError("the clip is shorter than 3 frames at 60 Hz; IMU synthesis needs at least 3")
-    feats = imu.features(s_rot, s_pos, resample.RATE)
+    feats = imu.features(s_rot, s_pos, resample.RATE, recipe)
     rt = retarget.Retarget(rest_rot.to(torch.float64), rest_head.to(torch.float64), mapped)
     glob = rt.global_rotations(j_rot)
     root = torch.zeros(glob.shape[0], 4, 4, dtype=torch.float64)

@@ -32,7 +32,7 @@ def run(data_dirs, out_dir, quick=False, scarcity=True, progress=None, runs=200)
         model, ckpt = checkpoint.load(path)
         clips = [dataset.load_clip(f) for f in ckpt["meta"]["clips_val"]]
         clips = [c for c in clips if c["imu"].shape[0] >= data.WINDOW + data.FUTURE]
-        report = evaluate.evaluate(model, clips, runs=runs if not quick else 20)
+        report = evaluate.evaluate(model, clips, runs=runs if not quick else 20, groups=False)
         paper = PAPER.get((arch, layers)) if sensors == 6 else None
         rows.append({"model": name, "arch": arch, "layers": layers, "sensors": sensors,
                      "prediction_mm": report["prediction_mm"], "reconstruction_mm": report["reconstruction_mm"],

@@ -13,7 +13,7 @@ import time
 
 import torch
 
-from . import augment, checkpoint, data, dataset, fk, mirror, networks, skeleton, translation
+from . import augment, checkpoint, data, dataset, fk, imu, mirror, networks, skeleton, translation
 from .errors import DualPoseError
 from .options import add_train_arguments
 from .posemodel import PoseModel, feature_stats
@@ -52,19 +52,27 @@ def _dist():
 
 def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64, device="cpu", seed=0,
           epoch_windows=20000, patience=4, resume=None, progress=None, threads=None, heading=True, mirrored=True,
-          noise=True, rot_weight=ROT_WEIGHT, return_model=False, root=True):
+          noise=True, rot_weight=ROT_WEIGHT, return_model=False, root=True, val_subjects=None):
     rank, world = _dist()
+    if epochs < 1:
+        raise DualPoseError(f"epochs={epochs}: train at least 1 epoch (an untrained model is never saved)")
     if threads:
         torch.set_num_threads(threads)
     torch.manual_seed(seed)
     random.seed(seed)
     sites = list(skeleton.layout(sensors))
     files = data.clip_files(data_dirs)
-    clips = [dataset.load_clip(f) for f in files]
-    clips = [c for c in clips if c["imu"].shape[0] >= data.WINDOW + data.FUTURE]
+    loaded = [(f, dataset.load_clip(f)) for f in files]
+    # Short clips train with a padded history; shorter still, they are skipped and reported.
+    skipped = [{"clip": str(f), "frames": c["imu"].shape[0],
+                "why": f"shorter than {data.MIN_HISTORY + data.FUTURE} frames at 60 Hz"}
+               for f, c in loaded if c["imu"].shape[0] < data.MIN_HISTORY + data.FUTURE]
+    kept = [(f, c) for f, c in loaded if c["imu"].shape[0] >= data.MIN_HISTORY + data.FUTURE]
+    files, clips = [f for f, _ in kept], [c for _, c in kept]   # one list: ids index both
     data.check_sites(clips, sites)
-    train_ids, val_ids = data.split_by_subject(clips, seed=seed)
-    train_set = data.Windows([clips[i] for i in train_ids], sites, stride=1)
+    synthesis = _one_recipe(clips)
+    train_ids, val_ids = data.split_by_subject(clips, seed=seed, val_subjects=val_subjects)
+    train_set = data.Windows([clips[i] for i in train_ids], sites, stride=1, pad_short=True)
     val_set = data.Windows([clips[i] for i in val_ids], sites, stride=5)
     if len(train_set) == 0 or len(val_set) == 0:
         raise DualPoseError("too little data: training and validation each need clips of at least "
@@ -92,7 +100,9 @@ def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64,
         "clips_val": [str(files[i]) for i in val_ids], "commit": git_commit(), "seed": seed,
         "train_windows": len(train_set), "val_windows": len(val_set),
         "licences": sorted({str(c["source"].get("licence")) for c in clips}),
-        "rot_weight": rot_weight, "heading": heading, "root": bool(root),
+        "rot_weight": rot_weight, "heading": heading, "root": bool(root), "synthesis": synthesis,
+        "skipped": skipped,
+        "short_clips_padded": sum(1 for c in clips if c["imu"].shape[0] < data.WINDOW + data.FUTURE),
         "augmentation": {"mirror": mirrored, "noise": augment.DEFAULTS if noise else None},
     }
     bad, t0 = 0, time.perf_counter()
@@ -122,6 +132,10 @@ def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64,
                 loss = loss + translation.root_loss(p_contact, p_vel, contact.to(device), vel.to(device))[0]
             else:
                 loss, pos_loss = pose_loss(net(x.to(device)), rot.to(device), pos.to(device), rot_weight)
+            if not math.isfinite(float(loss)):   # a diverged run is never saved as a model
+                raise DualPoseError(f"training diverged: the loss is {float(loss)} at epoch {epoch + 1}, step "
+                                    f"{step + 1} (check --rot-weight and the data for NaN/inf); nothing saved "
+                                    "from this epoch")
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
@@ -149,8 +163,20 @@ def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64,
     if rank == 0 and not os.path.exists(out):
         checkpoint.save(out, model, meta)
     summary = {"out": out, "best_val": best, "history": history, "train_windows": len(train_set),
-               "val_windows": len(val_set), "seconds": round(time.perf_counter() - t0, 1), "world": world}
+               "val_windows": len(val_set), "seconds": round(time.perf_counter() - t0, 1), "world": world,
+               "skipped": skipped, "short_clips_padded": meta["short_clips_padded"]}
     return (summary, model) if return_model else summary
+
+
+def _one_recipe(clips):
+    """The IMU synthesis recipe every clip was made with (clips from before it was recorded
+    used Eq. 1 as printed); mixed recipes are an error, since the model would learn both."""
+    recipes = {tuple(sorted((c["source"].get("synthesis") or {**imu.PAPER, "version": 1}).items())) for c in clips}
+    if len(recipes) > 1:
+        raise DualPoseError(f"the clips were synthesized with {len(recipes)} different IMU recipes "
+                            f"({sorted(dict(r).get('acc_stencil') for r in recipes)} stencils): synthesize them again "
+                            "with one `dualpose synth` version")
+    return dict(next(iter(recipes)))
 
 
 @torch.no_grad()
@@ -174,7 +200,8 @@ def run(args, progress=None):
                  epoch_windows=args.epoch_windows, patience=args.patience,
                  resume=args.out + ".last" if args.resume else None,
                  progress=progress, threads=args.threads, heading=not args.no_heading, mirrored=not args.no_mirror,
-                 noise=not args.no_noise, rot_weight=args.rot_weight, root=not getattr(args, "no_root", False))
+                 noise=not args.no_noise, rot_weight=args.rot_weight, val_subjects=args.val_subjects,
+                 root=not getattr(args, "no_root", False))
 
 
 def _line_progress(epoch, step, steps, train_loss, val_loss):

@@ -643,7 +643,8 @@ def test_cli_replay_drives_live(mocap, tmp_path):
     assert live.returncode == 0, lerr
     summary = json.loads(lout.strip().splitlines()[-1])
     assert set(summary) == {"frames_received", "frames_applied", "frames_dropped", "stale_events", "latency_ms",
-                            "calibrated"}
+                            "inference_ms", "main_thread_ms", "late", "calibrated", "model"}
+    assert summary["model"].endswith("dualpose-da3.pt")  # the bundled model by default
     assert summary["calibrated"] and summary["frames_dropped"] == 0
     assert min(summary["frames_received"].values()) > 250 and summary["frames_applied"] > 150
     assert take.load(tmp_path / "cli.take")["imu"].shape[1:] == (6, 15) and out.is_file()

@@ -31,7 +31,7 @@ def imu_index(clip, frame, start):
     return int(round((frame - start) / step)) - clip["dropped_frames"] - 1, step
 
 
-def history(obj, action, frame, binding=None):
+def history(obj, action, frame, binding=None, recipe=None):
     """The IMU clip of the frames just before `frame`: enough for one window, no more."""
     fps = obj.users_scene[0].render.fps / obj.users_scene[0].render.fps_base
     step = fps / resample.RATE
@@ -41,7 +41,7 @@ def history(obj, action, frame, binding=None):
     lo = max(first, int(frame - step * (data.WINDOW + 2)) - 1)
     # One 60 Hz sample past the frame's own, so that its finite differences exist.
     clip = synth.synthesize(obj, action=action, frames=range(lo, int(frame + step) + 2),
-                            drop_leading=None if lo == first else 0, binding=binding)
+                            drop_leading=None if lo == first else 0, binding=binding, recipe=recipe)
     return clip, lo
 
 
@@ -94,7 +94,7 @@ def bake(obj, model, frame, count=30, mode="new-action", interpolation="LINEAR")
     rig.check_action(obj, source)
     t0 = time.perf_counter()
     applier = Applier(obj)   # its binding serves the IMU history too
-    clip, start = history(obj, source, frame, applier.binding)
+    clip, start = history(obj, source, frame, applier.binding, model.synthesis)
     if clip["sites"] != model.sites:
         raise DualPoseError(f"the armature's IMUs {clip['sites']} differ from the model's {model.sites}: "
                             f"place a {len(model.sites)}-sensor layout")
@@ -145,7 +145,7 @@ def reconstruct_range(obj, model, take_path=None, mode="new-action", interpolati
         return reconstruct(obj, model, take["imu"].float(), start_frame=obj.users_scene[0].frame_current)
     source = animdata.action_of(obj)
     rig.check_action(obj, source)
-    clip = synth.synthesize(obj, action=source)
+    clip = synth.synthesize(obj, action=source, recipe=model.synthesis)
     step = clip["source"]["fps"] / resample.RATE
     start = rig.frame_range(obj, source)[0] + step * (clip["dropped_frames"] + 1)
     first = clip["root"][data.WINDOW - 1, :3, 3].double() / rig.unit_scale(obj)   # the action's own pelvis there
@@ -155,7 +155,7 @@ def reconstruct_range(obj, model, take_path=None, mode="new-action", interpolati
 def predicted_joints(obj, model, frame):
     """World positions [31, J, 3] of the current and predicted canonical joints, for a preview."""
     from ...model import fk
-    clip, start = history(obj, animdata.action_of(obj), frame)
+    clip, start = history(obj, animdata.action_of(obj), frame, recipe=model.synthesis)
     index, _ = imu_index(clip, frame, start)
     pos, _ = fk.canonical_fk(predict(model, clip, index))
     return pos + clip["root"][index, :3, 3].double()

@@ -110,7 +110,7 @@ def run(out_dir, bvh=None, model_path=None, progress=print):
     out.mkdir(parents=True, exist_ok=True)
     model_path = str(sources.resolve(model_path))
     model = sources.load_model(model_path)
-    clip = sources.clip_from_bvh(bvh) if bvh else bundled_take()
+    clip = sources.clip_from_bvh(bvh, recipe=model.synthesis) if bvh else bundled_take()
     stream = {k: clip[k][:-data.FUTURE] for k in ("imu", "rotations")}   # the last 30 frames are the truth
     stream["sites"] = clip["sites"]
     bpy.ops.wm.read_factory_settings(use_empty=True)
@@ -134,7 +134,7 @@ def run(out_dir, bvh=None, model_path=None, progress=print):
     streamed = stream["imu"].shape[0]
     _key_truth(truth, clip, first_frame=last - streamed + 1)
     scene.frame_start, scene.frame_end = max(1, last - streamed + 1), frames[-1]
-    report = evaluate.evaluate(model, [clip], runs=20)
+    report = evaluate.evaluate(model, [clip], runs=20, groups=False)
     blend = out / "demo.blend"
     png = out / "demo.png"
     progress("rendering prediction (blue) against ground truth (grey)")

@@ -11,6 +11,7 @@ import torch
 from mathutils import Matrix
 
 from ...model import drive, retarget
+from ...model.errors import DualPoseError
 from . import animdata, rig
 from .binding import Binding
 
@@ -143,6 +144,9 @@ def rotation_channels(pb, mats):
 def key_pose(obj, action, applier, local, frames, root_loc=None, interpolation="LINEAR", replace_after=None):
     """Key local [n, J, 3, 3] at scene `frames` on every bone of the applier's chain, in bulk."""
     basis = applier.basis(local)
+    if not bool(torch.isfinite(basis).all()) or (root_loc is not None and not bool(torch.isfinite(root_loc).all())):
+        raise DualPoseError("the pose to key is not finite (NaN/inf; a diverged model or bad IMU data): "
+                            "no key written; retrain the model or check the take")
     channels = 0
     curves = {(fc.data_path, fc.array_index): fc for fc in animdata.fcurves(obj, action)} \
         if replace_after is not None else {}

@@ -32,12 +32,12 @@ def armature_from_bvh(path, layout=None):
     return obj, fps
 
 
-def clip_from_bvh(path, layout=6, progress=None):
+def clip_from_bvh(path, layout=6, progress=None, recipe=None):
     """A synthesized clip (docs/dataset.md) from a BVH file, with its source and licence."""
     from ...model import dataset
     from . import synth
     obj, fps = armature_from_bvh(path, layout)
-    return synth.synthesize(obj, fps=fps, progress=progress,
+    return synth.synthesize(obj, fps=fps, progress=progress, recipe=recipe,
                             source={"file": str(path), "licence": dataset.licence_tag(path)})
 
 

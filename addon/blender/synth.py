@@ -1,18 +1,19 @@
 """Synthesizing a training clip from an armature's action (glue over model/)."""
 import time
 
-from ...model import synthesis
+from ...model import imu, synthesis
 from . import animdata, rig, sampling, sensors
 from .binding import Binding
 
 
 def synthesize(obj, action=None, fps=None, method="auto", progress=None, source=None, frames=None,
-               drop_leading=None, binding=None):
+               drop_leading=None, binding=None, recipe=None):
     """A clip dict (see docs/dataset.md) for the armature's action.
 
     method: "fast" (F-curves + torch FK), "blender" (depsgraph), or "auto"
     (fast unless constraints, drivers or NLA need Blender's evaluation).
     frames: the scene frames to sample (default: the action's range).
+    recipe: the IMU recipe (model/imu.py), recorded in the clip's source.
     """
     rig.require_armature(obj)
     rig.check_scale(obj)
@@ -35,9 +36,10 @@ def synthesize(obj, action=None, fps=None, method="auto", progress=None, source=
     index = {n: i for i, n in enumerate(names)}
     joint_idx = [index[b] if b else index[joint_bones[0]] for b in binding.bones]
     clip = synthesis.synthesize(world, fps, [index[b] for b in sensor_bones], offsets, joint_idx,
-                                binding.mapped, binding.rest_rot, binding.rest_head, drop_leading)
+                                binding.mapped, binding.rest_rot, binding.rest_head, drop_leading, recipe)
     clip.update(sites=sites, source=dict(source or {}, rig=obj.name, action=action.name, fps=float(fps),
-                                         method=method, frames=len(frames)))
+                                         method=method, frames=len(frames),
+                                         synthesis=dict(recipe or imu.RECIPE)))
     clip["sample_seconds"] = sample_s
     return clip
 

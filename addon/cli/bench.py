@@ -1,4 +1,5 @@
 """`dualpose bench synth|infer|live|bake|all`: speed figures measured side by side in one run."""
+from ...model.argtypes import float_in, int_in, positive_float
 from ..core import torch_env
 from .common import add_json_flag, existing_file
 
@@ -9,13 +10,13 @@ def add_parser(sub):
     p.add_argument("--bvh", nargs="+", help="clips for the synth benchmark "
                    "(default: a 100-bone CC3 and a 43-bone Daz clip from ../shared/mocap)")
     p.add_argument("--model", help="checkpoint for bake and live (default: the bundled one)")
-    p.add_argument("--ui-load", type=float, default=0.0, metavar="MS",
+    p.add_argument("--seconds", type=positive_float(), default=20.0, help="duration of the live benchmark")
+    p.add_argument("--ui-load", type=float_in(0.0), default=0.0, metavar="MS",
                    help="live: a simulated viewport redraw of MS ms after each main-thread pump")
     p.add_argument("--direct", action="store_true", help="live: no network (sensors drive their segments)")
     p.add_argument("--no-worker", action="store_true",
                    help="live: inference on the main thread, as before the worker (for comparison)")
-    p.add_argument("--seconds", type=float, default=20.0, help="duration of the live benchmark")
-    p.add_argument("--runs", type=int, default=200, help="timed runs for infer and bake")
+    p.add_argument("--runs", type=int_in(1), default=200, help="timed runs for infer and bake")
     add_json_flag(p)
     p.set_defaults(run=run)
 

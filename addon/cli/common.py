@@ -25,3 +25,33 @@ def strict_json(value):
     if isinstance(value, (list, tuple)):
         return [strict_json(v) for v in value]
     return value
+
+
+def writable_output(path):
+    """Check an output file's place before the work that fills it: its folder exists and is
+    writable, and the path is not a folder. Returns the path."""
+    import os
+    p = pathlib.Path(path)
+    if p.is_dir():
+        raise DualPoseError(f"{p} is a folder: give a file name for the output")
+    parent = p.parent if str(p.parent) else pathlib.Path(".")
+    if not parent.is_dir():
+        raise DualPoseError(f"the folder {parent} does not exist: create it, or write the output elsewhere")
+    if not os.access(parent, os.W_OK):
+        raise DualPoseError(f"cannot write in {parent} (permission denied): write the output elsewhere")
+    return p
+
+
+def saved_blend(path):
+    """Save the open scene as ``path`` through a temporary file renamed when complete: a full disk
+    or a failed save never leaves a half-written .blend or replaces the one there."""
+    import bpy
+
+    from ...model import files
+    p = writable_output(path)
+    with files.replacing(p) as tmp:
+        bpy.ops.wm.save_as_mainfile(filepath=str(tmp), copy=True, compress=False)
+        if not tmp.exists():
+            raise DualPoseError(f"Blender could not save {p}: check the free space on its disk")
+    return p
+

@@ -8,12 +8,11 @@ import os
 import tempfile
 import time
 
-import bpy
-
 from ...model import skeleton
+from ...model.argtypes import float_in, int_in, positive_float
 from ...model.errors import DualPoseError
 from ..core import protocols
-from .common import add_json_flag
+from .common import add_json_flag, saved_blend, writable_output
 
 
 def add_parser(sub):
@@ -21,7 +20,7 @@ def add_parser(sub):
     p.add_argument("--port", action="append", default=[], metavar="PORT",
                    help="serial port or pyserial URL; repeat it: ports bind to --sites in order")
     p.add_argument("--protocol", choices=protocols.NAMES, default="witmotion")
-    p.add_argument("--baud", type=int, default=None, help="baud rate (default: the protocol's usual)")
+    p.add_argument("--baud", type=int_in(1), default=None, help="baud rate (default: the protocol's usual)")
     p.add_argument("--sites", default=None, help="comma-separated sites (default: the 6-sensor layout)")
     p.add_argument("--ids", default=None, help="hub sensor ids per site, comma-separated (default 0,1,2...)")
     p.add_argument("--blend", metavar="IN.blend", help="a .blend holding the armature to drive")
@@ -29,19 +28,19 @@ def add_parser(sub):
     p.add_argument("--model", metavar="model.pt", help="checkpoint (default: the bundled one)")
     p.add_argument("--direct", action="store_true",
                    help="no network: each sensor's rotation drives its own segment")
-    p.add_argument("--ui-load", type=float, default=0.0, metavar="MS",
+    p.add_argument("--ui-load", type=float_in(0.0), default=0.0, metavar="MS",
                    help="simulate a busy Blender: MS ms of main-thread work after each pump")
     p.add_argument("--calibrate", choices=("tpose", "npose", "none"), default="tpose",
                    help="pose held for the first --hold seconds (none: the armature's stored calibration)")
-    p.add_argument("--hold", type=float, default=2.0, help="calibration hold, seconds")
-    p.add_argument("--countdown", type=float, default=0.0, help="seconds before the hold starts")
+    p.add_argument("--hold", type=float_in(0.0), default=2.0, help="calibration hold, seconds")
+    p.add_argument("--countdown", type=float_in(0.0), default=0.0, help="seconds before the hold starts")
     p.add_argument("--heading", choices=("mean", "pelvis", "none"), default="mean",
                    help="where the wearer's heading comes from (see docs/live.md)")
-    p.add_argument("--seconds", type=float, default=None, help="stop after this long (default: Ctrl-C)")
-    p.add_argument("--wait", type=float, default=0.0, help="wait up to this long for the ports to appear")
+    p.add_argument("--seconds", type=positive_float(), default=None, help="stop after this long (default: Ctrl-C)")
+    p.add_argument("--wait", type=float_in(0.0), default=0.0, help="wait up to this long for the ports to appear")
     p.add_argument("--record", metavar="OUT.blend", help="bake the shown poses into an action, save the .blend")
     p.add_argument("--take", metavar="OUT.take", help="record the raw take (written as it happens)")
-    p.add_argument("--ahead", type=int, default=0, help="show the prediction K frames ahead (0-30)")
+    p.add_argument("--ahead", type=int_in(0, 30), default=0, help="show the prediction K frames ahead (0-30)")
     p.add_argument("--root-motion", choices=("world", "in_place"), default="world",
                    help="world: the avatar travels (foot contact + root velocity); in_place: on the spot")
     p.add_argument("--list-ports", action="store_true", help="list serial ports and exit")
@@ -87,6 +86,9 @@ def run(args):
     bound = portmap.bind(sites, args.port, args.protocol, ids)  # bad bindings fail before any work
     if not 0 <= args.ahead <= 30:
         raise DualPoseError(f"--ahead {args.ahead}: choose 0 to 30 frames")
+    for out in (args.record, args.take):   # a bad output path fails now, not after the performance
+        if out:
+            writable_output(out)
     obj = _armature(args)
     if args.direct and args.model:
         raise DualPoseError("--direct runs no network: drop --model, or drop --direct")
@@ -108,16 +110,19 @@ def run(args):
         print(f"live: {len(sites)} sites on {len(bound)} port(s), {args.protocol}; {what}; "
               f"driving '{obj.name}'", flush=True)
     _wait_for(list(bound), args.wait)
+    summary = loop.run_headless(args.seconds)
     try:
-        summary = loop.run_headless(args.seconds)
         if loop.session.calibrated and args.calibrate != "none":
             live.store_calibration(obj, sites, loop.session.calibration)
         if args.record:
             record_action(obj, loop.take)
-            bpy.ops.wm.save_as_mainfile(filepath=os.path.abspath(args.record))
-    finally:
-        if take_path and take_path != args.take and os.path.exists(take_path):
-            os.unlink(take_path)  # the scratch take behind --record
+            saved_blend(os.path.abspath(args.record))
+    except Exception as exc:   # the performance is in the take: keep it and say where
+        kept = f"; the take is kept at {take_path} (bake it with `dualpose bake --range --take`)" \
+            if take_path and os.path.exists(take_path) else ""
+        raise DualPoseError(f"{exc}{kept}") from None
+    if take_path and take_path != args.take and os.path.exists(take_path):
+        os.unlink(take_path)  # the scratch take behind --record, once the .blend is saved
     if not args.json:
         for _t, kind, text in loop.session.messages:
             print(f"  {kind}: {text}")

@@ -1,4 +1,5 @@
 """`dualpose synth`: IMU streams + ground truth from BVH files or a .blend's armature."""
+import pathlib
 import time
 
 import bpy
@@ -20,6 +21,9 @@ def add_parser(sub):
     p.add_argument("--noise", action="store_true", help="add sensor noise augmentation (see docs)")
     p.add_argument("--method", choices=("auto", "fast", "blender"), default="auto",
                    help="fast torch FK, or Blender's own evaluation (default: auto)")
+    p.add_argument("--imu", choices=("physical", "paper"), default="physical",
+                   help="accelerations: low-passed over a 4-frame stencil like a real sensor's (default), "
+                        "or the paper's Eq. 1 as printed (see model/imu.py)")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--plot", metavar="FILE", help="draw the first clip's streams as SVG "
                    "(a name not ending in .svg, e.g. streams.png, is written as the .svg beside it)")
@@ -48,19 +52,26 @@ def _clips_from_blend(args):
 
 
 def run(args):
+    for path in args.bvh or ():   # every input and the output folder checked before any work
+        existing_file(path)
+    if pathlib.Path(args.out).exists() and not pathlib.Path(args.out).is_dir():
+        raise DualPoseError(f"--out {args.out} is a file, not a folder: give a folder for the clips")
     torch_env.require_torch()
-    from ...model import dataset
+    from ...model import dataset, imu
     from ..blender import synth
     sources = _clips_from_bvh(args) if args.bvh else _clips_from_blend(args)
     files, frames, seconds, t0 = [], 0, 0.0, time.perf_counter()
     count = len(args.bvh) if args.bvh else 1
+    # One output file per clip: names that would collide get a suffix (decided before any work).
+    names = dataset.unique_names([{"file": str(p)} for p in args.bvh]) if args.bvh else [None]
     with Progress("synth", count) as progress:
         for i, (obj, action, fps, source) in enumerate(sources):
-            clip = synth.synthesize(obj, action=action, fps=fps, method=args.method, source=source)
+            clip = synth.synthesize(obj, action=action, fps=fps, method=args.method, source=source,
+                                    recipe=imu.PAPER if args.imu == "paper" else imu.RECIPE)
             if args.noise:
                 from ...model import augment
                 clip["imu"] = augment.corrupt(clip["imu"], seed=i)
-            files.append(str(dataset.save_clip(clip, args.out)))
+            files.append(str(dataset.save_clip(clip, args.out, names[i])))
             frames += clip["imu"].shape[0]
             seconds += clip["imu"].shape[0] / clip["fps"]
             if args.plot and i == 0:

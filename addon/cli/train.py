@@ -1,10 +1,11 @@
 """`dualpose train` and `dualpose eval`."""
 import sys
 
+from ...model.argtypes import int_in
 from ...model.errors import DualPoseError
 from ..core import torch_env
 from ..core.progress import Progress
-from .common import add_json_flag, existing_file
+from .common import add_json_flag, existing_file, strict_json
 
 
 def add_parser(sub):
@@ -21,7 +22,7 @@ def add_parser(sub):
     src.add_argument("--bvh", nargs="+", metavar="FILE", help="BVH files, synthesized with the model's layout")
     p.add_argument("--json", metavar="REPORT.json", nargs="?", const="-",
                    help="write the report as JSON (to a file, and always as the last stdout line)")
-    p.add_argument("--runs", type=int, default=200, help="timed inference runs (median reported)")
+    p.add_argument("--runs", type=int_in(1), default=200, help="timed inference runs (median reported)")
     p.set_defaults(run=run_eval)
 
 
@@ -44,14 +45,19 @@ def run_train(args):
     torch_env.require_torch()
     from ...model import train
     summary = train.run(args, progress=_epoch_progress())
+    for skip in summary["skipped"]:   # never silently: each skipped clip and why, on stderr and in the JSON
+        print(f"skipped {skip['clip']} ({skip['frames']} frames): {skip['why']}", file=sys.stderr)
+    if summary["short_clips_padded"]:
+        print(f"{summary['short_clips_padded']} clips shorter than a window trained with a padded history",
+              file=sys.stderr)
     if not args.json:
         print(f"best validation {summary['best_val'] * 1e4:.2f} x1e-4 m^2 -> {summary['out']}")
     return summary
 
 
-def clips_from_bvh(paths, sites):
+def clips_from_bvh(paths, sites, recipe=None):
     from ..blender import sources
-    return [sources.clip_from_bvh(existing_file(path), len(sites)) for path in paths]
+    return [sources.clip_from_bvh(existing_file(path), len(sites), recipe=recipe) for path in paths]
 
 
 def run_eval(args):
@@ -63,7 +69,7 @@ def run_eval(args):
     from ..blender import sources
     model, _ = sources.load_checkpoint(existing_file(args.model) if args.model else None)
     if args.bvh:
-        clips = clips_from_bvh(args.bvh, model.sites)
+        clips = clips_from_bvh(args.bvh, model.sites, model.synthesis)
     else:
         clips = [dataset.load_clip(f) for f in data.clip_files(args.data)]
     data.check_sites(clips, model.sites)
@@ -73,6 +79,6 @@ def run_eval(args):
     report = evaluate.evaluate(model, clips, runs=args.runs)
     print(evaluate.table(report))
     if args.json and args.json != "-":
-        pathlib.Path(args.json).write_text(json.dumps(report, indent=2))
+        pathlib.Path(args.json).write_text(json.dumps(strict_json(report), indent=2, allow_nan=False))
     args.json = bool(args.json)
     return report

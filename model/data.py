@@ -100,6 +100,23 @@ def to_heading_frame(x, pelvis):
     return torch.cat((rot.reshape(b, s, n, 9), acc, x[..., 12:]), -1), h
 
 
+def to_root_frame(x, pelvis):
+    """Root-relative inputs, as TransPose and PIP use them: every other sensor's orientation
+    and acceleration in the pelvis sensor's frame of the same frame, the pelvis itself in the
+    heading frame (to_heading_frame). Returns (window, H [B, 3, 3])."""
+    x, h = to_heading_frame(x, pelvis)
+    b, s, n, _ = x.shape
+    rot = x[..., ROT].reshape(b, s, n, 3, 3)
+    acc = x[..., ACC]
+    pt = rot[:, :, pelvis].transpose(-1, -2)[:, :, None]             # [B, S, 1, 3, 3]
+    rel_rot, rel_acc = pt @ rot, (pt @ acc.unsqueeze(-1)).squeeze(-1)
+    keep = torch.zeros(n, dtype=torch.bool)
+    keep[pelvis] = True
+    rot = torch.where(keep[:, None, None], rot, rel_rot)
+    acc = torch.where(keep[:, None], acc, rel_acc)
+    return torch.cat((rot.reshape(b, s, n, 9), acc, x[..., 12:]), -1), h
+
+
 class Windows:
     """All (clip, frame) windows of a set of clips: 50 frames in, 1 + 30 frames of targets."""
 

@@ -25,32 +25,34 @@ def _angle(a, b):
 @torch.no_grad()
 def evaluate(model, clips, batch=256, runs=200, threads=2, groups=True):
     """The metrics over every window of `clips`; with `groups`, also per motion group
-    (data.subject_of: one performer or style) and per joint."""
-    report = _evaluate(model, clips, batch)
+    (data.subject_of: one performer or style), from the same pass."""
+    rows, recon, truth = _per_window(model, clips, batch)
+    report = _summary(rows, recon, truth, torch.ones_like(rows["clip"], dtype=torch.bool))
+    report["joints_mm"] = {j: float(v) for j, v in zip(skeleton.JOINTS, rows["joints"].mean(0), strict=True)}
     bench = benchmark_inference(model, len(model.sites), runs=runs, threads=threads)
     report.update(inference_ms=bench["median_ms"], inference_threads=bench["threads"],
                   arch=model.config["arch"], layers=model.config["layers"], sensors=model.config["sensors"])
     report.update(rootmetrics.evaluate_root(model, clips))   # root translation (issue 12)
     if groups:
-        by_group = {}
-        for c in clips:
-            by_group.setdefault(data.subject_of(c["source"]), []).append(c)
-        report["groups"] = {g: {k: v for k, v in _evaluate(model, cs, batch).items() if k != "joints_mm"}
-                            for g, cs in sorted(by_group.items())
-                            if any(c["imu"].shape[0] >= data.WINDOW + data.FUTURE for c in cs)}
+        names = [data.subject_of(c["source"]) for c in clips]
+        report["groups"] = {}
+        for g in sorted(set(names)):
+            ids = torch.tensor([i for i, n in enumerate(names) if n == g])
+            mask = torch.isin(rows["clip"], ids)
+            if mask.any():
+                report["groups"][g] = _summary(rows, recon, truth, mask)
     return report
 
 
-def _evaluate(model, clips, batch):
-    sites = model.sites
-    windows = data.Windows(clips, sites, stride=1)
+def _per_window(model, clips, batch):
+    """Per-window errors (mm) in one pass: rows {name: [n] or [n, ...]}, and the reconstructed
+    and true joint tracks of each clip (for jitter)."""
+    windows = data.Windows(clips, model.sites, stride=1)
     if len(windows) == 0:
         raise ValueError("no evaluation windows: clips need at least 80 frames at 60 Hz")
     model.eval()
-    sums = {k: 0.0 for k in ("rec", "pred", "zero", "const", "hold", "angle")}
-    horizon = dict.fromkeys(HORIZONS, 0.0)
-    per_joint = 0.0
-    errs, recon, truth = [], {}, {}
+    rows = {k: [] for k in ("rec", "pred", "horizons", "angle", "zero", "const", "hold", "joints", "clip")}
+    recon, truth = {}, {}
     smoother, last_clip = OutputFilter(model.smooth), None
     for lo in range(0, len(windows), batch):
         ids = list(range(lo, min(lo + batch, len(windows))))
@@ -62,41 +64,42 @@ def _evaluate(model, clips, batch):
                 smoother.reset()
                 last_clip = clip
             out[i] = smoother(out[i])
-        mats = matrix_from_sixd(out)
-        pred, glob = fk.canonical_fk(mats)
+        pred, glob = fk.canonical_fk(matrix_from_sixd(out))
         _, true_glob = fk.canonical_fk(rot)
-        e = _err(pred, pos)                                   # [B, 31, J]
-        sums["rec"] += float(e[:, 0].mean(-1).sum())
-        per_joint = per_joint + e[:, 0].sum(0)
-        sums["pred"] += float(e[:, 1:].mean((-1, -2)).sum())
-        for h in HORIZONS:
-            horizon[h] += float(e[:, h].mean(-1).sum())
-        sums["angle"] += float(_angle(glob, true_glob).mean((-1, -2)).sum())
+        e = _err(pred, pos) * 1000.0                          # [B, 31, J] mm
         cur = pos[:, :1]
-        sums["zero"] += float(_err(cur, pos[:, 1:]).mean((-1, -2)).sum())
         steps = torch.arange(1, pos.shape[1], dtype=pos.dtype)[None, :, None, None]
         const = cur + steps * (cur - prev[:, None])
-        sums["const"] += float(_err(const, pos[:, 1:]).mean((-1, -2)).sum())
-        sums["hold"] += float(_err(pred[:, :1], pos[:, 1:]).mean((-1, -2)).sum())
-        errs.append(e[:, 1:].mean(-1).flatten())
+        rows["rec"].append(e[:, 0].mean(-1))
+        rows["pred"].append(e[:, 1:].mean(-1))                 # [B, 30]
+        rows["horizons"].append(torch.stack([e[:, h].mean(-1) for h in HORIZONS], -1))
+        rows["angle"].append(_angle(glob, true_glob).mean((-1, -2)))
+        rows["zero"].append(_err(cur, pos[:, 1:]).mean((-1, -2)) * 1000.0)
+        rows["const"].append(_err(const, pos[:, 1:]).mean((-1, -2)) * 1000.0)
+        rows["hold"].append(_err(pred[:, :1], pos[:, 1:]).mean((-1, -2)) * 1000.0)
+        rows["joints"].append(e[:, 0])
+        rows["clip"].append(torch.tensor([windows.index[w][0] for w in ids]))
         for i, wid in enumerate(ids):
             recon.setdefault(windows.index[wid][0], []).append(pred[i, 0])
             truth.setdefault(windows.index[wid][0], []).append(pos[i, 0])
-    n = len(windows)
-    mm = 1000.0 / n
+    return {k: torch.cat(v) for k, v in rows.items()}, recon, truth
+
+
+def _summary(rows, recon, truth, mask):
+    clips = set(rows["clip"][mask].tolist())
+    hor = rows["horizons"][mask].mean(0)
     return {
-        "reconstruction_mm": sums["rec"] * mm,
-        "prediction_mm": sums["pred"] * mm,
-        "horizons_mm": {f"+{h}": horizon[h] * mm for h in HORIZONS},
-        "std_mm": float(torch.cat(errs).std()) * 1000.0,
-        "angle_deg": sums["angle"] / n,
-        "jitter": _jitter(recon),
-        "jitter_truth": _jitter(truth),
-        "zero_velocity_mm": sums["zero"] * mm,
-        "constant_velocity_mm": sums["const"] * mm,
-        "hold_reconstruction_mm": sums["hold"] * mm,
-        "joints_mm": {j: float(v) * mm for j, v in zip(skeleton.JOINTS, per_joint, strict=True)},
-        "windows": n,
+        "reconstruction_mm": float(rows["rec"][mask].mean()),
+        "prediction_mm": float(rows["pred"][mask].mean()),
+        "horizons_mm": {f"+{h}": float(v) for h, v in zip(HORIZONS, hor, strict=True)},
+        "std_mm": float(rows["pred"][mask].std()),
+        "angle_deg": float(rows["angle"][mask].mean()),
+        "jitter": _jitter({c: recon[c] for c in clips}),
+        "jitter_truth": _jitter({c: truth[c] for c in clips}),
+        "zero_velocity_mm": float(rows["zero"][mask].mean()),
+        "constant_velocity_mm": float(rows["const"][mask].mean()),
+        "hold_reconstruction_mm": float(rows["hold"][mask].mean()),
+        "windows": int(mask.sum()),
     }
 
 

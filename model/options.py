@@ -21,6 +21,9 @@ def add_train_arguments(p):
     p.add_argument("--threads", type=int_in(1), default=None, help="CPU threads for torch")
     p.add_argument("--resume", action="store_true", help="continue from OUT.last if it exists")
     p.add_argument("--no-heading", action="store_true", help="do not normalise inputs to the pelvis heading")
+    p.add_argument("--inputs", choices=("heading", "root"), default="heading",
+                   help="heading: inputs turned into the pelvis heading; root: every sensor in the pelvis "
+                        "sensor's frame, the pelvis in the heading frame (TransPose/PIP)")
     p.add_argument("--no-mirror", action="store_true", help="do not mirror half of each batch left/right")
     p.add_argument("--patience", type=int_in(1), default=4, help="early stopping: epochs without a better validation")
     p.add_argument("--no-noise", action="store_true", help="no sensor noise / mounting-error augmentation")

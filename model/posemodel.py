@@ -13,7 +13,9 @@ from . import data, imu, networks, sensed
 class PoseModel(nn.Module):
     def __init__(self, config, sites, mean=None, std=None, heading=True):
         super().__init__()
-        self.config, self.sites, self.use_heading = dict(config), list(sites), bool(heading)
+        # heading: True (inputs in the pelvis heading), "root" (root-relative, data.to_root_frame), False.
+        self.config, self.sites = dict(config), list(sites)
+        self.use_heading = heading if heading == "root" else bool(heading)
         self.net = networks.build_model(config)
         n, f = config["sensors"], config["features"]
         self.sensors, self.frames, self.features = n, config["frames"], f
@@ -27,7 +29,9 @@ class PoseModel(nn.Module):
 
     def normalise(self, x):
         h = None
-        if self.use_heading:
+        if self.use_heading == "root":
+            x, h = data.to_root_frame(x, self.pelvis)
+        elif self.use_heading:
             x, h = data.to_heading_frame(x, self.pelvis)
         return (x - self.mean) / self.std, h
 
@@ -68,7 +72,10 @@ def feature_stats(windows, sites, heading=True, sample=4096, seed=0):
     g = torch.Generator().manual_seed(seed)
     ids = torch.randperm(len(windows), generator=g)[:sample].tolist()
     x = windows.batch(ids)[0]
-    if heading:
-        x, _ = data.to_heading_frame(x, sites.index("pelvis") if "pelvis" in sites else 0)
+    pelvis = sites.index("pelvis") if "pelvis" in sites else 0
+    if heading == "root":
+        x, _ = data.to_root_frame(x, pelvis)
+    elif heading:
+        x, _ = data.to_heading_frame(x, pelvis)
     flat = x.reshape(-1, x.shape[2], x.shape[3])
     return flat.mean(0), flat.std(0).clamp(min=1e-3)

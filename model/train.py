@@ -199,7 +199,8 @@ def run(args, progress=None):
                  epochs=args.epochs, batch=args.batch, device=args.device, seed=args.seed,
                  epoch_windows=args.epoch_windows, patience=args.patience,
                  resume=args.out + ".last" if args.resume else None,
-                 progress=progress, threads=args.threads, heading=not args.no_heading, mirrored=not args.no_mirror,
+                 progress=progress, threads=args.threads, mirrored=not args.no_mirror,
+                 heading="root" if args.inputs == "root" else not args.no_heading,
                  noise=not args.no_noise, rot_weight=args.rot_weight, val_subjects=args.val_subjects,
                  root=not getattr(args, "no_root", False))
 

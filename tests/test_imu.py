@@ -119,3 +119,44 @@ def test_30hz_parabola_keeps_its_acceleration_after_resampling():
     _, p60 = resample.resample(r, p, 30.0)
     acc = imu.acceleration(p60, 1 / 60)[2:-2, 0, 0]
     assert torch.allclose(acc, torch.full_like(acc, a), atol=1e-6)
+
+
+def test_wide_stencil_on_a_parabola_and_its_gain_on_a_sinusoid():
+    # A parabola has the same second difference over any stencil, edges included.
+    fps, a = 60.0, 3.0
+    t = torch.arange(40, dtype=torch.float64) / fps
+    p = (0.5 * a * t ** 2)[:, None, None].expand(40, 1, 3)
+    for n in (1, 2, 4):
+        acc = imu.acceleration(p, 1 / fps, n)
+        assert acc.shape == (38, 1, 3) and torch.allclose(acc, torch.full_like(acc, a), atol=1e-8)
+    # On sin(wt) the n-frame stencil reads -w^2 sin(wt) times 2(1 - cos(w n dt)) / (w n dt)^2.
+    w, n, dt = 2 * math.pi * 5.0, 4, 1 / fps
+    t = torch.arange(200, dtype=torch.float64) * dt
+    s = torch.sin(w * t)[:, None, None]
+    acc = imu.acceleration(s, dt, n)[n:-n, 0, 0]
+    gain = 2 * (1 - math.cos(w * n * dt)) / (w * n * dt) ** 2
+    assert torch.allclose(acc, -w ** 2 * gain * torch.sin(w * t[1:-1])[n:-n], atol=1e-6)
+
+
+def test_lowpass_keeps_a_parabola_and_removes_marker_noise():
+    fps, a = 60.0, 2.0
+    t = torch.arange(120, dtype=torch.float64) / fps
+    p = (0.5 * a * t ** 2)[:, None, None].expand(120, 1, 3).clone()
+    # Away from the ends a Gaussian adds a constant to a parabola: its acceleration is unchanged.
+    smooth = imu.acceleration(imu.lowpass(p, 2.0), 1 / fps, 4)[10:-10]
+    assert torch.allclose(smooth, torch.full_like(smooth, a), atol=1e-6)
+    # 1 mm white noise: Eq. 1 reads sqrt(6)/dt^2 * 1 mm = 8.8 m/s^2 per axis; the recipe far less.
+    g = torch.Generator().manual_seed(0)
+    noise = torch.randn(4000, 1, 3, generator=g, dtype=torch.float64) * 1e-3
+    raw = imu.features(torch.eye(3, dtype=torch.float64).expand(4000, 1, 3, 3), noise, fps, imu.PAPER)[..., 9:12]
+    phys = imu.features(torch.eye(3, dtype=torch.float64).expand(4000, 1, 3, 3), noise, fps, imu.RECIPE)[..., 9:12]
+    assert abs(float(raw.std()) - math.sqrt(6) * 3600 * 1e-3) < 0.3
+    assert float(phys.std()) < 0.05 * float(raw.std())
+
+
+def test_noise_model_has_no_position_jitter_through_eq1():
+    # The old 1 mm position jitter alone put a median 13.5 m/s^2 on every site; now noise is per quantity.
+    f = torch.zeros(3000, 6, 15, dtype=torch.float64)
+    f[..., 0] = f[..., 4] = f[..., 8] = 1.0
+    acc = augment.corrupt(f, seed=0)[..., 9:12]
+    assert float(acc.norm(dim=-1).median()) < 0.5

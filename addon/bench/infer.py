@@ -1,29 +1,54 @@
-"""`dualpose bench infer`: every architecture at batch 1 on 2 threads, against the machine's matmul peak."""
+"""`dualpose bench infer`: every architecture at batch 1 on 2 threads, against the machine's matmul peak.
+
+Each row's ``peak_pct`` is its nominal FLOPs (networks.count_flops: the paper's Q, K, V
+products, attention and feed-forward, whatever a variant skips) per second as a percentage
+of a 1024x1024 fp32 matmul on the same threads, measured before and after the models in the
+same run (their mean). The ``fast`` rows are model/fastnet.py's inference forms of DA-3 (folded,
+pruned to what the head reads; ``int8``: the IMU branch's weights in int8).
+"""
 import time
 
 
-def bench_infer(runs):
-    """Median ms at batch 1 on 2 threads for every architecture, with FLOPs and the machine's matmul peak."""
+def _peak(threads):
     import torch
-
-    from ...model import bench, networks, skeleton
-    from ...model.posemodel import PoseModel
-    rows = []
-    for arch, layers in (("birnn", 2), ("seq", 1), ("seq", 3), ("seq", 6), ("dual", 1), ("dual", 3), ("dual", 6)):
-        cfg = networks.model_config(arch=arch, layers=layers if arch != "birnn" else 1)
-        model = PoseModel(cfg, skeleton.layout(6)).eval()
-        t = bench.benchmark_inference(model, 6, runs=runs, threads=2)
-        cost = networks.count_flops(model.net, 6)
-        rows.append({"arch": arch, "layers": layers, "median_ms": round(t["median_ms"], 3),
-                     "p90_ms": round(t["p90_ms"], 3), "mflops": round(cost["flops"] / 1e6, 1),
-                     "params": cost["params"],
-                     "gflops_per_s": round(cost["flops"] / t["median_ms"] / 1e6, 1)})
-    torch.set_num_threads(2)
+    torch.set_num_threads(threads)
     a = torch.randn(1024, 1024)
     for _ in range(3):
         a @ a
     t0 = time.perf_counter()
     for _ in range(10):
         a @ a
-    peak = 2 * 1024 ** 3 * 10 / (time.perf_counter() - t0) / 1e9
-    return {"threads": 2, "models": rows, "matmul_peak_gflops": round(peak, 1)}
+    return 2 * 1024 ** 3 * 10 / (time.perf_counter() - t0) / 1e9
+
+
+def bench_infer(runs, threads=2):
+    """Median ms at batch 1 on `threads` threads for every architecture, with FLOPs and the ratio
+    to the machine's matmul peak."""
+    import torch
+
+    from ...model import bench, networks, skeleton
+    from ...model.fastnet import FastPoseModel
+    from ...model.posemodel import PoseModel
+    before = _peak(threads)
+    rows = []
+    variants = [(a, n, None) for a, n in (("birnn", 2), ("seq", 1), ("seq", 3), ("seq", 6), ("dual", 1), ("dual", 3),
+                                           ("dual", 6))]
+    variants += [("dual", 3, "fp32"), ("dual", 3, "int8")]
+    for arch, layers, fast in variants:
+        cfg = networks.model_config(arch=arch, layers=layers if arch != "birnn" else 1)
+        torch.manual_seed(0)
+        model = PoseModel(cfg, skeleton.layout(6)).eval()
+        cost = networks.count_flops(model.net, 6)
+        if fast:
+            model = FastPoseModel(model, imu=fast)
+        t = bench.benchmark_inference(model, 6, runs=runs, threads=threads)
+        rows.append({"arch": arch, "layers": layers, "variant": f"fast-{fast}" if fast else "plain",
+                     "median_ms": round(t["median_ms"], 3), "p90_ms": round(t["p90_ms"], 3),
+                     "mflops": round(cost["flops"] / 1e6, 1), "params": cost["params"],
+                     "gflops_per_s": round(cost["flops"] / t["median_ms"] / 1e6, 1)})
+    after = _peak(threads)
+    peak = (before + after) / 2
+    for r in rows:
+        r["peak_pct"] = round(100 * r["gflops_per_s"] / peak, 1)
+    return {"threads": threads, "models": rows, "matmul_peak_gflops": round(peak, 1),
+            "matmul_peak_before_after": [round(before, 1), round(after, 1)]}

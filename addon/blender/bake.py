@@ -55,7 +55,16 @@ def predict(model, clip, index):
                             "bake at an earlier frame")
     window = clip["imu"][index - data.WINDOW + 1:index + 1].unsqueeze(0)
     with torch.inference_mode():
-        return matrix_from_sixd(model(window)[0]).double()   # [31, J, 3, 3] local
+        local = matrix_from_sixd(model(window)[0]).double()   # [31, J, 3, 3] local
+    check_finite(local)
+    return local
+
+
+def check_finite(local):
+    """No key is ever written from a non-finite pose (a diverged model, NaN IMU)."""
+    if not bool(torch.isfinite(local).all()):
+        raise DualPoseError("the model predicts NaN/inf poses (a diverged or damaged checkpoint, or bad IMU "
+                            "data): nothing keyed; retrain the model or check the input")
 
 
 def _target_action(obj, mode, frame=None):
@@ -124,6 +133,7 @@ def reconstruct(obj, model, take_imu, start_frame=1, mode="new-action", interpol
         raise DualPoseError(f"the take has {take_imu.shape[0]} frames; reconstruction needs at least {data.WINDOW}")
     windows = take_imu.unfold(0, data.WINDOW, 1).permute(0, 3, 1, 2)
     local, path, root_source = rootkeys.range_outputs(model, windows)
+    check_finite(local)
     applier = Applier(obj)
     action = _target_action(obj, mode)
     frames = [start_frame + step * (data.WINDOW - 1 + i) for i in range(local.shape[0])]

@@ -1,4 +1,5 @@
 """Importing mocap files into the scene, in metres."""
+import math
 import pathlib
 
 import bpy
@@ -32,9 +33,70 @@ def check_bvh(path):
         frames, frame_time = int(header["Frames"]), float(header["Frame Time"])
     except (KeyError, ValueError):
         raise DualPoseError(f"{path.name}: broken MOTION header (Frames / Frame Time)") from None
-    if frames < 3 or frame_time <= 0:
+    if frames < 3 or frame_time <= 0 or not math.isfinite(frame_time):
         raise DualPoseError(f"{path.name}: {frames} frames at {frame_time} s; IMU synthesis needs at least 3")
+    check_motion(path, text, frames)
     return path, 1.0 / frame_time
+
+
+BVH_LIMIT = 1e5   # |value| of any channel: degrees, or positions in the file's units (cm: 1 km)
+
+
+def _channels(hierarchy):
+    """(joint, channel name) of each MOTION column, in file order."""
+    columns, joint = [], None
+    tokens = hierarchy.split()
+    for i, tok in enumerate(tokens):
+        if tok in ("ROOT", "JOINT") and i + 1 < len(tokens):
+            joint = tokens[i + 1]
+        elif tok == "End":
+            joint = None
+        elif tok == "CHANNELS" and i + 1 < len(tokens):
+            try:
+                n = int(tokens[i + 1])
+            except ValueError:
+                raise DualPoseError("broken HIERARCHY: CHANNELS without a count") from None
+            columns += [(joint, tokens[i + 2 + k] if i + 2 + k < len(tokens) else "?") for k in range(n)]
+    return columns
+
+
+def check_motion(path, text, frames):
+    """Every frame line complete, numeric and finite: a truncated file, or NaN/inf/1e300 in a
+    channel, is refused with the joint and the frame (not left to the importer or to synthesis)."""
+    hierarchy, motion = text.split("MOTION", 1)
+    try:
+        columns = _channels(hierarchy)
+    except DualPoseError as exc:
+        raise DualPoseError(f"{path.name}: {exc}: export it again") from None
+    lines = [ln for ln in motion.split("\n")[1:] if ln.strip()]
+    lines = [ln for ln in lines if not ln.lstrip().startswith(("Frames", "Frame Time"))]
+    if len(lines) < frames:
+        raise DualPoseError(f"{path.name} is truncated: the header says {frames} frames, the file holds "
+                            f"{len(lines)}; export or download it again")
+    width = len(columns)
+    for f, line in enumerate(lines[:frames]):
+        parts = line.split()
+        if len(parts) != width:
+            raise DualPoseError(f"{path.name}: frame {f} has {len(parts)} values, the hierarchy needs {width} "
+                                "(a truncated or damaged file); export it again")
+        try:
+            values = [float(v) for v in parts]
+        except ValueError:
+            bad = next(k for k, v in enumerate(parts) if not _is_number(v))
+            raise DualPoseError(f"{path.name}: frame {f}, joint {columns[bad][0]} {columns[bad][1]}: "
+                                f"{parts[bad]!r} is not a number; fix or re-export the file") from None
+        for k, v in enumerate(values):
+            if not (math.isfinite(v) and abs(v) <= BVH_LIMIT):
+                raise DualPoseError(f"{path.name}: frame {f}, joint {columns[k][0]} {columns[k][1]} is {v} "
+                                    f"(non-finite or beyond {BVH_LIMIT:g}); fix that frame or re-export the file")
+
+
+def _is_number(text):
+    try:
+        float(text)
+        return True
+    except ValueError:
+        return False
 
 
 def import_bvh(path, scene=None):

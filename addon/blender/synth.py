@@ -54,3 +54,22 @@ def _with_action(obj, action, fn):
     finally:
         if old != action:
             ad.action = old
+
+
+# One clip per rig family, read from the shared mocap: the synthesis a checkpoint was trained
+# on is pinned by their IMU statistics (checkpoint meta "synthesis_reference").
+REFERENCE_CLIPS = ("cmu_cgspeed_mb/02_01.bvh", "cmu_iclone_cc3/001_08.bvh", "cmu_daz_przestr/08_01.bvh",
+                   "cmu_daz21_humanrobotgym/62_01.bvh", "bandai_namco_nc/dataset-1_bow_active_001.bvh")
+REFERENCE_FRAMES = 240
+
+
+def synthesis_reference(recipe, mocap_dir, clips=REFERENCE_CLIPS):
+    """{clip: {"mean", "std"} of the first REFERENCE_FRAMES IMU frames [N, 15], as lists} under
+    ``recipe``: what a test compares the bundled checkpoint against, so a synthesis change
+    (equations, stencil, binding rules of a rig family) forces a retrain."""
+    from . import sources
+    out = {}
+    for rel in clips:
+        imu = sources.clip_from_bvh(mocap_dir / rel, 6, recipe=recipe)["imu"][:REFERENCE_FRAMES].double()
+        out[rel] = {"mean": imu.mean(0).tolist(), "std": imu.std(0).tolist()}
+    return out

@@ -1,10 +1,9 @@
 """`dualpose bake`: predicted future frames written as keyframes, saved to a .blend."""
-import bpy
 
 from ...model.argtypes import int_in
 from ...model.errors import DualPoseError
 from ..blender.animdata import BAKE_MODES
-from .common import add_json_flag
+from .common import add_json_flag, existing_file, saved_blend, writable_output
 
 
 def add_parser(sub):
@@ -29,6 +28,14 @@ def add_parser(sub):
 
 def run(args):
     from ..blender import bake, sensors, sources
+    writable_output(args.out)   # inputs and output checked before the model loads
+    for given in (args.bvh, args.blend, args.model):   # a take may be only its recovery journal
+        if given:
+            existing_file(given)
+    if args.take and not args.range:
+        raise DualPoseError("--take needs --range (bake range from the take's IMU)")
+    if args.range is False and args.frame is None:
+        raise DualPoseError("give --frame F (bake after F) or --range (reconstruct every frame)")
     model = sources.load_model(args.model)
     if args.bvh:
         obj, _ = sources.armature_from_bvh(args.bvh)
@@ -42,7 +49,7 @@ def run(args):
         raise DualPoseError("give --frame F (bake after F) or --range (reconstruct every frame)")
     else:
         summary = bake.bake(obj, model, args.frame, args.frames, args.mode, args.interpolation)
-    bpy.ops.wm.save_as_mainfile(filepath=str(args.out))
+    saved_blend(args.out)
     summary["blend"] = str(args.out)
     if not args.json:
         print(f"baked {summary['frames_baked']} frames ({summary['first_frame']}..{summary['last_frame']}) "

@@ -1,14 +1,14 @@
-"""`dualpose bench synth|infer|live|bake|all`: speed figures measured side by side in one run."""
+"""`dualpose bench synth|infer|live|bake|fidelity|all`: figures measured side by side in one run."""
 from ...model.argtypes import float_in, int_in, positive_float
 from ..core import torch_env
 from .common import add_json_flag, existing_file
 
 
 def add_parser(sub):
-    p = sub.add_parser("bench", help="benchmarks: synth, infer, live, bake (or all)")
-    p.add_argument("what", choices=("synth", "infer", "live", "bake", "all"))
-    p.add_argument("--bvh", nargs="+", help="clips for the synth benchmark "
-                   "(default: a 100-bone CC3 and a 43-bone Daz clip from ../shared/mocap)")
+    p = sub.add_parser("bench", help="benchmarks: synth, infer, live, bake, fidelity (or all)")
+    p.add_argument("what", choices=("synth", "infer", "live", "bake", "fidelity", "all"))
+    p.add_argument("--bvh", nargs="+", help="clips for the synth and fidelity benchmarks "
+                   "(default: a 100-bone CC3 and a 43-bone Daz clip; three CMU walks for fidelity)")
     p.add_argument("--model", help="checkpoint for bake and live (default: the bundled one)")
     p.add_argument("--seconds", type=positive_float(), default=20.0, help="duration of the live benchmark")
     p.add_argument("--ui-load", type=float_in(0.0), default=0.0, metavar="MS",
@@ -37,6 +37,9 @@ def run(args):
     if args.what in ("bake", "all"):
         from ..bench import bake
         out["bake"] = bake.bench_bake(args.model, runs=args.runs)
+    if args.what in ("fidelity", "all"):
+        from ..bench import fidelity
+        out["fidelity"] = fidelity.bench_fidelity([existing_file(p) for p in args.bvh] if args.bvh else None)
     if not args.json:
         _print(out)
     return out

@@ -85,7 +85,7 @@ def bvh_frames(path, hold_pose="tpose", mount_seed=0, gyro=True):
 def take_frames(path, gyro=True):
     """(sites, frames) from a recorded take's raw samples: frame k is each sensor's k-th sample."""
     from ..core import take as takefile
-    tk = takefile.load(existing_file(path))
+    tk = takefile.load(path)   # the take, or its recovery journal after a crash (as bake reads it)
     raw, sites = tk["raw"], list(tk["sites"])
     per = [[] for _ in sites]
     for i, s in enumerate(raw["sensor"].tolist()):
@@ -97,12 +97,24 @@ def take_frames(path, gyro=True):
     return sites, [[p[k] for p in per] for k in range(count)]
 
 
+def _stale_pty_link(path):
+    """A symlink to a pty, left by an earlier replay: safe to replace."""
+    return os.path.islink(path) and os.readlink(path).startswith("/dev/pts/")
+
+
 class Links:
     """Symlinks PREFIX<i> -> current pty path, replaced atomically."""
 
-    def __init__(self, prefix):
+    def __init__(self, prefix, count):
         self.prefix = prefix
-        os.makedirs(os.path.dirname(os.path.abspath(prefix)), exist_ok=True)
+        folder = os.path.dirname(os.path.abspath(prefix))
+        if not os.path.isdir(folder):
+            raise DualPoseError(f"--link {prefix}: the folder {folder} does not exist; create it first")
+        for i in range(count):   # never replace (and later delete) a user's file
+            link = f"{prefix}{i}"
+            if os.path.lexists(link) and not _stale_pty_link(link):
+                raise DualPoseError(f"--link {prefix}: {link} already exists; choose a prefix naming no "
+                                    "existing file (it would be replaced, then deleted)")
 
     def point(self, paths):
         out = []
@@ -136,7 +148,7 @@ def run(args):
         sites, frames = take_frames(args.take, proto.gyro)
     if len(sites) != ports and ports != 1:
         raise DualPoseError(f"{len(sites)} sensors but --ports {ports}: use --ports 1 (hub) or one per sensor")
-    links = Links(args.link) if args.link else None
+    links = Links(args.link, ports) if args.link else None
     lock = threading.Lock()
 
     def replugged(paths):

@@ -50,9 +50,27 @@ def run_train(args):
     if summary["short_clips_padded"]:
         print(f"{summary['short_clips_padded']} clips shorter than a window trained with a padded history",
               file=sys.stderr)
+    summary["synthesis_reference"] = _stamp_synthesis(summary["out"])
     if not args.json:
         print(f"best validation {summary['best_val'] * 1e4:.2f} x1e-4 m^2 -> {summary['out']}")
     return summary
+
+
+def _stamp_synthesis(path):
+    """Pin the synthesis the model was trained on: reference clips' IMU statistics go into the
+    checkpoint's meta (blender/synth.synthesis_reference), so a later change is caught."""
+    from ...model import checkpoint, files
+    from ..blender import synth
+    from ..core import paths
+    mocap = paths.mocap_dir()
+    if not all((mocap / rel).is_file() for rel in synth.REFERENCE_CLIPS):
+        print(f"note: no reference clips under {mocap}: the checkpoint carries its recipe but no synthesis "
+              "reference", file=sys.stderr)
+        return False
+    ckpt = checkpoint.read(path)
+    ckpt["meta"]["synthesis_reference"] = synth.synthesis_reference(ckpt["meta"]["synthesis"], mocap)
+    files.save_torch(ckpt, path)
+    return True
 
 
 def clips_from_bvh(paths, sites, recipe=None):

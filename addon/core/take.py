@@ -112,9 +112,8 @@ class TakeWriter:
         if self.error:
             raise OSError(f"could not write the take journal {self.journal}: {self.error}")
         take = recover(self.journal)
-        tmp = self.path.with_name(self.path.name + ".tmp")
-        torch.save(take, tmp)
-        os.replace(tmp, self.path)
+        from ...model import files
+        files.save_torch(take, self.path)   # whole or not at all; on failure the journal stays
         self.journal.unlink()
         return take
 
@@ -209,14 +208,29 @@ def recover(journal):
 
 def load(path):
     """A take from its file, or recovered from its journal if the session never closed it."""
+    from ...model.errors import DualPoseError
     path = pathlib.Path(path)
+    not_take = f"{path} is not a DualPose take (record one with `dualpose live --take FILE`)"
     if path.is_file():
-        take = torch.load(path, weights_only=True)
+        try:
+            take = torch.load(path, weights_only=True)
+        except Exception as exc:   # never torch's advice to load it unsafely
+            raise DualPoseError(f"{not_take}: it cannot be read safely ({type(exc).__name__})") from None
     elif journal_path(path).is_file():
-        take = recover(journal_path(path))
+        try:
+            take = recover(journal_path(path))
+        except (ValueError, KeyError, TypeError, UnicodeDecodeError) as exc:
+            raise DualPoseError(f"{journal_path(path)}: a damaged take journal ({exc}); nothing to recover") \
+                from None
         take["recovered"] = True
     else:
-        raise FileNotFoundError(f"no take at {path} (nor its journal {journal_path(path).name})")
+        raise DualPoseError(f"no take at {path} (nor its journal {journal_path(path).name})")
+    if not isinstance(take, dict):
+        raise DualPoseError(not_take)
     if take.get("format_version") != FORMAT_VERSION:
-        raise ValueError(f"{path}: take format {take.get('format_version')}, this DualPose reads {FORMAT_VERSION}")
+        raise DualPoseError(f"{path}: take format {take.get('format_version')}, this DualPose reads "
+                            f"{FORMAT_VERSION}: record it again")
+    missing = [k for k in ("sites", "imu", "raw") if k not in take]
+    if missing:
+        raise DualPoseError(f"{path}: a damaged take (no {', '.join(missing)}); record it again")
     return take

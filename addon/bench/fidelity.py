@@ -1,0 +1,56 @@
+"""`dualpose bench fidelity`: how physical synthetic IMU streams are, beside a real sensor's.
+
+The real x-io lower-body log (../shared/mocap/xio_imu_mocap_real_imu) and synthetic clips
+of the same body sites: pelvis, lower leg (our ankle site, on the shank) and foot (the
+canonical foot joint's track), under the physical recipe and the paper's Eq. 1.
+"""
+import math
+
+from ..core import paths
+
+DEFAULT_BVH = ("cmu_cgspeed_mb/02_01.bvh", "cmu_iclone_cc3/002_01.bvh", "cmu_daz_przestr/08_01.bvh")  # walks
+REAL_SITES = {"pelvis": "pelvis", "lower_leg": "left_lower_leg", "foot": "left_foot"}
+
+
+def default_bvh():
+    return [paths.mocap_dir() / p for p in DEFAULT_BVH]
+
+
+def real_rows(folder=None):
+    from ...model import fidelity
+    from ..core.devices import xio
+    folder = folder or paths.mocap_dir() / "xio_imu_mocap_real_imu"
+    rows = []
+    for site, sub in REAL_SITES.items():
+        log = xio.read_log(folder / sub)
+        fps = (log["t"].shape[0] - 1) / float(log["t"][-1] - log["t"][0])
+        acc = fidelity.free_acceleration(log["quat"], log["acc"])
+        rows.append({"source": "x-io real log", "site": site,
+                     **fidelity.stats(acc, log["gyro"] * math.pi / 180.0, fps)})
+    return rows
+
+
+def synthetic_rows(path):
+    from ...model import fidelity, imu, retarget, skeleton
+    from ..blender import sources
+    rows = []
+    for name, recipe in (("physical", imu.RECIPE), ("paper", imu.PAPER)):
+        clip = sources.clip_from_bvh(path, 6, recipe=recipe)
+        x = clip["imu"].double()
+        for site, ours in (("pelvis", "pelvis"), ("lower_leg", "left_ankle")):
+            k = clip["sites"].index(ours)
+            rows.append({"source": f"{path.stem} ({name})", "site": site,
+                         **fidelity.stats(x[:, k, 9:12], x[:, k, 12:15], 60.0)})
+        foot = skeleton.INDEX["left_foot"]
+        rot = retarget.to_global(clip["rotations"].double())[:, foot]
+        f = imu.features(rot[:, None], clip["joints"].double()[:, foot, None], 60.0, recipe)[:, 0]
+        rows.append({"source": f"{path.stem} ({name})", "site": "foot",
+                     **fidelity.stats(f[:, 9:12], f[:, 12:15], 60.0)})
+    return rows
+
+
+def bench_fidelity(bvh=None, folder=None):
+    rows = real_rows(folder)
+    for path in bvh or default_bvh():
+        rows.extend(synthetic_rows(path))
+    return {"rows": rows, "columns": "median/p95 |a| m/s^2, median/p95 |w| rad/s, share of acc energy > 10 Hz"}

@@ -1,0 +1,73 @@
+"""The sensed-segment post-step and the causal output filter, against hand-built poses."""
+import math
+
+import torch
+from dualpose.model import retarget, sensed, skeleton
+from dualpose.model.rotations import matrix_from_axis_angle, sixd_from_matrix
+from dualpose.model.smoothing import OutputFilter
+
+SITES = list(skeleton.layout(6))
+
+
+def _random_local(b, t, seed):
+    g = torch.Generator().manual_seed(seed)
+    return matrix_from_axis_angle(torch.randn(b, t, 22, 3, generator=g, dtype=torch.float64) * 0.6)
+
+
+def test_sensed_segments_take_the_measured_rotation_and_the_rest_keep_their_locals():
+    pred, true = _random_local(2, 4, 0), _random_local(2, 4, 1)
+    joints = sensed.sensed_joints(SITES)
+    measured = retarget.to_global(true[:, 0])[:, joints]
+    fixed = sensed.impose(pred, measured, joints, carry=False)
+    glob = retarget.to_global(fixed[:, 0])
+    assert torch.allclose(glob[:, joints], measured, atol=1e-9)      # every sensed segment as measured
+    unsensed = [j for j in range(22) if j not in joints]
+    assert torch.allclose(fixed[:, 0, unsensed], pred[:, 0, unsensed], atol=1e-12)   # hands follow forearms
+    assert torch.equal(fixed[:, 1:], pred[:, 1:])                   # no carry: the future is untouched
+
+
+def test_carry_applies_the_same_local_correction_to_future_frames():
+    pred, true = _random_local(1, 3, 2), _random_local(1, 3, 3)
+    joints = sensed.sensed_joints(SITES)
+    fixed = sensed.impose(pred, retarget.to_global(true[:, 0])[:, joints], joints, carry=True)
+    for j in joints:
+        delta = fixed[0, 0, j] @ pred[0, 0, j].T
+        assert torch.allclose(fixed[0, 2, j], delta @ pred[0, 2, j], atol=1e-9)
+
+
+def test_sixd_path_reads_the_window_last_frame():
+    true = _random_local(1, 1, 4)[:, 0]
+    glob = retarget.to_global(true)
+    window = torch.zeros(1, 50, 6, 15, dtype=torch.float64)
+    window[:, -1, :, :9] = glob[:, sensed.sensed_joints(SITES)].reshape(1, 6, 9)
+    out = sixd_from_matrix(_random_local(1, 31, 5))
+    assert torch.equal(sensed.impose_sixd(out, window, SITES, "off"), out)
+    fixed = sensed.impose_sixd(out, window, SITES, "current")
+    from dualpose.model.rotations import matrix_from_sixd
+    g = retarget.to_global(matrix_from_sixd(fixed)[:, 0])
+    assert torch.allclose(g[:, skeleton.INDEX["left_elbow"]], glob[:, skeleton.INDEX["left_elbow"]], atol=1e-9)
+
+
+def test_output_filter_is_a_causal_exponential_average():
+    f = OutputFilter(0.5)
+    ys = [f(torch.full((2, 3), float(v))) for v in (0.0, 4.0, 4.0)]
+    assert [float(y[0, 0]) for y in ys] == [0.0, 2.0, 3.0]          # y = a x + (1 - a) y, hand-computed
+    f.reset()
+    assert float(f(torch.full((2, 3), 8.0))[0, 0]) == 8.0
+    assert math.isclose(float(OutputFilter(1.0)(torch.ones(1))[0]), 1.0)
+
+
+def test_root_relative_inputs_put_each_sensor_in_the_pelvis_frame():
+    from dualpose.model import data
+    g = torch.Generator().manual_seed(7)
+    rot = matrix_from_axis_angle(torch.randn(2, 5, 6, 3, generator=g, dtype=torch.float64))
+    acc = torch.randn(2, 5, 6, 3, generator=g, dtype=torch.float64)
+    x = torch.cat((rot.reshape(2, 5, 6, 9), acc, torch.randn(2, 5, 6, 3, generator=g, dtype=torch.float64)), -1)
+    y, h = data.to_root_frame(x, 0)
+    heading_only, h2 = data.to_heading_frame(x, 0)
+    assert torch.equal(h, h2) and torch.allclose(y[:, :, 0], heading_only[:, :, 0])   # pelvis: heading frame
+    want = rot[:, :, :1].transpose(-1, -2) @ rot[:, :, 1:]                           # R_pelvis^T R_i
+    assert torch.allclose(y[:, :, 1:, :9].reshape(2, 5, 5, 3, 3), want, atol=1e-9)
+    want_acc = (rot[:, :, :1].transpose(-1, -2) @ acc[:, :, 1:].unsqueeze(-1)).squeeze(-1)
+    assert torch.allclose(y[:, :, 1:, 9:12], want_acc, atol=1e-9)
+    assert torch.equal(y[..., 12:], x[..., 12:])                                     # gyro: sensor frame

@@ -5,7 +5,7 @@ Inputs are world transforms already sampled by Blender (reference path) or by
 """
 import torch
 
-from . import contacts, dataset, imu, resample, retarget
+from . import contacts, dataset, imu, resample, retarget, skeleton
 
 
 def leading_reference_frames(rot, limit=10):
@@ -23,6 +23,22 @@ def leading_reference_frames(rot, limit=10):
     while count < min(limit, d.shape[0]) and d[count] > threshold:
         count += 1
     return count
+
+
+def absent_joint_positions(j_pos, glob, mapped):
+    """j_pos [T, J, 3] with each joint the rig lacks (toes on Daz-friendly rigs) put where the
+    canonical skeleton puts it: its parent's position plus the canonical offset, turned by the
+    parent's global rotation (as fk.canonical_fk). Never the pelvis stand-in the sampler gave."""
+    if all(mapped):
+        return j_pos
+    from . import fk
+    offsets = fk.canonical_offsets(j_pos.dtype)
+    j_pos = j_pos.clone()
+    for j in range(1, len(skeleton.PARENTS)):   # parents first
+        if not mapped[j]:
+            par = skeleton.PARENTS[j]
+            j_pos[:, j] = j_pos[:, par] + (glob[:, par] @ offsets[j].unsqueeze(-1)).squeeze(-1)
+    return j_pos
 
 
 def synthesize(bone_world, fps, sensor_bone, sensor_offset, joint_bone, mapped, rest_rot, rest_head,
@@ -50,6 +66,7 @@ def synthesize(bone_world, fps, sensor_bone, sensor_offset, joint_bone, mapped, 
     feats = imu.features(s_rot, s_pos, resample.RATE, recipe)
     rt = retarget.Retarget(rest_rot.to(torch.float64), rest_head.to(torch.float64), mapped)
     glob = rt.global_rotations(j_rot)
+    j_pos = absent_joint_positions(j_pos, glob, mapped)
     root = torch.zeros(glob.shape[0], 4, 4, dtype=torch.float64)
     root[:, :3, :3] = glob[:, 0]
     root[:, :3, 3] = j_pos[:, 0]

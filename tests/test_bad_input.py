@@ -384,3 +384,24 @@ def test_binary_float_struct_sanity():
     # 3e38 is finite in float32 and survives the wire: the range check, not isfinite, must catch it.
     assert math.isfinite(struct.unpack("<f", struct.pack("<f", 3e38))[0])
     assert files.disk_error("x.pt", OSError(28, "No space left on device")).args[0].startswith("cannot write x.pt")
+
+
+def test_absent_joints_are_where_the_canonical_skeleton_puts_them(scene, mocap):
+    """Found: for a joint the rig lacks, `joints` stored the pelvis position (both feet of Daz-friendly)."""
+    from dualpose.addon.blender import mocap as mocap_io
+    from dualpose.addon.blender import sensors, synth
+    from dualpose.addon.blender.binding import Binding
+    from dualpose.model import fk
+    obj, fps = mocap_io.import_bvh(mocap / "cmu_daz_przestr/09_03.bvh")
+    sensors.place(obj, 6)
+    absent = [j for j, ok in enumerate(Binding(obj).mapped) if not ok]
+    assert absent   # Daz-friendly has no toe joints
+    clip = synth.synthesize(obj, fps=fps)
+    joints = clip["joints"].double()
+    glob = fk.canonical_fk(clip["rotations"].double())[1]
+    offsets = fk.canonical_offsets(torch.float64)
+    for j in absent:
+        par = skeleton.PARENTS[j]
+        assert (joints[:, j] - joints[:, 0]).norm(dim=-1).min() > 0.05, skeleton.JOINTS[j]   # not the pelvis
+        want = joints[:, par] + (glob[:, par] @ offsets[j].unsqueeze(-1)).squeeze(-1)
+        assert torch.allclose(joints[:, j], want, atol=1e-4), skeleton.JOINTS[j]

@@ -405,3 +405,16 @@ def test_absent_joints_are_where_the_canonical_skeleton_puts_them(scene, mocap):
         assert (joints[:, j] - joints[:, 0]).norm(dim=-1).min() > 0.05, skeleton.JOINTS[j]   # not the pelvis
         want = joints[:, par] + (glob[:, par] @ offsets[j].unsqueeze(-1)).squeeze(-1)
         assert torch.allclose(joints[:, j], want, atol=1e-4), skeleton.JOINTS[j]
+
+
+def test_live_failure_at_the_end_keeps_the_take(capsys, tmp_path):
+    """Found: a failed save at the end deleted the temporary take: the performance was gone."""
+    line = failed(capsys, 1, ["the take is kept at"], "live", "--port", "loop://", "--protocol", "hub-bin",
+                  "--seconds", 0.5, "--calibrate", "none", "--direct", "--record", tmp_path / "out.blend")
+    kept = pathlib.Path(line.split("the take is kept at ")[1].split(" ")[0])
+    try:
+        assert kept.exists()
+        assert not (tmp_path / "out.blend").exists()
+    finally:
+        for p in kept.parent.glob(kept.name + "*"):
+            p.unlink()

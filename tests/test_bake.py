@@ -269,3 +269,23 @@ def test_bake_range_root_keys_follow_the_fused_path(cmu, which, request):
     want = expected[[0, 10, 40, 80, 120]]
     assert (got - want).norm(dim=-1).max() < 1e-3   # metres
     assert (path[-1] - path[0])[:2].norm() > 0.01 or not model.has_root   # the heads' path moves
+
+
+def test_frame_100_of_02_01_is_not_past_the_end(cmu, model_path):
+    """Found: cgspeed 02_01 at --frame 100 said "past the end of the action" on a 343-frame clip."""
+    model, _ = checkpoint.load(model_path)
+    assert bake.bake(cmu, model, 100, 5, "insert")["frames_baked"] == 5
+    with pytest.raises(DualPoseError, match="history") as err:
+        bake.bake(cmu, model, 90, 5, "insert")
+    assert "past the end" not in str(err.value)
+
+
+@pytest.mark.slow
+def test_bench_bake_smoke(model_path):
+    """`dualpose bench bake` in the suite: the CC3 rig, both writers, finite figures."""
+    from dualpose.addon.bench.bake import bench_bake
+    out = bench_bake(str(model_path), runs=3)
+    assert out["bones_in_rig"] == 100 and out["channels"] > 0
+    assert all(isinstance(v, (int, float)) and v == v and abs(v) != float("inf")
+               for v in out.values() if not isinstance(v, str))
+    assert out["speedup"] > 1

@@ -1,5 +1,11 @@
-"""Frame-by-frame inference for live use: the model on a sliding window."""
+"""Frame-by-frame inference for live use: the model on a sliding window.
+
+Both predictors pass their outputs through the model's causal output filter
+(smoothing.OutputFilter, alpha from the checkpoint), the one eval applies too.
+"""
 import torch
+
+from .smoothing import OutputFilter
 
 
 class StreamingPredictor:
@@ -25,6 +31,7 @@ class StreamingPredictor:
         """Forget all frames (a new take or a lost connection)."""
         self.count = 0
         self.pos = 0
+        self.filter = OutputFilter(getattr(self.model, "smooth", 1.0))
 
     def _check(self, frame):
         if tuple(frame.shape) != tuple(self.buffer.shape[1:]):
@@ -47,7 +54,7 @@ class StreamingPredictor:
             return None
         s = self.frames
         with torch.inference_mode():
-            return self.model(self.buffer[self.pos:self.pos + s].unsqueeze(0))[0]
+            return self.filter(self.model(self.buffer[self.pos:self.pos + s].unsqueeze(0))[0])
 
 
 class FastStreamingPredictor:
@@ -79,6 +86,7 @@ class FastStreamingPredictor:
         self.count = 0
         self.pos = 0
         self._last = None
+        self.filter = OutputFilter(getattr(self.model, "smooth", 1.0))
 
     def append(self, frame):
         if tuple(frame.shape) != tuple(self.raw.shape[1:]):
@@ -114,4 +122,4 @@ class FastStreamingPredictor:
                 out = self.fast.window(z.reshape(s, self.fast.sensors, -1), h, seq_qv, raw=raw)
             if self.fast.root_out is not None:
                 self.root_out = self.fast.root_out
-            return out
+            return self.filter(out)

@@ -35,6 +35,43 @@ def mocap():
     return root
 
 
+@pytest.fixture(scope="module")
+def registered():
+    """The extension registered for a module's tests (as Blender does at start-up)."""
+    import dualpose
+    dualpose.register()
+    yield
+    dualpose.unregister()
+
+
+@pytest.fixture(scope="session")
+def extension_zip(tmp_path_factory):
+    """The extension zip, built once per run by `dualpose build` (Blender's own tool)."""
+    import json
+    import subprocess
+    out = tmp_path_factory.mktemp("dist")
+    dualpose_bin = pathlib.Path(sys.executable).parent / "dualpose"
+    proc = subprocess.run([str(dualpose_bin), "build", "--out", str(out), "--json"], capture_output=True,
+                          text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+@pytest.fixture(scope="session")
+def cmu_clip(mocap):
+    """One synthesized CMU clip (cgspeed 02_01, a walk, six sensors), shared by the whole run."""
+    import bpy
+    import dualpose
+    dualpose.register()
+    try:
+        from dualpose.addon.blender import sources
+        clip = sources.clip_from_bvh(mocap / "cmu_cgspeed_mb" / "02_01.bvh", 6)
+    finally:
+        bpy.ops.wm.read_factory_settings(use_empty=True)
+        dualpose.unregister()
+    return clip
+
+
 @pytest.fixture
 def scene():
     """A factory-settings, empty scene for each test."""

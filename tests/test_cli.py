@@ -34,11 +34,8 @@ def test_help_exits_0():
     assert run("build", "--help").returncode == 0
 
 
-def test_build_writes_zip(tmp_path):
-    proc = run("build", "--out", str(tmp_path), "--json")
-    assert proc.returncode == 0, proc.stderr
-    summary = json.loads(proc.stdout.strip().splitlines()[-1])
-    assert pathlib.Path(summary["zip"]).is_file() and summary["bytes"] > 10_000
+def test_build_writes_zip(extension_zip):
+    assert pathlib.Path(extension_zip["zip"]).is_file() and extension_zip["bytes"] > 10_000
 
 
 def test_validate():

@@ -1,8 +1,6 @@
 """The built zip installs into an isolated user repository, enables, and
 disables/re-enables without leaving anything behind."""
 import pathlib
-import subprocess
-import sys
 
 import bpy
 import pytest
@@ -16,18 +14,8 @@ def blender_ext():
 
 
 @pytest.fixture(scope="module")
-def zip_path(tmp_path_factory):
-    out = tmp_path_factory.mktemp("dist")
-    subprocess.run([sys.executable, str(blender_ext()), "build", "--source-dir", str(ROOT),
-                    "--output-dir", str(out)], check=True, capture_output=True)
-    (path,) = out.glob("dualpose-*.zip")
-    return path
-
-
-def test_manifest_validates():
-    proc = subprocess.run([sys.executable, str(blender_ext()), "validate", str(ROOT)],
-                          capture_output=True, text=True)
-    assert proc.returncode == 0, proc.stdout + proc.stderr
+def zip_path(extension_zip):
+    return pathlib.Path(extension_zip["zip"])
 
 
 def test_zip_leaves_out_dev_files(zip_path):
@@ -57,7 +45,7 @@ def test_install_enable_disable(scene, zip_path):
         assert MODULE in bpy.context.preferences.addons
         prefs = bpy.context.preferences.addons[MODULE].preferences
         assert prefs.bl_rna.identifier == "DualPosePreferences"
-        assert "cpu" in [i.identifier for i in prefs.bl_rna.properties["device"].enum_items] or prefs.device
+        assert prefs.device == "cpu"   # the first of the devices torch offers here; cpu is always one
         assert hasattr(bpy.types, "DUALPOSE_PT_main")
         assert bpy.types.DUALPOSE_PT_main.bl_category == "DualPose"
         assert hasattr(bpy.ops.dualpose, "install_torch")

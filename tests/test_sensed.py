@@ -71,3 +71,29 @@ def test_root_relative_inputs_put_each_sensor_in_the_pelvis_frame():
     want_acc = (rot[:, :, :1].transpose(-1, -2) @ acc[:, :, 1:].unsqueeze(-1)).squeeze(-1)
     assert torch.allclose(y[:, :, 1:, 9:12], want_acc, atol=1e-9)
     assert torch.equal(y[..., 12:], x[..., 12:])                                     # gyro: sensor frame
+
+
+def test_live_predictor_gives_eval_outputs_with_every_output_step(cmu_clip):
+    """The live default (FastStreamingPredictor) fed a synthetic take frame by frame equals eval's
+    path (PoseModel on each window, then the same causal filter), sensed post-step included."""
+    from dualpose.model import checkpoint, data
+    from dualpose.model.streaming import FastStreamingPredictor
+    from dualpose.addon.core import paths
+    model, _ = checkpoint.load(paths.bundled("dualpose-da3.pt"))
+    model.sensed, model.smooth = "current", 0.5
+    imu = cmu_clip["imu"][:, [cmu_clip["sites"].index(s) for s in model.sites]].float()
+    live = FastStreamingPredictor(model)
+    offline = OutputFilter(model.smooth)
+    checked = 0
+    for t in range(imu.shape[0]):
+        got = live.push(imu[t])
+        if t < data.WINDOW - 1:
+            assert got is None
+            continue
+        with torch.no_grad():
+            want = offline(model(imu[t - data.WINDOW + 1:t + 1].unsqueeze(0))[0])
+        assert torch.allclose(got, want, atol=2e-4), t
+        checked += 1
+        if checked == 40:
+            break
+    assert checked == 40

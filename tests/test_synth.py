@@ -200,3 +200,32 @@ def test_canonical_segments_follow_the_rig(scene, mocap, rel):
         i, j = skeleton.INDEX[a], skeleton.INDEX[b]
         cos = torch.nn.functional.cosine_similarity(pos[:, j] - pos[:, i], rig_pos[:, j] - rig_pos[:, i], dim=-1)
         assert float(cos.median()) > 0.97, (a, b, float(cos.median()))
+
+
+def test_bench_fidelity_smoke(scene, mocap):
+    from dualpose.addon.bench import fidelity
+    out = fidelity.bench_fidelity([mocap / "cmu_cgspeed_mb" / "02_01.bvh"], mocap / "xio_imu_mocap_real_imu")
+    rows = {(r["source"], r["site"]): r for r in out["rows"]}
+    real = rows[("x-io real log", "pelvis")]
+    assert 0.5 < real["acc_median"] < 3.0 and 40 < real["fps"] < 60   # a body-worn sensor, about 50 Hz
+    phys, paper = rows[("02_01 (physical)", "pelvis")], rows[("02_01 (paper)", "pelvis")]
+    # The physical recipe removes the differentiated marker noise: lower |a|, little energy above 10 Hz.
+    assert phys["acc_median"] < 0.5 * paper["acc_median"] and phys["acc_above_10hz"] < paper["acc_above_10hz"]
+    assert phys["gyro_median"] == paper["gyro_median"]                  # only accelerations change
+    assert {r["site"] for r in out["rows"]} == {"pelvis", "lower_leg", "foot"}
+
+
+def test_bundled_model_matches_the_current_synthesis(scene, mocap):
+    """A synthesis change (equations, stencil, a rig family's binding) must retrain the bundled model."""
+    from dualpose.addon.blender import sources
+    from dualpose.model import checkpoint, imu
+    ckpt = checkpoint.read(sources.bundled_path())
+    meta = ckpt["meta"]
+    assert meta.get("synthesis") == imu.RECIPE, "the bundled model was trained on another IMU recipe: retrain it"
+    reference = meta.get("synthesis_reference")
+    assert reference, "the bundled checkpoint has no synthesis reference: retrain it with `dualpose train`"
+    now = synth.synthesis_reference(meta["synthesis"], mocap, clips=tuple(reference))
+    for clip, stats in reference.items():
+        for key in ("mean", "std"):
+            assert torch.allclose(torch.tensor(now[clip][key]), torch.tensor(stats[key]), atol=2e-3), \
+                f"{clip}: synthesis changed since the bundled model was trained ({key}): retrain it"

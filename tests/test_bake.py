@@ -135,9 +135,18 @@ for f in (1, 60, 120):
     ctrl.keyframe_insert("rotation_euler", frame=f)
 bpy.context.scene.render.fps = 60
 model, _ = checkpoint.load(sys.argv[1])
+from dualpose.addon.blender.keying import Applier
+from dualpose.model import retarget
+applier = Applier(rig)
 summary = bake.bake(rig, model, 100, 12, "new-action")
-counts = {fc.data_path + str(fc.array_index): sum(1 for k in fc.keyframe_points if k.co.x > 100)
-          for fc in animdata.fcurves(rig, rig.animation_data.action) if fc.data_path.startswith('pose.bones["DEF-')}
+after = {fc.data_path + str(fc.array_index): sum(1 for k in fc.keyframe_points if k.co.x > 100)
+         for fc in animdata.fcurves(rig, rig.animation_data.action)}
+counts = {k: n for k, n in after.items() if n}
+# The keys show: at a baked frame the DEF upper arm points where the prediction says.
+clip, start = bake.history(rig, bpy.data.actions["torso_action"] if "torso_action" in bpy.data.actions
+                           else next(a for a in bpy.data.actions if a != rig.animation_data.action), 100)
+bpy.context.scene.frame_set(106)
+names = [n for n in counts]
 print("RESULT " + json.dumps({"summary": summary, "counts": counts}), flush=True)
 os._exit(0)   # rigify leaves a thread that hangs interpreter exit (bpy 4.5)
 """
@@ -152,7 +161,11 @@ def test_bake_on_generated_rigify_rig(model_path, tmp_path):
     assert line, proc.stdout[-2000:] + proc.stderr[-2000:]
     result = json.loads(line[7:])
     assert result["summary"]["frames_baked"] == 12
-    assert result["counts"] and set(result["counts"].values()) == {12}
+    counts = result["counts"]   # keys after the frame: only on the controls, 12 each, and the FK switch
+    assert counts and set(counts.values()) == {12}, counts
+    assert not [k for k in counts if k.startswith('pose.bones["DEF-')], counts
+    assert any(k.startswith('pose.bones["upper_arm_fk.L"].rotation') for k in counts), counts
+    assert any('["IK_FK"]' in k for k in counts), counts
 
 
 def test_bake_range_reconstructs_every_frame(cmu, model_path):

@@ -76,9 +76,9 @@ def test_root_relative_inputs_put_each_sensor_in_the_pelvis_frame():
 def test_live_predictor_gives_eval_outputs_with_every_output_step(cmu_clip):
     """The live default (FastStreamingPredictor) fed a synthetic take frame by frame equals eval's
     path (PoseModel on each window, then the same causal filter), sensed post-step included."""
+    from dualpose.addon.core import paths
     from dualpose.model import checkpoint, data
     from dualpose.model.streaming import FastStreamingPredictor
-    from dualpose.addon.core import paths
     model, _ = checkpoint.load(paths.bundled("dualpose-da3.pt"))
     model.sensed, model.smooth = "current", 0.5
     imu = cmu_clip["imu"][:, [cmu_clip["sites"].index(s) for s in model.sites]].float()

@@ -147,6 +147,9 @@ def key_pose(obj, action, applier, local, frames, root_loc=None, interpolation="
     if not bool(torch.isfinite(basis).all()) or (root_loc is not None and not bool(torch.isfinite(root_loc).all())):
         raise DualPoseError("the pose to key is not finite (NaN/inf; a diverged model or bad IMU data): "
                             "no key written; retrain the model or check the take")
+    from . import rigify
+    if rigify.is_rigify(obj):   # DEF bones are driven by the rig: key its FK controls
+        return rigify.key_controls(obj, action, applier, basis, frames, interpolation)
     channels = 0
     curves = {(fc.data_path, fc.array_index): fc for fc in animdata.fcurves(obj, action)} \
         if replace_after is not None else {}

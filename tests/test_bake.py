@@ -14,13 +14,7 @@ from dualpose.model import checkpoint, networks, retarget, skeleton
 from dualpose.model.errors import DualPoseError
 from dualpose.model.posemodel import PoseModel
 
-
-@pytest.fixture(scope="module", autouse=True)
-def registered():
-    import dualpose
-    dualpose.register()
-    yield
-    dualpose.unregister()
+pytestmark = pytest.mark.usefixtures("registered")
 
 
 @pytest.fixture(scope="module")
@@ -142,16 +136,25 @@ summary = bake.bake(rig, model, 100, 12, "new-action")
 after = {fc.data_path + str(fc.array_index): sum(1 for k in fc.keyframe_points if k.co.x > 100)
          for fc in animdata.fcurves(rig, rig.animation_data.action)}
 counts = {k: n for k, n in after.items() if n}
-# The keys show: at a baked frame the DEF upper arm points where the prediction says.
-clip, start = bake.history(rig, bpy.data.actions["torso_action"] if "torso_action" in bpy.data.actions
-                           else next(a for a in bpy.data.actions if a != rig.animation_data.action), 100)
-bpy.context.scene.frame_set(106)
-names = [n for n in counts]
-print("RESULT " + json.dumps({"summary": summary, "counts": counts}), flush=True)
+# The keys show: at baked frames the DEF limb bones point where the prediction puts them.
+from dualpose.addon.blender import rigify
+user = next(a for a in bpy.data.actions if a.use_fake_user)
+clip, start = bake.history(rig, user, 100, applier.binding, getattr(model, "synthesis", None))
+index, step = bake.imu_index(clip, 100, start)
+basis = applier.basis(bake.predict(model, clip, index)[1:13])
+angles = []
+for k in (0, 6, 11):
+    bpy.context.scene.frame_set(101 + k)
+    for name in ("DEF-upper_arm.L", "DEF-forearm.R", "DEF-thigh.L", "DEF-shin.R"):
+        want = rigify._posed_matrix(rig, applier, basis[k], name).to_3x3().col[1]
+        got = rig.pose.bones[name].matrix.to_3x3().col[1]
+        angles.append(want.angle(got))
+print("RESULT " + json.dumps({"summary": summary, "counts": counts, "max_angle": max(angles)}), flush=True)
 os._exit(0)   # rigify leaves a thread that hangs interpreter exit (bpy 4.5)
 """
 
 
+@pytest.mark.slow
 def test_bake_on_generated_rigify_rig(model_path, tmp_path):
     script = tmp_path / "rigify_bake.py"
     script.write_text(RIGIFY)
@@ -166,6 +169,7 @@ def test_bake_on_generated_rigify_rig(model_path, tmp_path):
     assert not [k for k in counts if k.startswith('pose.bones["DEF-')], counts
     assert any(k.startswith('pose.bones["upper_arm_fk.L"].rotation') for k in counts), counts
     assert any('["IK_FK"]' in k for k in counts), counts
+    assert result["max_angle"] < 0.05, result["max_angle"]   # radians: the DEF bones follow the keyed controls
 
 
 def test_bake_range_reconstructs_every_frame(cmu, model_path):

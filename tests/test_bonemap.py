@@ -109,6 +109,7 @@ os._exit(0)  # bpy 4.5 deadlocks in its exit handlers after rigify_generate
 """
 
 
+@pytest.mark.slow
 def test_rigify(python):
     # a subprocess, because the exit-time deadlock would hang pytest itself
     run = subprocess.run([python, "-c", RIGIFY_SCRIPT], capture_output=True, text=True, timeout=120)

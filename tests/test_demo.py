@@ -10,14 +10,10 @@ from dualpose.addon.core import paths
 DUALPOSE = pathlib.Path(sys.executable).parent / "dualpose"
 
 
-@pytest.fixture(scope="module", autouse=True)
-def registered():
-    import dualpose
-    dualpose.register()
-    yield
-    dualpose.unregister()
+pytestmark = pytest.mark.usefixtures("registered")
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not paths.bundled("dualpose-da3.pt").is_file(), reason="no bundled checkpoint")
 def test_demo_end_to_end(tmp_path, scene):
     proc = subprocess.run([str(DUALPOSE), "demo", "--out", str(tmp_path), "--json"], capture_output=True,

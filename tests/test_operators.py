@@ -8,13 +8,7 @@ from dualpose.addon.blender import mocap as mocap_io
 from dualpose.model import checkpoint, networks, skeleton
 from dualpose.model.posemodel import PoseModel
 
-
-@pytest.fixture(scope="module", autouse=True)
-def registered():
-    import dualpose
-    dualpose.register()
-    yield
-    dualpose.unregister()
+pytestmark = pytest.mark.usefixtures("registered")
 
 
 def test_place_remove_and_bone_map_operators(scene, mocap):
@@ -55,6 +49,7 @@ def test_bake_and_show_prediction_operators(scene, mocap, tmp_path):
     assert obj.animation_data.action != user_action
 
 
+@pytest.mark.slow
 def test_training_child_process_finishes_and_cancels(tmp_path, mocap, scene):
     from dualpose.addon.blender import sensors, synth
     from dualpose.addon.core.train_job import TrainJob

@@ -8,13 +8,7 @@ from dualpose.model import dataset, skeleton
 from dualpose.model.errors import DualPoseError
 from mathutils import Matrix
 
-
-@pytest.fixture(scope="module", autouse=True)
-def registered():
-    import dualpose
-    dualpose.register()
-    yield
-    dualpose.unregister()
+pytestmark = pytest.mark.usefixtures("registered")
 
 
 def load(mocap_dir, rel):

@@ -46,6 +46,7 @@ def test_split_keeps_subjects_and_both_copies_of_02_01_together():
         assert set(tr) | set(va) == set(range(len(clips))) and not set(tr) & set(va)
 
 
+@pytest.mark.slow
 def test_short_training_lowers_validation_loss(clips_dir, tmp_path):
     torch.manual_seed(0)
     clips = [dataset.load_clip(f) for f in data.clip_files([clips_dir])]
@@ -89,6 +90,7 @@ os._exit(0)   # gloo's teardown can abort at interpreter exit (SIGABRT); the res
 """
 
 
+@pytest.mark.slow
 def test_ddp_two_gloo_processes_stay_in_sync(clips_dir, tmp_path):
     script = tmp_path / "ddp.py"
     script.write_text(DDP_SCRIPT)

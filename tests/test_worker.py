@@ -22,12 +22,7 @@ G = 9.80665
 WAIT = 10.0  # an upper bound for a thread to answer, never a sleep
 
 
-@pytest.fixture(scope="module", autouse=True)
-def registered():
-    import dualpose
-    dualpose.register()
-    yield
-    dualpose.unregister()
+pytestmark = pytest.mark.usefixtures("registered")
 
 
 def raw():

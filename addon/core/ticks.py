@@ -1,7 +1,7 @@
 """Grouping per-sensor samples into 60 Hz ticks, each as soon as it is complete.
 
 A tick takes one sample from every live sensor, first in first out, at the sensors' own
-pace. A grid on the host clock (devices/timebase.Timebase.poll) either waits for the tick
+pace. A grid on the host clock (the Timebase this replaced) either waits for the tick
 time (latency) or, with samples stamped on arrival, splits jittery ones across ticks
 (one used twice, the next never); FIFO uses every sample once, in order. Then:
 

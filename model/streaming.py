@@ -57,7 +57,7 @@ class StreamingPredictor:
             return self.filter(self.model(self.buffer[self.pos:self.pos + s].unsqueeze(0))[0])
 
 
-class FastStreamingPredictor:
+class FastStreamingPredictor(StreamingPredictor):
     """StreamingPredictor's outputs (within float rounding) with the folded network
     (fastnet.FastPoseModel) and incremental input: each frame is normalised, split by
     heading and projected through the first block's sequential weights once, when it
@@ -69,39 +69,22 @@ class FastStreamingPredictor:
 
     def __init__(self, model, frames=None, imu="fp32"):
         from .fastnet import FastPoseModel, FrameCache
-        frames = frames or model.frames
-        if frames != model.frames:
-            raise ValueError(f"model takes {model.frames}-frame windows, not {frames}")
-        self.model = model.eval()
+        super().__init__(model, frames or model.frames)
         self.fast = FastPoseModel(model, imu=imu)
-        self.frames, self.future = frames, self.fast.future
+        self.future = self.fast.future
         self.incremental = FrameCache.exact(model)
         self.cache = FrameCache(self.fast) if self.incremental else None
         width = self.cache.parts(torch.zeros(model.sensors, model.features)).shape[1] if self.cache else 0
-        self.raw = torch.zeros(2 * frames, model.sensors, model.features)
-        self.parts = torch.zeros(2 * frames, 3, width)
-        self.reset()
-
-    def reset(self):
-        self.count = 0
-        self.pos = 0
-        self._last = None
-        self.filter = OutputFilter(getattr(self.model, "smooth", 1.0))
+        self.parts = torch.zeros(2 * self.frames, 3, width)
 
     def append(self, frame):
-        if tuple(frame.shape) != tuple(self.raw.shape[1:]):
-            raise ValueError(f"frame shape {tuple(frame.shape)}, expected {tuple(self.raw.shape[1:])}")
-        s = self.frames
-        with torch.inference_mode():
-            self.raw[self.pos].copy_(frame)
-            self.raw[self.pos + s].copy_(frame)
-            if self.cache is not None:
+        pos = self.pos
+        super().append(frame)
+        if self.cache is not None:
+            with torch.inference_mode():
                 p = self.cache.parts(frame)
-                self.parts[self.pos].copy_(p)
-                self.parts[self.pos + s].copy_(p)
-        self._last = frame
-        self.pos = (self.pos + 1) % s
-        self.count = min(self.count + 1, s)
+                self.parts[pos].copy_(p)
+                self.parts[pos + self.frames].copy_(p)
 
     def push(self, frame):
         self.append(frame)
@@ -109,7 +92,7 @@ class FastStreamingPredictor:
             return None
         s, lo = self.frames, self.pos
         with torch.inference_mode():
-            raw = self.raw[lo:lo + s]
+            raw = self.buffer[lo:lo + s]
             if self.cache is None:
                 z, h = self.model.normalise(raw.unsqueeze(0))
                 out = self.fast.window(z[0], None if h is None else h[0], raw=raw)

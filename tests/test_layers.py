@@ -11,12 +11,17 @@ BLENDER_LAYERS = ("addon/blender", "addon/ui", "addon/cli")
 ALLOWED = {"addon/__init__.py", "addon/entry.py"}
 
 
-def pure_modules():
-    names = []
+def pure_files():
+    """(relative path, file) of every module outside the Blender layers."""
     for path in sorted((ROOT / "addon").rglob("*.py")) + sorted((ROOT / "model").rglob("*.py")):
         rel = path.relative_to(ROOT).as_posix()
-        if rel.startswith(BLENDER_LAYERS) or rel in ALLOWED:
-            continue
+        if not rel.startswith(BLENDER_LAYERS) and rel not in ALLOWED:
+            yield rel, path
+
+
+def pure_modules():
+    names = []
+    for _, path in pure_files():
         parts = path.relative_to(ROOT).with_suffix("").parts
         names.append(".".join(("dualpose",) + (parts[:-1] if parts[-1] == "__init__" else parts)))
     return names
@@ -44,10 +49,7 @@ def test_pure_modules_import_with_blender_blocked():
 def test_blender_imports_only_in_the_blender_layers():
     """A source scan, so that a lazy `import bpy` inside a function is caught too."""
     offenders = []
-    for path in sorted((ROOT / "addon").rglob("*.py")) + sorted((ROOT / "model").rglob("*.py")):
-        rel = path.relative_to(ROOT).as_posix()
-        if rel.startswith(BLENDER_LAYERS) or rel in ALLOWED:
-            continue
+    for rel, path in pure_files():
         for line in path.read_text().splitlines():
             words = line.strip().split()
             if len(words) >= 2 and words[0] in ("import", "from") and words[1].split(".")[0] in BLENDER_MODULES:

@@ -139,6 +139,21 @@ def hold_after(fc, frame):
     fc.update()
 
 
+def _range(points, count, frames):
+    """(lo, hi): the keys with frames[0] <= frame <= frames[-1] (within 1e-4). Dense keys one frame
+    apart (mocap, earlier bakes) are found in a few reads; anything else by binary search."""
+    eps = 1e-4
+    if count:
+        lo = int(round(frames[0] - points[0].co.x))
+        hi = lo + len(frames)
+        if 0 <= lo and hi <= count and abs(points[lo].co.x - frames[0]) < eps \
+                and abs(points[hi - 1].co.x - frames[-1]) < eps \
+                and (lo == 0 or points[lo - 1].co.x < frames[0] - eps) \
+                and (hi == count or points[hi].co.x > frames[-1] + eps):
+            return lo, hi
+    return _search(points, frames[0] - eps, True), _search(points, frames[-1] + eps, False)
+
+
 def _search(points, x, left):
     """bisect_left (left) or bisect_right over the keys' frames, reading O(log n) keys."""
     a, b = 0, len(points)
@@ -168,7 +183,7 @@ def write_keys(obj, action, data_path, index, frames, values, interpolation="LIN
     fc = ensure_fcurve(obj, action, data_path, index, group)
     points = fc.keyframe_points
     count, n = len(points), len(frames)
-    lo, hi = _search(points, frames[0] - 1e-4, True), _search(points, frames[-1] + 1e-4, False)
+    lo, hi = _range(points, count, frames)
     if hi - lo == n or lo == count:
         # The common bakes touch only their own keys: re-baking a dense range (same key count:
         # frames, values and interpolation change) or appending after the last key (new-action

@@ -306,3 +306,17 @@ def test_bench_bake_smoke(model_path):
     assert all(isinstance(v, (int, float)) and v == v and abs(v) != float("inf")
                for v in out.values() if not isinstance(v, str))
     assert out["speedup"] > 1
+
+
+def test_new_action_keeps_the_original_in_the_saved_file(cmu, model_path, tmp_path):
+    """Found: after a new-action bake the user's action had no user and was missing from the saved file."""
+    from dualpose.addon.cli.common import saved_blend
+    model, _ = checkpoint.load(model_path)
+    user = cmu.animation_data.action.name
+    before = _keys(cmu, cmu.animation_data.action)
+    predicted = bake.bake(cmu, model, 200, 10, "new-action")["action"]
+    out = saved_blend(tmp_path / "baked.blend")
+    bpy.ops.wm.open_mainfile(filepath=str(out))
+    assert {user, predicted} <= set(bpy.data.actions.keys())
+    obj = next(o for o in bpy.data.objects if o.type == "ARMATURE")
+    assert _keys(obj, bpy.data.actions[user]) == before

@@ -87,6 +87,18 @@ def read(path):
     return ckpt
 
 
+def set_output(path, sensed="decay", smooth=0.3):
+    """Record a checkpoint's output steps (model/sensed.py mode, smoothing.OutputFilter alpha):
+    inference-time choices, so training runs without them and they are set on the best file."""
+    from . import sensed as sensed_steps
+    if sensed not in sensed_steps.MODES or not 0.0 < float(smooth) <= 1.0:
+        raise DualPoseError(f"output steps: sensed must be one of {sensed_steps.MODES} and smooth in (0, 1]")
+    ckpt = read(path)
+    ckpt["output"] = {"sensed": sensed, "smooth": float(smooth)}
+    from . import files
+    return files.save_torch(ckpt, pathlib.Path(path))
+
+
 def load(path, sites=None, device="cpu"):
     """(PoseModel in eval mode, checkpoint dict). `sites`: the bindings it must match."""
     ckpt = read(path)

@@ -51,7 +51,8 @@ def _per_window(model, clips, batch):
     if len(windows) == 0:
         raise ValueError("no evaluation windows: clips need at least 80 frames at 60 Hz")
     model.eval()
-    rows = {k: [] for k in ("rec", "pred", "horizons", "angle", "zero", "const", "hold", "joints", "clip")}
+    rows = {k: [] for k in ("rec", "pred", "horizons", "hold_horizons", "angle", "zero", "const", "hold", "joints",
+                            "clip")}
     recon, truth = {}, {}
     smoother, last_clip = OutputFilter(model.smooth), None
     for lo in range(0, len(windows), batch):
@@ -76,7 +77,9 @@ def _per_window(model, clips, batch):
         rows["angle"].append(_angle(glob, true_glob).mean((-1, -2)))
         rows["zero"].append(_err(cur, pos[:, 1:]).mean((-1, -2)) * 1000.0)
         rows["const"].append(_err(const, pos[:, 1:]).mean((-1, -2)) * 1000.0)
-        rows["hold"].append(_err(pred[:, :1], pos[:, 1:]).mean((-1, -2)) * 1000.0)
+        held = _err(pred[:, :1], pos[:, 1:]).mean(-1) * 1000.0                # [B, 30]
+        rows["hold"].append(held.mean(-1))
+        rows["hold_horizons"].append(torch.stack([held[:, h - 1] for h in HORIZONS], -1))
         rows["joints"].append(e[:, 0])
         rows["clip"].append(torch.tensor([windows.index[w][0] for w in ids]))
         for i, wid in enumerate(ids):
@@ -87,7 +90,7 @@ def _per_window(model, clips, batch):
 
 def _summary(rows, recon, truth, mask):
     clips = set(rows["clip"][mask].tolist())
-    hor = rows["horizons"][mask].mean(0)
+    hor, held = rows["horizons"][mask].mean(0), rows["hold_horizons"][mask].mean(0)
     return {
         "reconstruction_mm": float(rows["rec"][mask].mean()),
         "prediction_mm": float(rows["pred"][mask].mean()),
@@ -99,6 +102,7 @@ def _summary(rows, recon, truth, mask):
         "zero_velocity_mm": float(rows["zero"][mask].mean()),
         "constant_velocity_mm": float(rows["const"][mask].mean()),
         "hold_reconstruction_mm": float(rows["hold"][mask].mean()),
+        "hold_horizons_mm": {f"+{h}": float(v) for h, v in zip(HORIZONS, held, strict=True)},
         "windows": int(mask.sum()),
     }
 
@@ -118,6 +122,6 @@ def _jitter(recon, fps=60.0):
 
 def table(report):
     """The report as aligned text lines."""
-    rows = [(k, v) for k, v in report.items() if k not in ("horizons_mm", "joints_mm", "groups")]
+    rows = [(k, v) for k, v in report.items() if k not in ("horizons_mm", "hold_horizons_mm", "joints_mm", "groups")]
     rows[2:2] = [(f"horizon {k}", v) for k, v in report["horizons_mm"].items()]
     return "\n".join(f"{k:24s} {v:10.2f}" if isinstance(v, float) else f"{k:24s} {v!s:>10}" for k, v in rows)

@@ -21,6 +21,11 @@ def add_train_arguments(p):
     p.add_argument("--threads", type=int_in(1), default=None, help="CPU threads for torch")
     p.add_argument("--resume", action="store_true", help="continue from OUT.last if it exists")
     p.add_argument("--no-heading", action="store_true", help="do not normalise inputs to the pelvis heading")
+    p.add_argument("--sensed", choices=("off", "current", "carry", "decay"), default="decay",
+                   help="output step: sensed segments set to what the sensors measure, for the current frame "
+                        "(current), carried over the forecast (carry) or fading over it (decay, default)")
+    p.add_argument("--smooth", type=float_in(0.01, 1.0), default=0.3,
+                   help="causal output filter: y = a x + (1 - a) y (1: off; default 0.3)")
     p.add_argument("--inputs", choices=("heading", "root"), default="heading",
                    help="heading: inputs turned into the pelvis heading; root: every sensor in the pelvis "
                         "sensor's frame, the pelvis in the heading frame (TransPose/PIP)")

@@ -8,10 +8,13 @@ its (possibly corrected) parent, and every other joint keeps its predicted local
 so hands follow their forearm. Future frames get the same local correction ("carry").
 """
 
-from . import skeleton
-from .rotations import matrix_from_sixd, sixd_from_matrix
+import torch
 
-MODES = ("off", "current", "carry")
+from . import skeleton
+from .rotations import axis_angle_from_matrix, matrix_from_axis_angle, matrix_from_sixd, sixd_from_matrix
+
+MODES = ("off", "current", "carry", "decay")
+DECAY_FRAMES = 10.0   # "decay": the correction fades as exp(-t / DECAY_FRAMES) over the forecast
 
 
 def sensed_joints(sites):
@@ -19,7 +22,7 @@ def sensed_joints(sites):
     return [skeleton.INDEX[skeleton.SITE_SEGMENT[s]] for s in sites]
 
 
-def impose(local, measured, joints, carry=True):
+def impose(local, measured, joints, carry=True, decay=None):
     """local [B, T, J, 3, 3] (joint 0 global), measured [B, N, 3, 3] world rotations of the
     sensed segments at frame 0, joints [N] their indices -> corrected local rotations."""
     by_joint = dict(zip(joints, range(len(joints)), strict=True))
@@ -38,7 +41,12 @@ def impose(local, measured, joints, carry=True):
     if carry and local.shape[1] > 1:
         idx = list(by_joint)
         delta = fixed[:, idx] @ cur[:, idx].transpose(-1, -2)          # [B, N, 3, 3]
-        out[:, 1:, idx] = delta[:, None] @ local[:, 1:, idx]
+        delta = delta[:, None].expand(-1, local.shape[1] - 1, -1, -1, -1)
+        if decay:   # a fraction exp(-t / decay) of the correction's angle at forecast frame t
+            t = torch.arange(1, local.shape[1], dtype=local.dtype)
+            w = torch.exp(-t / decay)[None, :, None, None]
+            delta = matrix_from_axis_angle(axis_angle_from_matrix(delta) * w)
+        out[:, 1:, idx] = delta @ local[:, 1:, idx]
     return out
 
 
@@ -50,5 +58,6 @@ def impose_sixd(out6, window, sites, mode="carry"):
     from .dataset import ROT
     b, _, n, _ = window.shape
     measured = window[:, -1, :, ROT].reshape(b, n, 3, 3)
-    local = impose(matrix_from_sixd(out6), measured, sensed_joints(sites), carry=mode == "carry")
+    local = impose(matrix_from_sixd(out6), measured, sensed_joints(sites), carry=mode in ("carry", "decay"),
+                   decay=DECAY_FRAMES if mode == "decay" else None)
     return sixd_from_matrix(local).to(out6.dtype)

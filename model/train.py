@@ -52,7 +52,8 @@ def _dist():
 
 def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64, device="cpu", seed=0,
           epoch_windows=20000, patience=4, resume=None, progress=None, threads=None, heading=True, mirrored=True,
-          noise=True, rot_weight=ROT_WEIGHT, return_model=False, root=True, val_subjects=None):
+          noise=True, rot_weight=ROT_WEIGHT, return_model=False, root=True, val_subjects=None,
+          sensed="decay", smooth=0.3):
     rank, world = _dist()
     if epochs < 1:
         raise DualPoseError(f"epochs={epochs}: train at least 1 epoch (an untrained model is never saved)")
@@ -162,6 +163,8 @@ def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64,
             break
     if rank == 0 and not os.path.exists(out):
         checkpoint.save(out, model, meta)
+    if rank == 0:
+        checkpoint.set_output(out, sensed, smooth)
     summary = {"out": out, "best_val": best, "history": history, "train_windows": len(train_set),
                "val_windows": len(val_set), "seconds": round(time.perf_counter() - t0, 1), "world": world,
                "skipped": skipped, "short_clips_padded": meta["short_clips_padded"]}
@@ -202,7 +205,7 @@ def run(args, progress=None):
                  progress=progress, threads=args.threads, mirrored=not args.no_mirror,
                  heading="root" if args.inputs == "root" else not args.no_heading,
                  noise=not args.no_noise, rot_weight=args.rot_weight, val_subjects=args.val_subjects,
-                 root=not getattr(args, "no_root", False))
+                 root=not getattr(args, "no_root", False), sensed=args.sensed, smooth=args.smooth)
 
 
 def _line_progress(epoch, step, steps, train_loss, val_loss):

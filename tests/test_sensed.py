@@ -97,3 +97,15 @@ def test_live_predictor_gives_eval_outputs_with_every_output_step(cmu_clip):
         if checked == 40:
             break
     assert checked == 40
+
+
+def test_decaying_correction_fades_over_the_forecast():
+    from dualpose.model.rotations import axis_angle_from_matrix
+    pred, true = _random_local(1, 31, 8), _random_local(1, 31, 9)
+    joints = sensed.sensed_joints(SITES)
+    fixed = sensed.impose(pred, retarget.to_global(true[:, 0])[:, joints], joints, carry=True, decay=10.0)
+    j = joints[2]
+    full = axis_angle_from_matrix(fixed[0, 0, j] @ pred[0, 0, j].T).norm()
+    for t in (1, 10, 30):
+        angle = axis_angle_from_matrix(fixed[0, t, j] @ pred[0, t, j].T).norm()
+        assert torch.isclose(angle, full * math.exp(-t / 10.0), atol=1e-6), t

@@ -62,13 +62,16 @@ def cmu_clip(mocap):
     """One synthesized CMU clip (cgspeed 02_01, a walk, six sensors), shared by the whole run."""
     import bpy
     import dualpose
-    dualpose.register()
+    ours = "dualpose" not in bpy.types.Object.bl_rna.properties   # a module may have registered already
+    if ours:
+        dualpose.register()
     try:
         from dualpose.addon.blender import sources
         clip = sources.clip_from_bvh(mocap / "cmu_cgspeed_mb" / "02_01.bvh", 6)
     finally:
         bpy.ops.wm.read_factory_settings(use_empty=True)
-        dualpose.unregister()
+        if ours:
+            dualpose.unregister()
     return clip
 
 

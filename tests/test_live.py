@@ -506,7 +506,7 @@ def test_end_to_end_over_ptys(scene, mocap, clip, tmp_path, protocol):
             sent[s] += st == "ok"
     assert list(summary["frames_received"].values()) == [sent[s] for s in range(6)]
     assert set(summary) == {"frames_received", "frames_applied", "frames_dropped", "stale_events",
-                            "latency_ms", "calibrated"}
+                            "latency_ms", "calibrated", "main_thread_ms", "inference_ms", "late", "model"}
     # The last T shown poses are the clip: compare each with clip frames i-1, i, i+1 (a late
     # sample may be held a tick) and require the exact frame for nearly all.
     gt = retarget.to_global(clip["rotations"].to(torch.float64))[:, SEG]
@@ -614,7 +614,7 @@ def test_cli_replay_drives_live(mocap, tmp_path):
                              "--seconds", "6.5", "--take", str(tmp_path / "cli.take"), "--record", str(out),
                              "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     replay = subprocess.Popen([str(DUALPOSE), "replay", "--bvh", str(mocap / "cmu_cgspeed_mb" / "02_01.bvh"),
-                               "--protocol", "hub-bin", "--link", str(prefix), "--json"],
+                               "--protocol", "hub-bin", "--hold", "5", "--link", str(prefix), "--json"],
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         lout, lerr = live.communicate(timeout=120)

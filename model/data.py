@@ -10,6 +10,9 @@ from .dataset import ACC, ROT
 from .errors import DualPoseError
 
 WINDOW, FUTURE = 50, 30
+# The project's validation subjects (CMU 8 walks, CMU 10 kicks, the Indian dance), never trained on
+# by the bundled model or Table 1.
+VAL_SUBJECTS = ("cmu8", "cmu10", "indian")
 MIN_HISTORY = 20   # frames a padded short training clip must have before a window's last frame
 
 

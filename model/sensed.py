@@ -22,42 +22,70 @@ def sensed_joints(sites):
     return [skeleton.INDEX[skeleton.SITE_SEGMENT[s]] for s in sites]
 
 
-def impose(local, measured, joints, carry=True, decay=None):
-    """local [B, T, J, 3, 3] (joint 0 global), measured [B, N, 3, 3] world rotations of the
-    sensed segments at frame 0, joints [N] their indices -> corrected local rotations."""
-    by_joint = dict(zip(joints, range(len(joints)), strict=True))
-    cur = local[:, 0]
-    glob, fixed = [], cur.clone()
-    for j in range(cur.shape[1]):
+def _ancestors(joints):
+    """Every joint above a sensed one, in index order (parents come first)."""
+    need = set()
+    for j in joints:
+        p = skeleton.PARENTS[j]
+        while p >= 0:
+            need.add(p)
+            p = skeleton.PARENTS[p]
+    return sorted(need | set(joints))
+
+
+def _fix_current(cur, measured, joints):
+    """cur [B, J, 3, 3] locals -> the sensed joints' new locals [B, N, 3, 3]: each measured
+    global re-solved against its parent's global, corrected ancestors included."""
+    by_joint = {j: k for k, j in enumerate(joints)}
+    glob, fixed = {}, [None] * len(joints)
+    for j in _ancestors(joints):
         parent = skeleton.PARENTS[j]
         if j in by_joint:
             g = measured[:, by_joint[j]].to(cur.dtype)
-            fixed[:, j] = g if parent < 0 else glob[parent].transpose(-1, -2) @ g
+            fixed[by_joint[j]] = g if parent < 0 else glob[parent].transpose(-1, -2) @ g
         else:
             g = cur[:, j] if parent < 0 else glob[parent] @ cur[:, j]
-        glob.append(g)
+        glob[j] = g
+    return torch.stack(fixed, 1)
+
+
+def _carry(fixed, cur, future, decay):
+    """The current frame's local corrections applied to the sensed joints' future locals
+    [B, T, N, 3, 3]; with ``decay``, a fraction exp(-t / decay) of each correction's angle."""
+    delta = fixed @ cur.transpose(-1, -2)                               # [B, N, 3, 3]
+    if not decay:
+        return delta[:, None] @ future
+    t = torch.arange(1, future.shape[1] + 1, dtype=future.dtype)
+    w = torch.exp(-t / decay)[None, :, None, None]
+    return matrix_from_axis_angle(axis_angle_from_matrix(delta)[:, None] * w) @ future
+
+
+def impose(local, measured, joints, carry=True, decay=None):
+    """local [B, T, J, 3, 3] (joint 0 global), measured [B, N, 3, 3] world rotations of the
+    sensed segments at frame 0, joints [N] their indices -> corrected local rotations."""
     out = local.clone()
-    out[:, 0] = fixed
+    fixed = _fix_current(local[:, 0], measured, joints)
+    out[:, 0, joints] = fixed
     if carry and local.shape[1] > 1:
-        idx = list(by_joint)
-        delta = fixed[:, idx] @ cur[:, idx].transpose(-1, -2)          # [B, N, 3, 3]
-        delta = delta[:, None].expand(-1, local.shape[1] - 1, -1, -1, -1)
-        if decay:   # a fraction exp(-t / decay) of the correction's angle at forecast frame t
-            t = torch.arange(1, local.shape[1], dtype=local.dtype)
-            w = torch.exp(-t / decay)[None, :, None, None]
-            delta = matrix_from_axis_angle(axis_angle_from_matrix(delta) * w)
-        out[:, 1:, idx] = delta @ local[:, 1:, idx]
+        out[:, 1:, joints] = _carry(fixed, local[:, 0, joints], local[:, 1:, joints], decay)
     return out
 
 
 def impose_sixd(out6, window, sites, mode="carry"):
     """The same on a PoseModel output [B, T, J, 6], measurements from the raw window
-    [B, S, N, 15] (its last frame)."""
+    [B, S, N, 15] (its last frame). Only the sensed joints' outputs change."""
     if mode == "off":
         return out6
     from .dataset import ROT
     b, _, n, _ = window.shape
+    joints = sensed_joints(sites)
     measured = window[:, -1, :, ROT].reshape(b, n, 3, 3)
-    local = impose(matrix_from_sixd(out6), measured, sensed_joints(sites), carry=mode in ("carry", "decay"),
-                   decay=DECAY_FRAMES if mode == "decay" else None)
-    return sixd_from_matrix(local).to(out6.dtype)
+    cur = matrix_from_sixd(out6[:, 0])
+    fixed = _fix_current(cur, measured, joints)
+    out = out6.clone()
+    out[:, 0, joints] = sixd_from_matrix(fixed).to(out6.dtype)
+    if mode in ("carry", "decay") and out6.shape[1] > 1:
+        future = matrix_from_sixd(out6[:, 1:, joints])
+        moved = _carry(fixed, cur[:, joints], future, DECAY_FRAMES if mode == "decay" else None)
+        out[:, 1:, joints] = sixd_from_matrix(moved).to(out6.dtype)
+    return out

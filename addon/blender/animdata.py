@@ -75,14 +75,21 @@ def ensure_fcurve(obj, action, data_path, index, group=None):
     return fc
 
 
-def remove_keys(fc, lo, hi):
-    """Delete the keys with lo <= frame <= hi; the others keep every attribute (one bulk rewrite)."""
+def _coordinates(fc):
+    """(keyframe_points, count, flat [frame, value, ...] array), read in one bulk call."""
     points = fc.keyframe_points
     count = len(points)
+    co = array("f", bytes(8 * count))
+    if count:
+        points.foreach_get("co", co)
+    return points, count, co
+
+
+def remove_keys(fc, lo, hi):
+    """Delete the keys with lo <= frame <= hi; the others keep every attribute (one bulk rewrite)."""
+    points, count, co = _coordinates(fc)
     if not count:
         return
-    co = array("f", bytes(8 * count))
-    points.foreach_get("co", co)
     xs = co[0::2]
     a, b = bisect.bisect_left(xs, lo), bisect.bisect_right(xs, hi)
     if a == b:
@@ -106,12 +113,9 @@ def remove_keys(fc, lo, hi):
 def hold_after(fc, frame):
     """Drop every key after `frame`, keeping the curve's value there: a key at `frame` holds it
     (the keys up to `frame` keep all their attributes; rewritten in bulk)."""
-    points = fc.keyframe_points
-    count = len(points)
+    points, count, co = _coordinates(fc)
     if not count:
         return
-    co = array("f", bytes(8 * count))
-    points.foreach_get("co", co)
     xs = co[0::2]
     keep = bisect.bisect_right(xs, frame + 1e-4)
     if keep == count:

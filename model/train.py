@@ -133,7 +133,7 @@ def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64,
                 loss = loss + translation.root_loss(p_contact, p_vel, contact.to(device), vel.to(device))[0]
             else:
                 loss, pos_loss = pose_loss(net(x.to(device)), rot.to(device), pos.to(device), rot_weight)
-            if not math.isfinite(float(loss)):   # a diverged run is never saved as a model
+            if not math.isfinite(loss.item()):   # a diverged run is never saved as a model
                 raise DualPoseError(f"training diverged: the loss is {float(loss)} at epoch {epoch + 1}, step "
                                     f"{step + 1} (check --rot-weight and the data for NaN/inf); nothing saved "
                                     "from this epoch")

@@ -198,3 +198,11 @@ def test_benchmark_reports_times():
     result = benchmark_inference(net, 6, runs=5, threads=1)
     assert set(result) == {"median_ms", "p90_ms", "threads"}
     assert result["median_ms"] > 0 and result["threads"] == 1
+
+
+def test_bench_infer_smoke():
+    from dualpose.addon.bench.infer import bench_infer
+    out = bench_infer(2)
+    archs = {(m["arch"], m["layers"], m.get("variant", "plain")) for m in out["models"]}
+    assert ("dual", 3, "plain") in archs and ("birnn", 2, "plain") in archs
+    assert out["matmul_peak_gflops"] > 0 and all(0 < m["peak_pct"] for m in out["models"])

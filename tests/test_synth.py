@@ -223,3 +223,11 @@ def test_bundled_model_matches_the_current_synthesis(scene, mocap):
         for key in ("mean", "std"):
             assert torch.allclose(torch.tensor(now[clip][key]), torch.tensor(stats[key]), atol=2e-3), \
                 f"{clip}: synthesis changed since the bundled model was trained ({key}): retrain it"
+
+
+def test_bench_synth_smoke(scene, mocap):
+    from dualpose.addon.bench.synth import bench_synth
+    r = bench_synth(mocap / "cmu_cgspeed_mb" / "02_01.bvh")
+    # The two sampling paths agree; the ratio is the bench's figure, only its sign is checked here.
+    assert r["bones"] == 31 and r["frames"] > 100 and r["ratio"] > 0
+    assert r["max_position_diff_m"] < 1e-4

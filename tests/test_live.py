@@ -478,8 +478,10 @@ def run_live(fr, protocol, obj, tmp_path, hold=1.5, **emu_kw):
     emu = Emulator(fr, p.emulator, per_sensor_ports=p.per_port, rate=60.0, hold_seconds=hold, **emu_kw)
     paths = emu.open()
     got, on_pose = read_back(obj) if obj is not None else ([], None)
+    # The pipeline is checked pose by pose, so every tick is posed on this thread: on a loaded
+    # machine the worker would rightly supersede some (tests/test_worker.py covers it, with clocks).
     lp = live.make_loop(SITES, portmap.bind(SITES, paths, protocol), protocol, obj=obj,
-                           take_path=tmp_path / "t.take", on_pose=on_pose)
+                        take_path=tmp_path / "t.take", on_pose=on_pose, worker=False)
     lp.session.calibrate(None, "tpose", hold - 0.5)
     lp.open()
     emu.start()

@@ -447,6 +447,40 @@ def test_timer_is_registered_and_removed():
         emu.stop()
 
 
+def test_live_panel_status_shows_main_thread_and_inference_times():
+    from dualpose.addon.ui.live_panel import DUALPOSE_PT_live
+
+    class Lines:   # captures what the panel would draw (bpy gives no UILayout headless)
+        def __init__(self):
+            self.text = []
+
+        def label(self, text="", **_):
+            self.text.append(text)
+
+        def row(self, **_):
+            return self
+
+        def operator(self, *_, **__):
+            return type("Props", (), {})()
+
+        def prop(self, *_, **__):
+            pass
+
+    emu = Emulator([[((1.0, 0, 0, 0), (0, 0, G), None)]] * 30, "hub-binary")
+    (path,) = emu.open()
+    try:
+        lp = live.make_loop(["pelvis"], {path: {0: 0}}, "hub-bin")
+        lp.open()
+        emu.start()
+        lp.run_headless(0.3)
+        lines = Lines()
+        DUALPOSE_PT_live._status(None, lines, lp)
+    finally:
+        lp.stop()
+        emu.stop()
+    assert any(t.startswith("main thread p99 ") and "inference p99" in t for t in lines.text), lines.text
+
+
 # --- the whole path over ptys -------------------------------------------------------------------
 
 def readings(clip, seed=3):

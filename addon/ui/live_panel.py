@@ -97,8 +97,11 @@ class DUALPOSE_PT_live(bpy.types.Panel):
         summary = s.summary(recent=True)
         layout.label(text=f"received {sum(summary['frames_received'].values())}, applied "
                           f"{summary['frames_applied']}, dropped {summary['frames_dropped']}")
-        lat = summary["latency_ms"]
+        from ..core.session import ms_percentiles  # torch is loaded while a run is live
+        lat, main = summary["latency_ms"], ms_percentiles(list(lp.main_ms)[-600:])   # the last 10 s
         layout.label(text=f"latency p50 {lat['p50']} ms, p99 {lat['p99']} ms")
+        # What the viewport pays: the timer's own time on Blender's main thread (inference is on a worker).
+        layout.label(text=f"main thread p99 {main['p99']} ms, inference p99 {summary['inference_ms']['p99']} ms")
         if s.stats.filled or s.stats.unfilled:
             layout.label(text=f"sensor gaps: {s.stats.filled} frames filled by prediction, "
                               f"{s.stats.unfilled} not filled", icon="MOD_TIME")

@@ -1,7 +1,7 @@
 """`dualpose train` and `dualpose eval`."""
 import sys
 
-from ...model.argtypes import int_in
+from ...model.argtypes import float_in, int_in
 from ...model.errors import DualPoseError
 from ..core import torch_env
 from ..core.progress import Progress
@@ -23,6 +23,9 @@ def add_parser(sub):
     p.add_argument("--json", metavar="REPORT.json", nargs="?", const="-",
                    help="write the report as JSON (to a file, and always as the last stdout line)")
     p.add_argument("--runs", type=int_in(1), default=200, help="timed inference runs (median reported)")
+    p.add_argument("--sensed", choices=("off", "current", "carry", "decay"),
+                   help="override the checkpoint's sensed-segment output step (ablations)")
+    p.add_argument("--smooth", type=float_in(0.01, 1.0), help="override the checkpoint's output filter")
     p.set_defaults(run=run_eval)
 
 
@@ -86,6 +89,8 @@ def run_eval(args):
     from ...model import data, dataset, evaluate
     from ..blender import sources
     model, _ = sources.load_checkpoint(existing_file(args.model) if args.model else None)
+    model.sensed = args.sensed or model.sensed   # overrides for ablations; the checkpoint's otherwise
+    model.smooth = args.smooth or model.smooth
     if args.bvh:
         clips = clips_from_bvh(args.bvh, model.sites, model.synthesis)
     else:

@@ -35,13 +35,7 @@ def trajectories(model, clip, batch=256):
     if imu.shape[0] < data.WINDOW:
         return None
     windows = imu.unfold(0, data.WINDOW, 1).permute(0, 3, 1, 2)
-    locs, cons, vels = [], [], []
-    for lo in range(0, windows.shape[0], batch):
-        local, contact, vel, source = translation.root_outputs(model, windows[lo:lo + batch])
-        locs.append(local[:, 0])
-        cons.append(contact[:, 0])
-        vels.append(vel[:, 0])
-    local, contact, vel = torch.cat(locs), torch.cat(cons), torch.cat(vels)
+    local, contact, vel, source = translation.current_outputs(model, windows, batch)
     first = data.WINDOW - 1
     true = clip["root"][first:, :3, 3].double()
     true_rot = clip["root"][first:, :3, :3].double()

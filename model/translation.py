@@ -114,6 +114,19 @@ def root_outputs(model, windows):
     return local, contact, velocity, "fallback"
 
 
+def current_outputs(model, windows, batch=256):
+    """root_outputs' current frame (index 0) of many windows [W, S, N, F], in batches:
+    (local [W, J, 3, 3], contact [W, 2], velocity [W, 3], source)."""
+    locs, cons, vels, source = [], [], [], None
+    with torch.no_grad():
+        for lo in range(0, windows.shape[0], batch):
+            local, contact, vel, source = root_outputs(model, windows[lo:lo + batch])
+            locs.append(local[:, 0])
+            cons.append(contact[:, 0])
+            vels.append(vel[:, 0])
+    return torch.cat(locs), torch.cat(cons), torch.cat(vels), source
+
+
 def source_of(model):
     """Which root-motion estimate a model gives, in words (for CLI output)."""
     if getattr(model, "has_root", False):

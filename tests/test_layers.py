@@ -1,5 +1,5 @@
 """The layering rule, checked on the whole tree: only addon/blender, addon/ui, addon/cli (and
-the register entry points) may import Blender's modules."""
+the extension's register()) may import Blender's modules."""
 import pathlib
 import subprocess
 import sys
@@ -7,8 +7,8 @@ import sys
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 BLENDER_MODULES = ("bpy", "bpy_extras", "mathutils", "bmesh", "gpu", "blf")
 BLENDER_LAYERS = ("addon/blender", "addon/ui", "addon/cli")
-# The two register entry points.
-ALLOWED = {"addon/__init__.py", "addon/entry.py"}
+# The extension's register() imports bpy inside the function it is called from.
+ALLOWED = {"addon/__init__.py"}
 
 
 def pure_files():

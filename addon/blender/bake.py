@@ -10,7 +10,7 @@ import time
 import bpy
 import torch
 
-from ...model import data, resample
+from ...model import data, resample, translation
 from ...model.errors import DualPoseError
 from ...model.rotations import matrix_from_sixd
 from . import animdata, rig, rootkeys, sensors, synth
@@ -45,7 +45,8 @@ def history(obj, action, frame, binding=None, recipe=None):
     return clip, lo
 
 
-def predict(model, clip, index):
+def _window(clip, index):
+    """The IMU window [1, S, N, F] ending at ``index``, or why there is none."""
     if index < data.WINDOW - 1:
         need = data.WINDOW
         raise DualPoseError(f"frame has only {max(index + 1, 0)} IMU frames of history; the model needs {need} "
@@ -53,11 +54,23 @@ def predict(model, clip, index):
     if index >= clip["imu"].shape[0]:
         raise DualPoseError("the frame has no IMU sample after it (the IMU needs the next frame too): "
                             "bake at an earlier frame")
-    window = clip["imu"][index - data.WINDOW + 1:index + 1].unsqueeze(0)
+    return clip["imu"][index - data.WINDOW + 1:index + 1].unsqueeze(0)
+
+
+def predict(model, clip, index):
+    """Local rotations [31, J, 3, 3] of the window ending at ``index`` (0: now, 1..30: future)."""
     with torch.inference_mode():
-        local = matrix_from_sixd(model(window)[0]).double()   # [31, J, 3, 3] local
+        local = matrix_from_sixd(model(_window(clip, index))[0]).double()
     check_finite(local)
     return local
+
+
+def predict_with_root(model, clip, index):
+    """``predict`` and the fused root path [31, 3] from the same network pass, and its source."""
+    with torch.inference_mode():
+        local, contact, vel, source = translation.root_outputs(model, _window(clip, index))
+    check_finite(local)
+    return local[0], rootkeys.future_path(local[0], contact[0], vel[0], clip["root"][index, :3, 3]), source
 
 
 def check_finite(local):
@@ -108,11 +121,11 @@ def bake(obj, model, frame, count=30, mode="new-action", interpolation="LINEAR")
         raise DualPoseError(f"the armature's IMUs {clip['sites']} differ from the model's {model.sites}: "
                             f"place a {len(model.sites)}-sensor layout")
     index, step = imu_index(clip, frame, start)
-    local = predict(model, clip, index)[1:count + 1]
+    local, path, root_source = predict_with_root(model, clip, index)   # pose and root, one pass
+    local = local[1:count + 1]
     t1 = time.perf_counter()
     action = _target_action(obj, mode, frame)
     frames = [frame + step * (i + 1) for i in range(count)]
-    path, root_source = rootkeys.future_path(model, clip, index)   # fused root translation (issue 12)
     channels = key_pose(obj, action, applier, local, frames, None, interpolation,
                           replace_after=frame if mode != "insert" else None)
     anchor = path[0] / rig.unit_scale(obj)

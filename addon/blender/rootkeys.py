@@ -89,30 +89,19 @@ class RootKeys:
             self.root_bone.location = vals[0].tolist()
 
 
-def future_path(model, clip, index):
-    """Fused canonical pelvis path [31, 3] over the window ending at ``index`` (frame 0: now),
-    started at the clip's own pelvis, and the estimate's source ("heads" or "fallback")."""
-    from ...model import data, translation
-    window = clip["imu"][index - data.WINDOW + 1:index + 1].unsqueeze(0)
-    with torch.inference_mode():
-        local, contact, vel, source = translation.root_outputs(model, window)
-    start = clip["root"][index, :3, 3].double()
-    path = translation.fuse(local[0], contact[0], vel[0], origin=(0.0, 0.0))
-    return path - path[0] + start, source
+def future_path(local, contact, vel, start):
+    """Fused canonical pelvis path [31, 3] of one window's outputs (frame 0: now: local
+    [31, J, 3, 3], contact [31, 2], velocity [31, 3]), started at ``start`` [3]."""
+    from ...model import translation
+    path = translation.fuse(local, contact, vel, origin=(0.0, 0.0))
+    return path - path[0] + start.double()
 
 
-def range_outputs(model, windows, batch=256):
+def range_outputs(model, windows):
     """(local [W, J, 3, 3], fused path [W, 3], source) of every window's current frame."""
     from ...model import translation
-    locs, cons, vels = [], [], []
-    with torch.inference_mode():
-        for i in range(0, windows.shape[0], batch):
-            local, contact, vel, source = translation.root_outputs(model, windows[i:i + batch])
-            locs.append(local[:, 0])
-            cons.append(contact[:, 0])
-            vels.append(vel[:, 0])
-    local = torch.cat(locs)
-    return local, translation.fuse(local, torch.cat(cons), torch.cat(vels)), source
+    local, contact, vel, source = translation.current_outputs(model, windows)
+    return local, translation.fuse(local, contact, vel), source
 
 
 def key_path(obj, action, applier, path, anchor, frames, interpolation="LINEAR", skip=0):

@@ -23,7 +23,6 @@ def armature_from_bvh(path, layout=None):
     """(armature, source fps) in a fresh scene running at the clip's rate; ``layout`` places
     that many virtual IMUs."""
     from . import mocap, sensors
-    mocap.check_bvh(path)
     empty_scene()
     obj, fps = mocap.import_bvh(path)
     obj.users_scene[0].render.fps, obj.users_scene[0].render.fps_base = int(round(fps)), 1.0

@@ -1,15 +1,15 @@
-"""The venv's `dualpose` program: bpy as a module, the extension from this checkout."""
+"""The venv's `dualpose` program: bpy as a module, the extension from this checkout.
+
+The launcher (.ci/link-checkout writes it) imports bpy before this package loads."""
 import os
 import sys
 
 
 def main():
-    import bpy  # noqa: F401  (loads Blender before the extension registers)
-
-    from .. import register, unregister
+    from ... import register, unregister
     register()
     try:
-        from .cli import main as cli_main
+        from . import main as cli_main
         code = cli_main(sys.argv[1:])
     finally:
         unregister()

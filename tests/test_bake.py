@@ -320,3 +320,33 @@ def test_new_action_keeps_the_original_in_the_saved_file(cmu, model_path, tmp_pa
     assert {user, predicted} <= set(bpy.data.actions.keys())
     obj = next(o for o in bpy.data.objects if o.type == "ARMATURE")
     assert _keys(obj, bpy.data.actions[user]) == before
+
+
+@pytest.mark.parametrize("existing", ["LINEAR", "BEZIER"])
+def test_write_keys_evaluates_like_blenders_own_update(scene, existing):
+    """The bulk writer skips Blender's handle recompute only where no Bezier segment touches the
+    written range: either way the curve evaluates as if every key had been set and fc.update() run."""
+    bpy.ops.object.empty_add()
+    obj = bpy.context.active_object
+    action = bpy.data.actions.new("w")
+    obj.animation_data_create().action = action
+    curves = []
+    for index in (0, 1):
+        fc = animdata.ensure_fcurve(obj, action, "location", index)
+        fc.keyframe_points.add(40)
+        for k, p in enumerate(fc.keyframe_points):
+            p.co = (k + 1, (k % 7) * 0.3)
+            p.interpolation = existing
+            p.handle_left_type = p.handle_right_type = "AUTO_CLAMPED"
+        fc.update()
+        curves.append(fc)
+    frames, values = list(range(11, 21)), [0.1 * k * k for k in range(10)]
+    animdata.write_keys(obj, action, "location", 0, frames, values)
+    for p in curves[1].keyframe_points:   # the reference: the same keys through Blender's own update
+        if 11 <= p.co.x <= 20:
+            p.co.y = values[int(p.co.x) - 11]
+            p.interpolation = "LINEAR"
+    curves[1].update()
+    for s in range(0, 410):
+        f = 1 + s / 10
+        assert curves[0].evaluate(f) == pytest.approx(curves[1].evaluate(f), abs=1e-5), f

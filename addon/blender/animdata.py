@@ -196,6 +196,11 @@ def write_keys(obj, action, data_path, index, frames, values, interpolation="LIN
         append = lo == count
         if append:
             points.add(n)
+        # Handles shape only Bezier segments. When none touches the range (the new keys, the key
+        # before and the key after are not Bezier), the new keys get their handles on their point
+        # and Blender's O(all keys) handle recompute is skipped: it is most of a bake's write time.
+        recalc = interpolation == "BEZIER" or any(
+            points[k].interpolation == "BEZIER" for k in (lo - 1, lo + n) if 0 <= k < len(points))
         for i, (f, v) in enumerate(zip(frames, values, strict=True)):
             p = points[lo + i]
             co = p.co
@@ -204,12 +209,14 @@ def write_keys(obj, action, data_path, index, frames, values, interpolation="LIN
             else:
                 co.y = v
             if append:
-                p.handle_left = p.handle_right = (f, v)
                 p.handle_left_type = p.handle_right_type = "AUTO_CLAMPED"
                 p.easing = "AUTO"
+            if append or not recalc:
+                p.handle_left = p.handle_right = (f, v)
             if p.interpolation != interpolation:
                 p.interpolation = interpolation
-        fc.update()
+        if recalc:
+            fc.update()
         return fc
 
     def read(name, width, code):

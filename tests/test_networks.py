@@ -200,9 +200,13 @@ def test_benchmark_reports_times():
     assert result["median_ms"] > 0 and result["threads"] == 1
 
 
-def test_bench_infer_smoke():
+def test_bench_infer_smoke(capsys):
     from dualpose.addon.bench.infer import bench_infer
+    import bpy  # noqa: F401  (the CLI package loads Blender modules)
+    from dualpose.addon.cli.bench import _print
     out = bench_infer(2)
+    _print({"infer": out})   # the CLI's own printer, as `dualpose bench infer` runs it
+    assert "matmul_peak_before_after: [" in capsys.readouterr().out
     archs = {(m["arch"], m["layers"], m.get("variant", "plain")) for m in out["models"]}
     assert ("dual", 3, "plain") in archs and ("birnn", 2, "plain") in archs
     assert out["matmul_peak_gflops"] > 0 and all(0 < m["peak_pct"] for m in out["models"])

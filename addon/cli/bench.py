@@ -49,7 +49,7 @@ def _print(out):
     for name, figures in out.items():
         print(f"[{name}]")
         for key, value in figures.items():
-            if isinstance(value, list):
+            if isinstance(value, list) and all(isinstance(row, dict) for row in value):
                 for row in value:
                     print("  " + "  ".join(f"{k}={v}" for k, v in row.items()))
             else:

@@ -63,3 +63,23 @@ def canonical_fk(local, root=None, offsets=None):
         pos.append(pos[par] + (glob[par] @ offsets[j].unsqueeze(-1)).squeeze(-1))
         glob.append(glob[par] @ local[..., j, :, :])
     return torch.stack(pos, -2), torch.stack(glob, -3)
+
+
+def joint_positions(local, joints, offsets=None):
+    """canonical_fk's positions [..., len(joints), 3] (root at the origin) of the listed joints
+    only: FK along their chains (a live tick needs the four foot points, not all 24 joints)."""
+    offsets = canonical_offsets(local.dtype) if offsets is None else offsets
+    need = set()
+    for j in joints:
+        while j >= 0 and j not in need:
+            need.add(j)
+            j = skeleton.PARENTS[j]
+    glob, pos = {}, {}
+    for j in sorted(need):   # parents have lower indices
+        par = skeleton.PARENTS[j]
+        if par < 0:
+            glob[j], pos[j] = local[..., j, :, :], torch.zeros(local.shape[:-3] + (3,), dtype=local.dtype)
+        else:
+            pos[j] = pos[par] + (glob[par] @ offsets[j].unsqueeze(-1)).squeeze(-1)
+            glob[j] = glob[par] @ local[..., j, :, :]
+    return torch.stack([pos[j] for j in joints], -2)

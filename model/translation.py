@@ -26,8 +26,7 @@ _FEET = [skeleton.INDEX[j] for pair in contacts.FEET for j in pair]   # l ankle,
 
 def feet_relative(local):
     """Foot points [..., 2, 2, 3] relative to the pelvis, in world axes, from local [..., J, 3, 3]."""
-    pos, _ = fk.canonical_fk(local)
-    return pos[..., _FEET, :].reshape(*pos.shape[:-2], 2, 2, 3)
+    return fk.joint_positions(local, _FEET).reshape(*local.shape[:-3], 2, 2, 3)
 
 
 def smoothstep(x):
@@ -94,10 +93,10 @@ def fuse(local, contact, velocity, origin=(0.0, 0.0), floor=0.0, fps=FPS, tracke
     return torch.stack(out) if out else torch.zeros(0, 3, dtype=torch.float64)
 
 
-def fallback(local):
+def fallback(local, feet=None):
     """(contact [..., 2], velocity [..., 3]) for a pose-only model: the lower foot is planted
-    (``contacts.fallback_contacts``), velocity zero."""
-    z = feet_relative(local.to(torch.float64))[..., 2].amin(-1)
+    (``contacts.fallback_contacts``), velocity zero. ``feet``: feet_relative(local), if known."""
+    z = (feet_relative(local.to(torch.float64)) if feet is None else feet)[..., 2].amin(-1)
     c = contacts.fallback_contacts(z)
     return c, torch.zeros(c.shape[:-1] + (3,), dtype=c.dtype)
 

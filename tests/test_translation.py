@@ -156,3 +156,12 @@ def test_old_clips_name_the_fix(tmp_path):
     torch.save({"format_version": 1, "imu": torch.zeros(3, 6, 15)}, path)
     with pytest.raises(DualPoseError, match=r"format_version 1 .*re-run `dualpose synth`"):
         dataset.load_clip(path)
+
+
+def test_joint_positions_equal_full_fk():
+    from dualpose.model import fk
+    from dualpose.model.rotations import matrix_from_axis_angle
+    local = matrix_from_axis_angle(torch.randn(5, len(skeleton.JOINTS), 3, dtype=torch.float64))
+    joints = [skeleton.INDEX[j] for j in ("left_ankle", "right_foot", "head", "pelvis")]
+    full = fk.canonical_fk(local)[0][:, joints]
+    assert torch.allclose(fk.joint_positions(local, joints), full, atol=1e-12)

@@ -32,14 +32,13 @@ class RootMotion:
         if self.mode != "world":
             return None
         out = getattr(predictor, "root_out", None)
+        feet = translation.feet_relative(local.double())
         if out is not None:
             contact, velocity = out[0][0], out[1][0]
             self.source = "heads"
         else:
-            contact, velocity = translation.fallback(local.unsqueeze(0).double())
-            contact, velocity = contact[0], velocity[0]
+            contact, velocity = translation.fallback(local.double(), feet)
             self.source = "fallback"
-        feet = translation.feet_relative(local.unsqueeze(0).double())[0]
         return self.tracker.step(feet, contact, velocity, local[0].double())
 
 

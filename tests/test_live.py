@@ -634,10 +634,31 @@ def test_ghost_copy_and_operators(scene):
 
 def test_bench_live_short():
     from dualpose.addon.bench.live import bench_live
-    r = bench_live(seconds=2.0, protocol="hub-bin", pose=False)
+    r = bench_live(seconds=2.0, protocol="hub-bin", pose=False, ui_load_ms=4.0)
     # A smoke test on a wall clock: margins for a loaded 2-core machine (the figures are the bench's job).
     assert r["frames_dropped"] <= 0.05 * r["frames_applied"] and 50 <= r["fps"] <= 66, r
     assert r["latency_p99_ms"] is not None and r["memory_end_mb"] > 0
+    assert r["ui_load_ms"] == 4.0 and r["ui_load_holds_gil"] is False
+
+
+def test_simulated_c_redraw_releases_the_gil():
+    """loop.busy's default stands for Blender's C drawing: another thread runs Python meanwhile."""
+    import threading
+    from dualpose.addon.core import loop
+    counts = {}
+    for hold in (False, True):
+        n, stop = [0], threading.Event()
+
+        def count(n=n, stop=stop):
+            while not stop.is_set():
+                n[0] += 1
+        t = threading.Thread(target=count)
+        t.start()
+        loop.busy(0.3, hold_gil=hold)
+        stop.set()
+        t.join()
+        counts[hold] = n[0]
+    assert counts[False] > 1.3 * counts[True], counts
 
 
 # --- the CLI: replay and live as two processes -----------------------------------------------------

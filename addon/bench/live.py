@@ -6,7 +6,8 @@ model (or the checkpoint given; ``direct=True``: no network) on its inference wo
 and, when bpy is importable, poses the default avatar on the main thread. Latency is per
 tick, from the arrival of the sample that completed it to the pose being applied;
 main_thread_ms is the time each pump holds the main thread; ui_load_ms adds a simulated
-viewport redraw of that many ms after each pump (loop.busy).
+viewport redraw of that many ms after each pump (loop.busy: C drawing, the GIL released; with
+ui_load_gil, Python drawing that holds it).
 """
 import os
 import pathlib
@@ -63,7 +64,7 @@ def _child(protocol, per_port, seconds):
 
 
 def bench_live(seconds=10.0, protocol="witmotion", model=None, pose=True, threads=1, ui_load_ms=0.0,
-               direct=False, worker=True, fast=True):
+               direct=False, worker=True, fast=True, ui_load_gil=False):
     """{fps, frames_dropped, latency/main-thread/inference p50/p99 ms, memory MB, ...} for 6
     sensors at 60 Hz.
 
@@ -102,7 +103,7 @@ def bench_live(seconds=10.0, protocol="witmotion", model=None, pose=True, thread
             while time.monotonic() - t0 < seconds:
                 lp.pump(wait=live_loop.POLL_S)
                 if ui_load_ms:
-                    live_loop.busy(ui_load_ms / 1000.0)
+                    live_loop.busy(ui_load_ms / 1000.0, ui_load_gil)
                 if mem_warm is None and time.monotonic() - t0 > 1.0:
                     mem_warm = rss_mb()  # after one-time allocations (first inference, buffers)
                 if lp.fatal:
@@ -119,7 +120,7 @@ def bench_live(seconds=10.0, protocol="witmotion", model=None, pose=True, thread
     shown = len(stats.latency)  # poses the main thread applied (a superseded one is not)
     return {
         "protocol": protocol, "sensors": len(sites), "seconds": round(elapsed, 2), "model": name,
-        "worker": worker, "ui_load_ms": ui_load_ms,
+        "worker": worker, "ui_load_ms": ui_load_ms, "ui_load_holds_gil": ui_load_gil,
         "fps": round((stats.applied + stats.warmup) / max(elapsed - 0.05, 1e-9), 2),
         "applied_fps": round(shown / max(elapsed - 0.05 - stats.warmup / 60.0, 1e-9), 2),
         "frames_received": sum(stats.received), "frames_applied": stats.applied, "poses_shown": shown,

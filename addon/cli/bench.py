@@ -12,7 +12,10 @@ def add_parser(sub):
     p.add_argument("--model", help="checkpoint for bake and live (default: the bundled one)")
     p.add_argument("--seconds", type=positive_float(), default=20.0, help="duration of the live benchmark")
     p.add_argument("--ui-load", type=float_in(0.0), default=0.0, metavar="MS",
-                   help="live: a simulated viewport redraw of MS ms after each main-thread pump")
+                   help="live: a simulated viewport redraw of MS ms after each main-thread pump (C drawing: "
+                   "the GIL released)")
+    p.add_argument("--ui-load-python", action="store_true",
+                   help="live: the simulated redraw holds the GIL, like Python draw code (the worst case)")
     p.add_argument("--direct", action="store_true", help="live: no network (sensors drive their segments)")
     p.add_argument("--no-worker", action="store_true",
                    help="live: inference on the main thread, as before the worker (for comparison)")
@@ -32,7 +35,7 @@ def run(args):
         out["infer"] = infer.bench_infer(args.runs)
     if args.what in ("live", "all"):
         from ..bench import live
-        out["live"] = live.bench_live(seconds=args.seconds, model=args.model, ui_load_ms=args.ui_load,
+        out["live"] = live.bench_live(seconds=args.seconds, model=args.model, ui_load_ms=args.ui_load, ui_load_gil=args.ui_load_python,
                                       direct=args.direct, worker=not args.no_worker)
     if args.what in ("bake", "all"):
         from ..bench import bake

@@ -29,7 +29,10 @@ def add_parser(sub):
     p.add_argument("--direct", action="store_true",
                    help="no network: each sensor's rotation drives its own segment")
     p.add_argument("--ui-load", type=float_in(0.0), default=0.0, metavar="MS",
-                   help="simulate a busy Blender: MS ms of main-thread work after each pump")
+                   help="simulate a busy Blender: MS ms of main-thread work after each pump (like Blender's C "
+                   "drawing: the GIL released)")
+    p.add_argument("--ui-load-python", action="store_true",
+                   help="the simulated work holds the GIL, like Python draw code (the worst case)")
     p.add_argument("--calibrate", choices=("tpose", "npose", "none"), default="tpose",
                    help="pose held for the first --hold seconds (none: the armature's stored calibration)")
     p.add_argument("--hold", type=float_in(0.0), default=2.0, help="calibration hold, seconds")
@@ -99,7 +102,7 @@ def run(args):
         take_path = os.path.join(tempfile.gettempdir(), f"dualpose-{os.getpid()}.take")
     loop = live.make_loop(sites, bound, args.protocol, obj=obj, baud=args.baud, predictor=predictor,
                              calibration=calibration, ahead=args.ahead, take_path=take_path, model=name,
-                          ui_load=args.ui_load / 1000.0)
+                          ui_load=args.ui_load / 1000.0, ui_load_gil=args.ui_load_python)
     loop.session.root_motion.set_mode(args.root_motion)
     if args.root_motion == "world":
         from ..core.rootmotion import describe

@@ -13,6 +13,7 @@ pump (what a bpy timer callback holds Blender's main thread for).
 """
 import collections
 import contextlib
+import hashlib
 import queue
 import sys
 import time
@@ -45,7 +46,7 @@ class LiveLoop:
 
     def __init__(self, session, bindings, protocol, baud=None, applier=None, ghost=None, on_pose=None,
                  open_port=devports.open_port, retry=0.25, threads=1, no_frame_after=2.0, worker=True,
-                 model="direct", ui_load=0.0):
+                 model="direct", ui_load=0.0, ui_load_gil=False):
         self.session = session
         self.bindings = bindings
         self.protocol = protocols.get(protocol)
@@ -67,6 +68,7 @@ class LiveLoop:
         self.model = model  # what the JSON names: a checkpoint path or "direct"
         self.main_ms = collections.deque(maxlen=100_000)  # s per pump (main-thread time)
         self.ui_load = ui_load  # s of simulated redraw after each headless pump (busy()), not in main_ms
+        self.ui_load_gil = ui_load_gil  # that redraw holds the GIL (Python drawing) instead of releasing it
 
     # --- life cycle ---
     def open(self):
@@ -242,7 +244,7 @@ class LiveLoop:
             while end is None or time.monotonic() < end:
                 self.pump(wait=POLL_S)
                 if self.ui_load:
-                    busy(self.ui_load)
+                    busy(self.ui_load, self.ui_load_gil)
                 problem = self.fatal or self.session.failure  # headless, a failed calibration is fatal too
                 if problem and stop_on_fatal:
                     raise DualPoseError(problem)
@@ -253,12 +255,17 @@ class LiveLoop:
         return self.summary()
 
 
-def busy(seconds):
-    """A simulated viewport redraw: the main thread computes for ``seconds``, holding the GIL
-    like Python draw code (a worst case: Blender's own C drawing releases it)."""
+_BLOCK = bytes(32768)
+
+
+def busy(seconds, hold_gil=False):
+    """A simulated viewport redraw: the main thread computes for ``seconds``. By default like
+    Blender's own C drawing, which runs with the GIL released (hashing a buffer: CPU work that
+    releases the GIL); ``hold_gil``: like Python draw code, a pure-Python spin (the worst case)."""
     end = time.perf_counter() + seconds
     while time.perf_counter() < end:
-        pass
+        if not hold_gil:
+            hashlib.sha256(_BLOCK).digest()
 
 
 def stop_current():

@@ -105,7 +105,11 @@ def load(path, sites=None, device="cpu"):
     if sites is not None and list(sites) != ckpt["sites"]:
         raise DualPoseError(f"the model expects sensors {ckpt['sites']} but the bindings are {list(sites)}: "
                             "bind those sites, or train a model for your layout")
-    model = PoseModel(ckpt["config"], ckpt["sites"], heading=ckpt.get("heading", True))
+    try:
+        model = PoseModel(ckpt["config"], ckpt["sites"], heading=ckpt.get("heading", True))
+    except (ValueError, TypeError) as exc:   # an unknown arch, root mode or config key
+        raise DualPoseError(f"{pathlib.Path(path).name}: its config is not one this DualPose builds ({exc}); "
+                            "the file is damaged or from another version: retrain it") from None
     try:
         model.load_state_dict(ckpt["state_dict"])
     except RuntimeError as exc:

@@ -6,8 +6,12 @@ ARCHS = ("dual", "seq", "birnn")
 DEFAULTS = {
     "arch": "dual", "layers": 3, "sensors": 6, "frames": 50, "features": 15,
     "joints": 22, "future": 30, "hidden": 256, "ffn": 2, "tail": 4, "basis": 10, "rnn": 512,
-    "root": False,   # contact + root-velocity heads (root translation); False: pose only, as Table 1
+    # Contact + root-velocity outputs (root translation): "imu", a branch on the IMU window
+    # (networks.RootBranch); True, a head on the trunk's features (checkpoints before the
+    # branch); False: pose only, as Table 1.
+    "root": False,
 }
+ROOT_MODES = (False, True, "imu")
 
 
 def model_config(**overrides):
@@ -18,6 +22,8 @@ def model_config(**overrides):
     config = {**DEFAULTS, **overrides}
     if config["arch"] not in ARCHS:
         raise ValueError(f"arch must be one of {ARCHS}, not {config['arch']!r}")
+    if config["root"] not in ROOT_MODES:
+        raise ValueError(f"root must be one of {ROOT_MODES}, not {config['root']!r}")
     if config["layers"] < 1:
         raise ValueError("layers must be at least 1")
     return config

@@ -154,6 +154,7 @@ class FastPoseModel:
                            for k, b in enumerate(net.blocks)]
             self.pe = net.pe.pe.reshape(self.frames, -1).contiguous()
         self.head, self.root_head = head, getattr(net, "root_head", None)  # they read the last `tail` frames
+        self.root_from_input = getattr(net, "root_from_input", False)   # RootBranch: the window itself
         self.imu = imu
         self.root_out = None  # (contact [1 + future, 2], velocity [1 + future, 3]) with the root heads
 
@@ -190,7 +191,7 @@ class FastPoseModel:
         x = x[-self.tail:].unsqueeze(0)
         out = self.head(x)
         if self.root_head is not None:  # as PoseModel.forward_root
-            r = self.root_head(x)[0]
+            r = self.root_head(z.unsqueeze(0) if self.root_from_input else x)[0]
             self.root_out = (torch.sigmoid(r[:, :2]), r[:, 2:])
         hb = None if h is None else h.unsqueeze(0)
         finish = getattr(self.model, "_output", None)

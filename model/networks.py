@@ -260,9 +260,56 @@ class RootHead(nn.Module):
         return self.fc1.in_features * self.fc1.out_features + self.fc2.in_features * self.fc2.out_features
 
 
+class RootBranch(nn.Module):
+    """Root-motion branch (config root="imu"): the same outputs as RootHead, from the normalised
+    IMU window itself, beside the attention trunk rather than on its features. A per-frame
+    embedding, three strided temporal convolutions (50 -> 25 -> 13 -> 7 frames: cadence and
+    stride live in the window's time axis) and two dense layers. The trunk's last frames
+    carry the pose, not the body's speed: on the validation walks the trunk head regressed
+    about half the true speed; this branch, trained on the same windows, most of it
+    (docs/benchmarks.md, root translation)."""
+
+    OUT, WIDTH, STRIDES = 5, 128, 3
+
+    def __init__(self, width, frames, future, hidden):
+        super().__init__()
+        self.frames = 1 + future
+        self.embed = nn.Linear(width, self.WIDTH)
+        self.conv = nn.ModuleList(nn.Conv1d(self.WIDTH, self.WIDTH, 5, 2, 2) for _ in range(self.STRIDES))
+        self.steps = [frames]
+        for _ in range(self.STRIDES):
+            self.steps.append((self.steps[-1] + 1) // 2)
+        self.fc1 = nn.Linear(self.WIDTH * self.steps[-1], hidden)
+        self.fc2 = nn.Linear(hidden, self.frames * self.OUT)
+        with torch.no_grad():
+            self.fc2.weight.mul_(0.01)
+            self.fc2.bias.zero_()
+
+    def forward(self, z):  # [B, S, N, F] normalised window -> [B, 1 + future, 5]
+        h = fn.gelu(self.embed(z.flatten(2))).transpose(1, 2)
+        for conv in self.conv:
+            h = fn.gelu(conv(h))
+        return self.fc2(fn.gelu(self.fc1(h.flatten(1)))).view(z.shape[0], self.frames, self.OUT)
+
+    def macs(self):
+        convs = sum(self.WIDTH * self.WIDTH * 5 * n for n in self.steps[1:])
+        return (self.steps[0] * self.embed.in_features * self.WIDTH + convs
+                + self.fc1.in_features * self.fc1.out_features + self.fc2.in_features * self.fc2.out_features)
+
+
+def root_module(root, width, trunk_width, frames, future, hidden, tail):
+    """The root-motion module a config's ``root`` names: None (pose only), True (RootHead on
+    the trunk's features: checkpoints made before the branch) or "imu" (RootBranch)."""
+    if not root:
+        return None
+    if root == "imu":
+        return RootBranch(width, frames, future, hidden)
+    return RootHead(trunk_width, future, hidden, min(tail, frames))
+
+
 class PoseNet(nn.Module):
     """Positional encoding, `layers` stacked attention blocks, fully connected head
-    (and, with root=True, the root-motion head beside it: ``forward_root``)."""
+    (and, with a config ``root``, the root-motion module beside it: ``forward_root``)."""
 
     def __init__(self, arch="dual", layers=3, sensors=6, frames=50, features=15, joints=22,
                  future=30, hidden=256, ffn=2, tail=4, basis=10, root=False):
@@ -272,7 +319,8 @@ class PoseNet(nn.Module):
         self.pe = PositionalEncoding(frames, sensors, features)
         self.blocks = nn.ModuleList(block(frames, sensors, features, ffn) for _ in range(layers))
         self.head = PoseHead(sensors * features, joints, future, hidden, min(tail, frames), basis)
-        self.root_head = RootHead(sensors * features, future, hidden, min(tail, frames)) if root else None
+        self.root_head = root_module(root, sensors * features, sensors * features, frames, future, hidden, tail)
+        self.root_from_input = root == "imu"
 
     def trunk(self, x):  # [B, S, N, F] -> [B, S, N·F]
         h = self.blocks[0](self.pe(x), x)  # PE on the sequential input only (§4.4)
@@ -286,7 +334,7 @@ class PoseNet(nn.Module):
     def forward_root(self, x):
         """(pose [B, 1 + future, J, 6], root [B, 1 + future, 5]) from one trunk pass."""
         h = self.trunk(x)
-        return self.head(h), self.root_head(h)
+        return self.head(h), self.root_head(x if self.root_from_input else h)
 
     def macs(self):
         return sum(b.macs() for b in self.blocks) + self.head.macs() + (
@@ -308,7 +356,8 @@ class BiRNN(nn.Module):
         self.embed = nn.Linear(sensors * features, rnn)
         self.lstm = nn.LSTM(rnn, rnn, num_layers=2, bidirectional=True, batch_first=True)
         self.head = PoseHead(2 * rnn, joints, future, hidden, min(tail, frames), basis)
-        self.root_head = RootHead(2 * rnn, future, hidden, min(tail, frames)) if root else None
+        self.root_head = root_module(root, sensors * features, 2 * rnn, frames, future, hidden, tail)
+        self.root_from_input = root == "imu"
 
     def trunk(self, x):
         return self.lstm(fn.relu(self.embed(x.flatten(2))))[0]
@@ -318,7 +367,7 @@ class BiRNN(nn.Module):
 
     def forward_root(self, x):
         h = self.trunk(x)
-        return self.head(h), self.root_head(h)
+        return self.head(h), self.root_head(x if self.root_from_input else h)
 
     def macs(self):
         r, s = self.lstm.hidden_size, self.frames

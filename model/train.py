@@ -6,6 +6,7 @@ import argparse
 import json
 import math
 import os
+import pathlib
 import random
 import subprocess
 import sys
@@ -79,11 +80,16 @@ def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64,
         raise DualPoseError("too little data: training and validation each need clips of at least "
                             f"{data.WINDOW + data.FUTURE} frames at 60 Hz")
     mean, std = feature_stats(train_set, sites, heading=heading)
-    config = networks.model_config(arch=arch, layers=layers, sensors=sensors, root=bool(root))
+    root = ("imu" if root is True else root) or False
+    config = networks.model_config(arch=arch, layers=layers, sensors=sensors, root=root)
     model = PoseModel(config, sites, mean, std, heading=heading).to(device)
     opt = torch.optim.Adam(model.parameters(), lr=1e-3)
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda e: 0.98 ** e)
     start, best, history = 0, math.inf, []
+    # The IMU root branch shares no weight with the pose network, so each keeps its own best
+    # epoch: the saved model is the best pose with the best root branch.
+    separate_root = getattr(model.net, "root_from_input", False)
+    best_root, root_state = math.inf, None
     if resume and os.path.exists(resume):
         ckpt = checkpoint.read(resume)
         model.load_state_dict(ckpt["state_dict"])
@@ -91,7 +97,10 @@ def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64,
             opt.load_state_dict(ckpt["optimizer"])
         start = int(ckpt.get("epoch", -1)) + 1
         best = ckpt["meta"].get("best_val", math.inf)
+        best_root = ckpt["meta"].get("best_root_val", math.inf)
         history = list(ckpt["meta"].get("history", []))
+        if separate_root and os.path.exists(out):
+            root_state = _root_state(checkpoint.read(out)["state_dict"])
         sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda e: 0.98 ** e, last_epoch=start - 1)
     net = model
     if world > 1:
@@ -145,20 +154,28 @@ def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64,
                 progress(epoch, step + 1, per_epoch, total / (step + 1), None)
         sched.step()
         val = validate(model, val_set, device, batch)
-        history.append({"epoch": epoch, "train": total / max(per_epoch, 1), "val": val,
-                        "seconds": round(time.perf_counter() - t0, 1)})
+        row = {"epoch": epoch, "train": total / max(per_epoch, 1), "val": val,
+               "seconds": round(time.perf_counter() - t0, 1)}
+        root_val = validate_root(model, val_set, device, batch) if root else None
+        if root_val is not None:
+            row["val_root"] = root_val
+        history.append(row)
         if progress and rank == 0:
             progress(epoch, per_epoch, per_epoch, total / max(per_epoch, 1), val)
         improved = val < best
+        root_improved = separate_root and root_val < best_root
         if improved:
-            best, bad = val, 0
-        else:
-            bad += 1
+            best = val
+        if root_improved:
+            best_root, root_state = root_val, _root_state(model.state_dict())
+        bad = 0 if improved or root_improved else bad + 1
         if rank == 0:
             meta.update(best_val=best, history=history, epochs=epoch + 1)
+            if separate_root:
+                meta["best_root_val"] = best_root
             checkpoint.save(out + ".last", model, meta, opt, epoch)
-            if improved:
-                checkpoint.save(out, model, meta)
+            if improved or root_improved:
+                _save_best(out, model, meta, root_state if separate_root else None, improved)
         if bad >= patience:
             break
     if rank == 0 and not os.path.exists(out):
@@ -180,6 +197,38 @@ def _one_recipe(clips):
                             f"({sorted(dict(r).get('acc_stencil') for r in recipes)} stencils): synthesize them again "
                             "with one `dualpose synth` version")
     return dict(next(iter(recipes)))
+
+
+def _root_state(state):
+    return {k: v.detach().clone() for k, v in state.items() if k.startswith("net.root_head.")}
+
+
+def _save_best(out, model, meta, root_state, pose_improved):
+    """``out`` holds the best pose weights and, with a separate root branch, its best weights."""
+    if pose_improved or not os.path.exists(out):
+        checkpoint.save(out, model, meta)
+    if root_state is not None:
+        ckpt = checkpoint.read(out)
+        ckpt["state_dict"].update(root_state)
+        ckpt["meta"].update(best_root_val=meta["best_root_val"], history=meta["history"],
+                            epochs=meta["epochs"])
+        from . import files
+        files.save_torch(ckpt, pathlib.Path(out))
+
+
+@torch.no_grad()
+def validate_root(model, windows, device, batch=256):
+    """The root loss (translation.root_loss's weighted total) over validation windows."""
+    model.eval()
+    total, n = 0.0, 0
+    for lo in range(0, len(windows), batch):
+        ids = range(lo, min(lo + batch, len(windows)))
+        x, _, _, _ = windows.batch(ids)
+        contact, vel = windows.root_batch(ids)
+        _, p_contact, p_vel = model(x.to(device), root=True)
+        total += float(translation.root_loss(p_contact, p_vel, contact.to(device), vel.to(device))[0]) * len(ids)
+        n += len(ids)
+    return total / max(n, 1)
 
 
 @torch.no_grad()

@@ -4,7 +4,8 @@ Per frame, from the pose (canonical local rotations, root orientation in the wor
 the contact probabilities of the two feet and the root velocity in the heading frame:
 
 * a foot in contact stays put: the root moves by that foot's displacement relative to
-  the pelvis, reversed (p_t - p_{t-1} = f_{t-1} - f_t), feet weighted by probability;
+  the pelvis, reversed (p_t - p_{t-1} = f_{t-1} - f_t), feet weighted by probability
+  (with weight ``FOOT`` against the regressed velocity: 1 pins the foot exactly);
 * with no contact the regressed velocity moves it (turned into the world by the
   pose's heading);
 * the two blend smoothly: s = smoothstep((max contact - LOW) / (HIGH - LOW));
@@ -20,6 +21,12 @@ import torch
 from . import contacts, fk, skeleton
 
 LOW, HIGH = 0.5, 0.9   # contact probability where the foot term starts / fully takes over
+# The foot term's weight in a fully planted frame's horizontal step (the rest: the velocity).
+# 1 pins the contact foot; the network's legs swing less than the truth's, so pinning them
+# shortens every stride. Chosen on the validation walks and kicks (docs/benchmarks.md, root
+# translation): 1.0 gave 914 / 650 mm translation error and 0.6x / 0.9x the truth's skate,
+# 0.5 gives 398 / 404 mm and 1.8x / 1.6x.
+FOOT = 0.5
 FPS = 60.0
 _FEET = [skeleton.INDEX[j] for pair in contacts.FEET for j in pair]   # l ankle, l ball, r ankle, r ball
 
@@ -37,8 +44,9 @@ def smoothstep(x):
 class RootTracker:
     """Online fusion. ``step`` returns the pelvis world position [3] of the frame."""
 
-    def __init__(self, origin=(0.0, 0.0), floor=0.0, fps=FPS, low=LOW, high=HIGH):
+    def __init__(self, origin=(0.0, 0.0), floor=0.0, fps=FPS, low=LOW, high=HIGH, foot=None):
         self.fps, self.low, self.high = float(fps), low, high
+        self.foot = FOOT if foot is None else float(foot)
         self.reset(origin, floor)
 
     def reset(self, origin=None, floor=None):
@@ -76,7 +84,8 @@ class RootTracker:
         foot_step = ((before - now) * contact[:, None]).sum(0) / weight.clamp(min=1e-6)
         vel_step = contacts.world_velocity(velocity.to(torch.float64), root_rot.to(torch.float64)) / self.fps
         s = smoothstep((contact.max() - self.low) / (self.high - self.low))
-        step = s * foot_step + (1 - s) * vel_step
+        w = self.foot * s   # the foot term's share of the horizontal step
+        step = w * foot_step + (1 - w) * vel_step
         p = self.position + step
         z = s * ground + (1 - s) * p[2]
         p[2] = torch.maximum(z, ground)
@@ -84,10 +93,10 @@ class RootTracker:
         return p.clone()
 
 
-def fuse(local, contact, velocity, origin=(0.0, 0.0), floor=0.0, fps=FPS, tracker=None):
+def fuse(local, contact, velocity, origin=(0.0, 0.0), floor=0.0, fps=FPS, tracker=None, foot=None):
     """Pelvis world positions [T, 3] over a clip: local [T, J, 3, 3] (root global),
     contact [T, 2] probabilities, velocity [T, 3] heading frame. ``tracker``: go on from it."""
-    tracker = tracker or RootTracker(origin, floor, fps)
+    tracker = tracker or RootTracker(origin, floor, fps, foot=foot)
     feet = feet_relative(local.to(torch.float64))
     out = [tracker.step(feet[t], contact[t], velocity[t], local[t, 0]) for t in range(local.shape[0])]
     return torch.stack(out) if out else torch.zeros(0, 3, dtype=torch.float64)

@@ -25,6 +25,9 @@ def test_demo_end_to_end(tmp_path, scene):
     # A wall-clock run: on a loaded 2-core machine a pose or two may be superseded (late), never more.
     assert summary["frames"] > 100 and summary["calibrated"] and summary["frames_dropped"] <= 0.02 * summary["frames"]
     assert 0 < summary["reconstruction_mm"] < 300 and 0 < summary["prediction_mm"] < 300
+    # The walk travels and so does the avatar (root motion recorded and keyed), against the truth.
+    travel = summary["root_travel"]
+    assert travel["true_m"] > 2.0 and travel["estimated_m"] > 0.5 * travel["true_m"], travel
 
     import bpy
     bpy.ops.wm.open_mainfile(filepath=summary["blend"])

@@ -24,7 +24,7 @@ import bpy
 import pytest
 import serial
 import torch
-from dualpose.addon.blender import avatar, keying, live, rig
+from dualpose.addon.blender import animdata, avatar, keying, live, rig
 from dualpose.addon.blender import mocap as mocap_io
 from dualpose.addon.blender.binding import Binding
 from dualpose.addon.core import calibration, frames, loop, portmap, protocols, readers, session, take, ticks
@@ -609,7 +609,6 @@ def test_record_action_from_a_take(scene, tmp_path):
     tk = w.close()
     scene.render.fps = 60
     action = keying.record_action(obj, tk, start_frame=1)
-    from dualpose.addon.blender import animdata
     curves = [fc for fc in animdata.fcurves(obj, action) if fc.data_path.endswith('["pelvis"].rotation_quaternion')]
     assert len(curves) == 4 and all(len(fc.keyframe_points) == 10 for fc in curves)
     got, on_pose = read_back(obj)
@@ -641,24 +640,33 @@ def test_bench_live_short():
     assert r["ui_load_ms"] == 4.0 and r["ui_load_holds_gil"] is False
 
 
+@pytest.mark.slow
 def test_simulated_c_redraw_releases_the_gil():
-    """loop.busy's default stands for Blender's C drawing: another thread runs Python meanwhile."""
+    """loop.busy's default stands for Blender's C drawing: another thread runs Python meanwhile.
+    With a 1 s switch interval, a GIL-holding spin of 0.3 s lets no other thread in at all."""
     import threading
     from dualpose.addon.core import loop
-    counts = {}
-    for hold in (False, True):
-        n, stop = [0], threading.Event()
+    before = sys.getswitchinterval()
+    sys.setswitchinterval(1.0)
+    progress = {}
+    try:
+        for hold in (False, True):
+            n, stop = [0], threading.Event()
 
-        def count(n=n, stop=stop):
-            while not stop.is_set():
-                n[0] += 1
-        t = threading.Thread(target=count)
-        t.start()
-        loop.busy(0.3, hold_gil=hold)
-        stop.set()
-        t.join()
-        counts[hold] = n[0]
-    assert counts[False] > 1.3 * counts[True], counts
+            def count(n=n, stop=stop):
+                while not stop.is_set():
+                    n[0] += 1
+            t = threading.Thread(target=count)
+            t.start()
+            time.sleep(0.05)
+            mark = n[0]
+            loop.busy(0.3, hold_gil=hold)
+            progress[hold] = n[0] - mark
+            stop.set()
+            t.join()
+    finally:
+        sys.setswitchinterval(before)
+    assert progress[False] > 1000 and progress[True] < progress[False] / 10, progress
 
 
 # --- the CLI: replay and live as two processes -----------------------------------------------------
@@ -765,7 +773,8 @@ def test_root_moves_on_a_replayed_walk_and_stays_on_a_stand(scene, clip, tmp_pat
         p = protocols.get("witmotion")
         emu = Emulator(fr, p.emulator, per_sensor_ports=p.per_port, rate=60.0, hold_seconds=1.5)
         paths = emu.open()
-        lp = live.make_loop(SITES, portmap.bind(SITES, paths, "witmotion"), "witmotion", obj=obj, on_pose=on_pose)
+        lp = live.make_loop(SITES, portmap.bind(SITES, paths, "witmotion"), "witmotion", obj=obj, on_pose=on_pose,
+                            take_path=tmp_path / f"{name}.take")
         assert lp.session.root_motion.mode == "world"
         lp.session.calibrate(None, "tpose", 1.0)
         lp.open()
@@ -776,5 +785,13 @@ def test_root_moves_on_a_replayed_walk_and_stays_on_a_stand(scene, clip, tmp_pat
             emu.stop()
         path = torch.tensor(seen[-120:], dtype=torch.float64)
         travel[name] = float((path[-1, :2] - path[0, :2]).norm())
+        # Recording keys the root as live showed it: the last keyed frame, through Blender's own
+        # evaluation, puts the pelvis where the last live pose did.
+        action = keying.record_action(obj, lp.take, start_frame=1)
+        last = max(k.co.x for fc in animdata.fcurves(obj, action) for k in fc.keyframe_points)
+        bpy.context.scene.frame_set(int(last), subframe=last - int(last))
+        bpy.context.view_layer.update()
+        keyed = torch.tensor(list(obj.matrix_world @ obj.pose.bones[pelvis].head), dtype=torch.float64)
+        assert (keyed - torch.tensor(seen[-1], dtype=torch.float64)).norm() < 1e-3, (keyed, seen[-1])
     assert travel["walk"] > 0.3, travel
     assert travel["stand"] < 0.02, travel

@@ -69,6 +69,17 @@ def test_short_training_lowers_validation_loss(clips_dir, tmp_path):
     again = train.train([clips_dir], out, arch="dual", layers=1, epochs=3, batch=32, epoch_windows=1500,
                         resume=out + ".last")
     assert [h["epoch"] for h in again["history"]] == [0, 1, 2]
+    # The IMU root branch shares no weight with the pose net: the saved model carries the pose of
+    # the best pose epoch and the branch of the best root epoch (its validation loss, recomputed).
+    model, ckpt = checkpoint.load(out)
+    history = ckpt["meta"]["history"]
+    assert model.config["root"] == "imu" and len(history) == 3
+    assert ckpt["meta"]["best_root_val"] == min(h["val_root"] for h in history)
+    assert ckpt["meta"]["best_val"] == min(h["val"] for h in history)
+    val_set = data.Windows([clips[i] for i in va], sites, stride=5)
+    assert abs(train.validate_root(model, val_set, "cpu") - ckpt["meta"]["best_root_val"]) < 1e-5
+    model.sensed = "off"   # training validates the raw network; the output steps are set on the saved file
+    assert abs(train.validate(model, val_set, "cpu") - ckpt["meta"]["best_val"]) < 1e-6
 
 
 DDP_SCRIPT = """

@@ -66,7 +66,7 @@ def _feet_rel(left, right):
 def test_fusion_contact_foot_does_not_slide():
     """Stance: the left foot (contact 1) slides back relative to the pelvis by 2 cm a frame; the
     root must move forward by exactly that, so the foot's world position stays put."""
-    tr = translation.RootTracker(origin=(0.0, 0.0), floor=0.0)
+    tr = translation.RootTracker(origin=(0.0, 0.0), floor=0.0, foot=1.0)
     eye = torch.eye(3, dtype=torch.float64)
     world_feet = []
     for t in range(30):
@@ -77,10 +77,20 @@ def test_fusion_contact_foot_does_not_slide():
     w = torch.stack(world_feet)
     assert (w - w[0]).norm(dim=-1).max() < 1e-9        # the planted ankle never moves
     assert abs(float(w[0, 2]) - 0.05) < 1e-9           # its ball (5 cm lower) stands on the floor
+    # The default weight (FOOT) mixes the foot term with the regressed velocity, by hand:
+    tr = translation.RootTracker(origin=(0.0, 0.0), floor=0.0)
+    left0, left1 = (torch.tensor([0.1, 0.3 - 0.02 * t, -0.85], dtype=torch.float64) for t in (0, 1))
+    right = torch.tensor([-0.1, -0.3, -0.75], dtype=torch.float64)
+    vel = torch.tensor([0.0, -1.2, 0.0])   # m/s in the heading frame (identity heading)
+    p0 = tr.step(_feet_rel(left0, right), torch.tensor([1.0, 0.0]), vel, eye)
+    p1 = tr.step(_feet_rel(left1, right), torch.tensor([1.0, 0.0]), vel, eye)
+    w = translation.FOOT
+    want_y = w * 0.02 + (1 - w) * float(contacts.world_velocity(vel.double(), eye)[1]) / 60
+    assert abs(float(p1[1] - p0[1]) - want_y) < 1e-9 and 0 < w < 1
 
 
 def test_fusion_flight_keeps_its_velocity_and_blends():
-    tr = translation.RootTracker(origin=(1.0, 2.0), floor=0.0)
+    tr = translation.RootTracker(origin=(1.0, 2.0), floor=0.0, foot=1.0)
     eye = torch.eye(3, dtype=torch.float64)
     feet = _feet_rel(torch.tensor([0.1, 0.0, -0.8], dtype=torch.float64),
                      torch.tensor([-0.1, 0.0, -0.8], dtype=torch.float64))
@@ -124,11 +134,13 @@ def test_segment_errors_hand_computed():
     assert torch.allclose(err, torch.ones_like(err)) and torch.allclose(still, 2 * torch.ones_like(still))
 
 
-def test_heads_behind_the_config_key():
+@pytest.mark.parametrize("mode", [True, "imu"])
+def test_heads_behind_the_config_key(mode):
     sites = skeleton.layout(6)
     pose_only = PoseModel(config.model_config(layers=1), sites)
     assert not pose_only.has_root and not any("root_head" in k for k in pose_only.state_dict())
-    with_root = PoseModel(config.model_config(layers=1, root=True), sites)
+    with_root = PoseModel(config.model_config(layers=1, root=mode), sites)
+    assert any(k.startswith("net.root_head.conv") for k in with_root.state_dict()) == (mode == "imu")
     x = torch.randn(3, 50, 6, 15)
     pose, contact, vel = with_root.forward_root(x)
     assert pose.shape == (3, 31, 22, 6) and contact.shape == (3, 31, 2) and vel.shape == (3, 31, 3)
@@ -165,3 +177,26 @@ def test_joint_positions_equal_full_fk():
     joints = [skeleton.INDEX[j] for j in ("left_ankle", "right_foot", "head", "pelvis")]
     full = fk.canonical_fk(local)[0][:, joints]
     assert torch.allclose(fk.joint_positions(local, joints), full, atol=1e-12)
+
+
+def test_root_branch_reads_the_window_not_the_trunk():
+    """root="imu": the branch's output does not move when only the trunk's weights change, and
+    the folded inference model (live, bake) gives the plain module's contacts and velocity."""
+    from dualpose.model.fastnet import FastPoseModel
+    torch.manual_seed(1)
+    model = PoseModel(config.model_config(layers=1, root="imu"), skeleton.layout(6)).eval()
+    for p in model.net.root_head.fc2.parameters():
+        p.data.normal_()   # a branch that answers (it starts at zero)
+    x = torch.randn(2, 50, 6, 15)
+    with torch.no_grad():
+        _, contact, vel = model.forward_root(x)
+        for p in model.net.blocks.parameters():
+            p.data.mul_(1.5)
+        _, contact2, vel2 = model.forward_root(x)
+        fast = FastPoseModel(model)
+        fast(x[:1])
+    assert torch.equal(contact, contact2) and torch.equal(vel, vel2)
+    assert vel.abs().max() > 0.1
+    assert torch.allclose(fast.root_out[0], contact[0], atol=1e-5) and torch.allclose(fast.root_out[1], vel[0], atol=1e-5)
+    with pytest.raises(ValueError, match="root must be one of"):
+        config.model_config(root="trunk-and-imu")

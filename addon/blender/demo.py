@@ -16,7 +16,7 @@ from ...model import data, evaluate, fk, resample
 from ...model.rotations import matrix_from_sixd
 from ..core import paths, portmap
 from ..core.sim import emulate
-from . import avatar, live, sensors, sources
+from . import avatar, live, rootkeys, sensors, sources
 from .keying import Applier, key_pose, record_action
 
 TAKE = "demo_take.pt"
@@ -56,13 +56,39 @@ def _stream_live(obj, clip, model_path, take_path, progress):
     return loop, summary
 
 
-def _key_truth(obj, clip, first_frame):
+def _key_truth(obj, clip, first_frame, start):
+    """The clip's own motion on ``obj``: its rotations and its root path (metres), the path
+    anchored so that the truth's pelvis is at ``start`` (world) where the live take began."""
     applier = Applier(obj)
     action = bpy.data.actions.new("Ground truth")
     (obj.animation_data or obj.animation_data_create()).action = action
     frames = [first_frame + i for i in range(clip["rotations"].shape[0])]
     key_pose(obj, action, applier, clip["rotations"].to(torch.float64), frames)
+    rootkeys.key_path(obj, action, applier, clip["root"][:, :3, 3].double(), start, frames)
     return action
+
+
+def _pelvis_path(obj, frames):
+    """World pelvis positions [T, 3] of obj over scene frames, through Blender's evaluation."""
+    pelvis = obj.pose.bones[Applier(obj).binding.bones[0]]
+    scene, out = bpy.context.scene, []
+    for f in frames:
+        scene.frame_set(f)
+        out.append(tuple(obj.matrix_world @ pelvis.head))
+    return torch.tensor(out, dtype=torch.float64)
+
+
+def _trail(name, points, color):
+    """A tube on the floor along points [T, 3] (x, y used)."""
+    curve = bpy.data.curves.new(name, "CURVE")
+    curve.dimensions, curve.bevel_depth = "3D", 0.025
+    spline = curve.splines.new("POLY")
+    spline.points.add(len(points) - 1)
+    spline.points.foreach_set("co", [c for p in points.tolist() for c in (p[0], p[1], 0.03, 1.0)])
+    obj = bpy.data.objects.new(name, curve)
+    obj.color = color
+    bpy.context.scene.collection.objects.link(obj)
+    return obj
 
 
 def _prediction_error(model, imu, rotations):
@@ -74,32 +100,40 @@ def _prediction_error(model, imu, rotations):
     return local[1:], float((pred - true).norm(dim=-1).mean()) * 1000
 
 
-def _render(png, avatar_obj, truth_obj, frame):
+def _render(png, avatar_obj, truth_obj, frame, paths):
+    """The last frame, from above and to the side, with both pelvis paths on the floor
+    (``paths``: (estimated, true) [T, 3] world) so the travel shows against the truth."""
     scene = bpy.context.scene
+    blue, grey = (0.2, 0.5, 0.9, 1), (0.85, 0.85, 0.85, 1)
+    for name, pts, color in (("Estimated root path", paths[0], blue), ("True root path", paths[1], grey)):
+        _trail(name, pts, color)
     scene.frame_set(frame)
     scene.render.engine = "BLENDER_WORKBENCH"
     scene.display.shading.light = "STUDIO"
     scene.display.shading.color_type = "OBJECT"
     scene.render.resolution_x, scene.render.resolution_y = 1280, 720
     scene.render.image_settings.file_format = "PNG"
-    for obj, color in ((avatar_obj, (0.2, 0.5, 0.9, 1)), (truth_obj, (0.85, 0.85, 0.85, 1))):
+    for obj, color in ((avatar_obj, blue), (truth_obj, grey)):
         for child in obj.children:
             child.color = color
-    bpy.ops.mesh.primitive_plane_add(size=30, location=(0.6, 0, 0))
+    allp = torch.cat(paths)
+    centre = Vector(((allp[:, :2].amin(0) + allp[:, :2].amax(0)) / 2).tolist() + [0.0])
+    bpy.ops.mesh.primitive_plane_add(size=40, location=centre)
     bpy.context.active_object.color = (0.35, 0.35, 0.35, 1)
     for text, obj in (("prediction", avatar_obj), ("ground truth", truth_obj)):
         curve = bpy.data.curves.new(text, "FONT")
-        curve.body, curve.align_x, curve.size = text, "CENTER", 0.16
+        curve.body, curve.align_x, curve.size, curve.extrude = text, "CENTER", 0.3, 0.02
         label = bpy.data.objects.new(f"Label {text}", curve)
-        label.location = Vector(obj.matrix_world.translation) + Vector((0, -0.3, 1.84))
-        label.rotation_euler = (math.pi / 2, 0, 0)
-        label.color = (0.1, 0.1, 0.1, 1)
+        pelvis = obj.matrix_world @ obj.pose.bones[Applier(obj).binding.bones[0]].head
+        label.location = Vector((pelvis.x + 0.3, pelvis.y, 2.2))
+        label.rotation_euler = (math.radians(62), 0, math.pi / 2)   # facing the camera
+        label.color = (0.95, 0.95, 0.95, 1)
         scene.collection.objects.link(label)
     cam = bpy.data.objects.new("Demo camera", bpy.data.cameras.new("Demo camera"))
     scene.collection.objects.link(cam)
-    centre = (Vector(avatar_obj.matrix_world.translation) + Vector(truth_obj.matrix_world.translation)) / 2
-    cam.location = Vector((centre.x, centre.y - 6.0, 1.05))
-    cam.rotation_euler = (math.radians(88), 0, 0)
+    span = float((allp[:, :2].amax(0) - allp[:, :2].amin(0)).max())
+    cam.location = Vector((centre.x + 3.0 + 1.6 * span, centre.y, 2.0 + 1.0 * span))
+    cam.rotation_euler = (math.radians(62), 0, math.pi / 2)   # from +X, looking down across the paths
     scene.camera = cam
     scene.render.filepath = str(png)
     bpy.ops.render.render(write_still=True)
@@ -132,13 +166,22 @@ def run(out_dir, bvh=None, model_path=None, progress=print):
     frames = [last + i + 1 for i in range(data.FUTURE)]
     key_pose(person, action, applier, local, frames)
     streamed = stream["imu"].shape[0]
-    _key_truth(truth, clip, first_frame=last - streamed + 1)
-    scene.frame_start, scene.frame_end = max(1, last - streamed + 1), frames[-1]
+    first = last - streamed + 1
+    scene.frame_set(1)
+    start = _pelvis_path(person, [1])[0] + torch.tensor([1.2, 0.0, 0.0], dtype=torch.float64)   # beside it
+    _key_truth(truth, clip, first_frame=first, start=start)
+    scene.frame_start, scene.frame_end = max(1, first), frames[-1]
+    shown = list(range(max(1, first), last + 1))
+    est_path, true_path = _pelvis_path(person, shown), _pelvis_path(truth, shown)
+    offset = true_path[0] - est_path[0]
+    travel = {"estimated_m": round(float((est_path[-1, :2] - est_path[0, :2]).norm()), 2),
+              "true_m": round(float((true_path[-1, :2] - true_path[0, :2]).norm()), 2),
+              "end_error_m": round(float((est_path[-1, :2] + offset[:2] - true_path[-1, :2]).norm()), 2)}
     report = evaluate.evaluate(model, [clip], runs=20, groups=False)
     blend = out / "demo.blend"
     png = out / "demo.png"
     progress("rendering prediction (blue) against ground truth (grey)")
-    _render(png, person, truth, frames[-1])
+    _render(png, person, truth, last, (est_path, true_path))
     bpy.ops.wm.save_as_mainfile(filepath=str(blend))
     summary = {"frames": int(loop.take["posed"].sum()), "reconstruction_mm": round(report["reconstruction_mm"], 1),
                "prediction_mm": round(report["prediction_mm"], 1), "baked_prediction_mm": round(bake_mm, 1),
@@ -146,7 +189,7 @@ def run(out_dir, bvh=None, model_path=None, progress=print):
                "inference_ms": live["inference_ms"], "frame_ms": round(1000 / resample.RATE, 3),
                "latency_p99_frames": None if live["latency_ms"]["p99"] is None
                else round(live["latency_ms"]["p99"] * resample.RATE / 1000, 3),
-               "frames_dropped": live["frames_dropped"], "late": live["late"],
+               "frames_dropped": live["frames_dropped"], "late": live["late"], "root_travel": travel,
                "calibrated": live["calibrated"], "blend": str(blend), "png": str(png),
                "seconds": round(time.perf_counter() - t0, 1), "source": clip["source"].get("file")}
     (out / "demo.json").write_text(json.dumps(summary, indent=2))

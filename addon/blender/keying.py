@@ -194,7 +194,8 @@ def record_action(obj, take, name=None, start_frame=None):
     """A new action on obj from a take's shown poses, keyed in bulk; returns it.
 
     Ticks map to scene frames by time (scene fps over the take's 60 Hz), from
-    ``start_frame`` (default: the scene's current frame).
+    ``start_frame`` (default: the scene's current frame). Where the take recorded the root
+    path (live root motion "world"), the root is keyed on it as live showed it (rootkeys).
     """
     from ...model.rotations import quat_to_matrix
     posed = take["posed"]
@@ -212,6 +213,11 @@ def record_action(obj, take, name=None, start_frame=None):
     ad = obj.animation_data or obj.animation_data_create()
     ad.action = action
     key_pose(obj, action, applier, quat_to_matrix(quat.to(torch.float64)), frames)
+    root = take.get("root")
+    if root is not None and bool(torch.isfinite(root[posed]).all()):
+        from .rootkeys import RootKeys
+        keys = RootKeys(obj, applier)
+        keys.key(action, keys.live_targets(root[posed]), frames)
     return action
 
 

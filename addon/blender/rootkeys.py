@@ -74,11 +74,15 @@ class RootKeys:
                                 group=group)
         return 3
 
-    def apply_live(self, root):
-        """Live: the tracker's pelvis position (canonical m, origin (0, 0), floor z = 0) onto
-        the rig, the origin at the rig's rest pelvis standing on its floor."""
+    def live_targets(self, root):
+        """World pelvis targets [..., 3] of the live tracker's positions [..., 3] (canonical m,
+        origin (0, 0), floor z = 0): the origin at the rig's rest pelvis standing on its floor."""
         root = torch.as_tensor(root, dtype=torch.float64)
-        self.apply(self.rest_pelvis + self.scale * (root - torch.tensor([0.0, 0.0, STANDING])))
+        return self.rest_pelvis + self.scale * (root - torch.tensor([0.0, 0.0, STANDING], dtype=torch.float64))
+
+    def apply_live(self, root):
+        """Live: put the pelvis where the tracker's position says, now."""
+        self.apply(self.live_targets(root))
 
     def apply(self, target):
         """Live: put the pelvis on one world target now (no keys)."""

@@ -267,9 +267,9 @@ class LiveSession:
         ghost = matrix_from_sixd(out[1:].float()) if self.ghost else None
         self.stats.applied += 1
         self._pending.append(tick.complete)
-        if self.recorder is not None:
-            self.recorder.frame(tick.index, tick.time, frame, tick.fresh, matrix_to_quat(local))
         root = self.root_motion.step(local, self.predictor)
+        if self.recorder is not None:
+            self.recorder.frame(tick.index, tick.time, frame, tick.fresh, matrix_to_quat(local), root=root)
         return Pose(tick.index, tick.time, tick.complete, local, ghost, root=root)
 
     def _fill(self, tick, frame):
@@ -288,9 +288,11 @@ class LiveSession:
         self.stats.filled += 1
         self.stats.applied += 1
         self._pending.append(tick.complete)
+        root = self.root_motion.step(local)
         if self.recorder is not None:
-            self.recorder.frame(tick.index, tick.time, frame, tick.fresh, matrix_to_quat(local), filled=True)
-        return Pose(tick.index, tick.time, tick.complete, local, None, root=self.root_motion.step(local))
+            self.recorder.frame(tick.index, tick.time, frame, tick.fresh, matrix_to_quat(local), filled=True,
+                                root=root)
+        return Pose(tick.index, tick.time, tick.complete, local, None, root=root)
 
     # --- report ---
     def summary(self, recent=False):

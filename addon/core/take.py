@@ -9,7 +9,7 @@ session died is recovered from its journal. Format: docs/live.md ("Take file").
 Journal lines, each with "k" (kind):
   head   format_version, sites, fps, protocol
   raw    sensor, time, quat, acc, gyro, has_gyro, seq, t_us   (arrays, see _enc)
-  frames index, time, imu, gap, posed, filled, pose
+  frames index, time, imu, gap, posed, filled, pose, root (NaN: in place)
   cal    time, heading, mount, pose
   event  time, kind, message
 Arrays are {"dtype", "shape", "b64"}: base64 of the little-endian values.
@@ -73,10 +73,11 @@ class TakeWriter:
     def raw(self, sensor, arrival, s):
         self._raw.append((sensor, arrival, s))
 
-    def frame(self, index, time, imu, fresh, pose_quat, filled=False):
+    def frame(self, index, time, imu, fresh, pose_quat, filled=False, root=None):
         """imu [N, 15] tensor, fresh per sensor, pose_quat [J, 4] (or None before the model's first output);
-        filled: the pose is a predicted frame standing in for a sensor gap."""
-        self._frames.append((index, time, imu, fresh, pose_quat, filled))
+        filled: the pose is a predicted frame standing in for a sensor gap; root [3]: the shown
+        pelvis position (canonical m, rootmotion "world"), None in place."""
+        self._frames.append((index, time, imu, fresh, pose_quat, filled, root))
 
     def calibration(self, time, state):
         self._other.append({"k": "cal", "time": time,
@@ -161,8 +162,13 @@ class TakeWriter:
                    "filled": _enc([f[5] for f in frames], torch.bool, (t,)),
                    "pose": _enc([c for f in frames for c in (f[4].reshape(-1).tolist() if f[4] is not None
                                                              else [1.0, 0.0, 0.0, 0.0] * j)],
-                                torch.float32, (t, j, 4))}
+                                torch.float32, (t, j, 4)),
+                   "root": _enc([float(c) for f in frames for c in (f[6] if f[6] is not None else _NO_ROOT)],
+                                torch.float64, (t, 3))}
         yield from other
+
+
+_NO_ROOT = (float("nan"),) * 3
 
 
 def recover(journal):
@@ -180,7 +186,10 @@ def recover(journal):
             elif k == "raw":
                 raws.append({key: _dec(v) for key, v in line.items()})
             elif k == "frames":
-                frames.append({key: _dec(v) for key, v in line.items()})
+                chunk = {key: _dec(v) for key, v in line.items()}
+                if "root" not in chunk:   # journals written before the root path was recorded
+                    chunk["root"] = torch.full((chunk["index"].shape[0], 3), float("nan"), dtype=torch.float64)
+                frames.append(chunk)
             elif k == "cal":
                 cals.append({"time": line["time"], "heading": _dec(line["heading"]),
                              "mount": _dec(line["mount"]), "pose": line["pose"]})
@@ -194,7 +203,7 @@ def recover(journal):
                 "seq": (torch.int64, ()), "t_us": (torch.int64, ())}
     frame_keys = {"index": (torch.int64, ()), "time": (torch.float64, ()), "imu": (torch.float32, (n, 15)),
                   "gap": (torch.bool, (n,)), "posed": (torch.bool, ()), "filled": (torch.bool, ()),
-                  "pose": (torch.float32, (22, 4))}
+                  "pose": (torch.float32, (22, 4)), "root": (torch.float64, (3,))}
 
     def cat(chunks, keys):
         return {k: torch.cat([c[k] for c in chunks]) if chunks else torch.zeros((0,) + shape, dtype=dt)

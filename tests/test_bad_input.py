@@ -418,3 +418,14 @@ def test_live_failure_at_the_end_keeps_the_take(capsys, tmp_path):
     finally:
         for p in kept.parent.glob(kept.name + "*"):
             p.unlink()
+
+
+def test_eval_root_plot_draws_both_paths_and_checks_its_path_first(capsys, mocap, tmp_path):
+    model = _model(tmp_path, root="imu")
+    failed(capsys, 1, ["does not exist"], "eval", "--model", model, "--bvh", mocap / CMU, "--runs", "1",
+           "--root-plot", tmp_path / "no" / "p.svg")
+    out = tmp_path / "p.svg"
+    rc, _, err = cli(capsys, "eval", "--model", model, "--bvh", mocap / CMU, "--runs", "1", "--root-plot", out)
+    assert rc == 0, err[-1500:]
+    svg = out.read_text()
+    assert svg.count("<polyline") == 2 and "truth" in svg and "DualPose (heads)" in svg

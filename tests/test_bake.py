@@ -128,48 +128,71 @@ for f in (1, 60, 120):
     ctrl.rotation_mode = "XYZ"
     ctrl.keyframe_insert("rotation_euler", frame=f)
 bpy.context.scene.render.fps = 60
+# The arms in FK, the legs left in IK (Rigify's default): each limb is baked in its own mode.
+for side in (".L", ".R"):
+    rig.pose.bones["upper_arm_parent" + side]["IK_FK"] = 1.0
+mode_before = {n: rig.pose.bones[n]["IK_FK"] for n in ("upper_arm_parent.L", "thigh_parent.L", "thigh_parent.R")}
 model, _ = checkpoint.load(sys.argv[1])
 from dualpose.addon.blender.keying import Applier
 from dualpose.model import retarget
 applier = Applier(rig)
+# The prediction the bake will key, computed first (afterwards the history's last IMU frame
+# would see the baked frame after it).
+clip, start = bake.history(rig, rig.animation_data.action, 100, applier.binding, getattr(model, "synthesis", None))
+index, step = bake.imu_index(clip, 100, start)
+basis = applier.basis(bake.predict(model, clip, index)[1:13])
 summary = bake.bake(rig, model, 100, 12, "new-action")
 after = {fc.data_path + str(fc.array_index): sum(1 for k in fc.keyframe_points if k.co.x > 100)
          for fc in animdata.fcurves(rig, rig.animation_data.action)}
 counts = {k: n for k, n in after.items() if n}
 # The keys show: at baked frames the DEF limb bones point where the prediction puts them.
 from dualpose.addon.blender import rigify
-user = next(a for a in bpy.data.actions if a.use_fake_user)
-clip, start = bake.history(rig, user, 100, applier.binding, getattr(model, "synthesis", None))
-index, step = bake.imu_index(clip, 100, start)
-basis = applier.basis(bake.predict(model, clip, index)[1:13])
-angles = []
+angles, ik_angles, foot_mm = [], [], []
 for k in (0, 6, 11):
     bpy.context.scene.frame_set(101 + k)
     for name in ("DEF-upper_arm.L", "DEF-forearm.R", "DEF-thigh.L", "DEF-shin.R"):
         want = rigify._posed_matrix(rig, applier, basis[k], name).to_3x3().col[1]
         got = rig.pose.bones[name].matrix.to_3x3().col[1]
-        angles.append(want.angle(got))
-print("RESULT " + json.dumps({"summary": summary, "counts": counts, "max_angle": max(angles)}), flush=True)
+        (angles if "arm" in name else ik_angles).append(want.angle(got))
+    for side in (".L", ".R"):   # the IK end control puts the foot where the predicted leg does, from the hip
+        hip, foot = (rigify._posed_matrix(rig, applier, basis[k], n + side).translation for n in ("DEF-thigh", "DEF-foot"))
+        want = rig.pose.bones["DEF-thigh" + side].head + (foot - hip)
+        foot_mm.append((rig.pose.bones["DEF-foot" + side].head - want).length * 1000)
+bpy.context.scene.frame_set(50)   # a history frame: the limbs' modes are the user's, untouched
+mode_after = {n: rig.pose.bones[n]["IK_FK"] for n in mode_before}
+print("RESULT " + json.dumps({"summary": summary, "counts": counts, "max_angle": max(angles),
+                              "max_ik_angle": max(ik_angles), "max_foot_mm": max(foot_mm),
+                              "modes": [mode_before, mode_after]}), flush=True)
 os._exit(0)   # rigify leaves a thread that hangs interpreter exit (bpy 4.5)
 """
 
 
 @pytest.mark.slow
-def test_bake_on_generated_rigify_rig(model_path, tmp_path):
+def test_bake_on_generated_rigify_rig(tmp_path):
+    """The bundled model: real motion (an untrained net's mild poses once hid a wrong reference)."""
+    from dualpose.addon.core import paths
     script = tmp_path / "rigify_bake.py"
     script.write_text(RIGIFY)
-    proc = subprocess.run([sys.executable, str(script), str(model_path)], capture_output=True, text=True,
-                          timeout=300)
+    proc = subprocess.run([sys.executable, str(script), str(paths.bundled("dualpose-da3.pt"))], capture_output=True,
+                          text=True, timeout=300)
     line = next((ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT ")), None)
     assert line, proc.stdout[-2000:] + proc.stderr[-2000:]
     result = json.loads(line[7:])
     assert result["summary"]["frames_baked"] == 12
-    counts = result["counts"]   # keys after the frame: only on the controls, 12 each, and the FK switch
+    counts = result["counts"]   # keys after the frame: only on the controls, 12 each
     assert counts and set(counts.values()) == {12}, counts
     assert not [k for k in counts if k.startswith('pose.bones["DEF-')], counts
-    assert any(k.startswith('pose.bones["upper_arm_fk.L"].rotation') for k in counts), counts
-    assert any('["IK_FK"]' in k for k in counts), counts
+    assert any(k.startswith('pose.bones["upper_arm_fk.L"].rotation') for k in counts), counts   # FK arms
+    assert not any(k.startswith('pose.bones["thigh_fk.L"]') for k in counts), counts
+    assert 'pose.bones["foot_ik.L"].location0' in counts and any(   # IK legs: end control and chain base
+        k.startswith('pose.bones["thigh_ik.R"].rotation') for k in counts), counts
+    assert not any('["IK_FK"]' in k for k in counts), counts   # no limb is switched
+    modes_before, modes_after = result["modes"]
+    assert modes_before == modes_after and modes_before["thigh_parent.L"] == 0.0, result["modes"]
     assert result["max_angle"] < 0.05, result["max_angle"]   # radians: the DEF bones follow the keyed controls
+    # IK legs: the foot exactly where the predicted leg puts it from the hip; the knee bends a few
+    # degrees less than predicted (Rigify's IK chain, not the DEF bones, sets it).
+    assert result["max_foot_mm"] < 5 and result["max_ik_angle"] < 0.15, result
 
 
 def test_bake_range_reconstructs_every_frame(cmu, model_path):

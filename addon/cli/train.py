@@ -5,7 +5,7 @@ from ...model.argtypes import float_in, int_in
 from ...model.errors import DualPoseError
 from ..core import torch_env
 from ..core.progress import Progress
-from .common import add_json_flag, existing_file, strict_json
+from .common import add_json_flag, existing_file, strict_json, writable_output
 
 
 def add_parser(sub):
@@ -26,6 +26,8 @@ def add_parser(sub):
     p.add_argument("--sensed", choices=("off", "current", "carry", "decay"),
                    help="override the checkpoint's sensed-segment output step (ablations)")
     p.add_argument("--smooth", type=float_in(0.01, 1.0), help="override the checkpoint's output filter")
+    p.add_argument("--root-plot", metavar="PATHS.svg",
+                   help="also draw the first clip's estimated and true root paths from above (SVG)")
     p.set_defaults(run=run_eval)
 
 
@@ -99,9 +101,28 @@ def run_eval(args):
     clips = [c for c in clips if c["imu"].shape[0] >= data.WINDOW + data.FUTURE]
     if not clips:
         raise DualPoseError("no clip is long enough to evaluate (80 frames at 60 Hz)")
+    if args.root_plot:
+        writable_output(args.root_plot)   # before the work: a bad path fails now
     report = evaluate.evaluate(model, clips, runs=args.runs)
     print(evaluate.table(report))
+    if args.root_plot:
+        report["root_plot"] = _root_plot(model, clips[0], args.root_plot)
     if args.json and args.json != "-":
         pathlib.Path(args.json).write_text(json.dumps(strict_json(report), indent=2, allow_nan=False))
     args.json = bool(args.json)
     return report
+
+
+def _root_plot(model, clip, path):
+    """The clip's pelvis from above: the truth and the fused estimate, started together."""
+    import pathlib
+
+    from ...model import rootmetrics
+    from ..core import rootplot
+    tr = rootmetrics.trajectories(model, clip)
+    est = tr["est"] - tr["est"][0] + tr["true"][0]
+    name = pathlib.Path(str(clip["source"].get("file", "clip"))).stem
+    svg = rootplot.svg({"truth": tr["true"][:, :2].tolist(), f"DualPose ({tr['source']})": est[:, :2].tolist()},
+                       f"{name}: pelvis from above")
+    pathlib.Path(path).write_text(svg)
+    return str(path)

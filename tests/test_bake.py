@@ -155,7 +155,8 @@ for k in (0, 6, 11):
         got = rig.pose.bones[name].matrix.to_3x3().col[1]
         (angles if "arm" in name else ik_angles).append(want.angle(got))
     for side in (".L", ".R"):   # the IK end control puts the foot where the predicted leg does, from the hip
-        hip, foot = (rigify._posed_matrix(rig, applier, basis[k], n + side).translation for n in ("DEF-thigh", "DEF-foot"))
+        hip, foot = (rigify._posed_matrix(rig, applier, basis[k], n + side).translation
+                     for n in ("DEF-thigh", "DEF-foot"))
         want = rig.pose.bones["DEF-thigh" + side].head + (foot - hip)
         foot_mm.append((rig.pose.bones["DEF-foot" + side].head - want).length * 1000)
 bpy.context.scene.frame_set(50)   # a history frame: the limbs' modes are the user's, untouched

@@ -645,6 +645,7 @@ def test_simulated_c_redraw_releases_the_gil():
     """loop.busy's default stands for Blender's C drawing: another thread runs Python meanwhile.
     With a 1 s switch interval, a GIL-holding spin of 0.3 s lets no other thread in at all."""
     import threading
+
     from dualpose.addon.core import loop
     before = sys.getswitchinterval()
     sys.setswitchinterval(1.0)

@@ -201,8 +201,8 @@ def test_benchmark_reports_times():
 
 
 def test_bench_infer_smoke(capsys):
-    from dualpose.addon.bench.infer import bench_infer
     import bpy  # noqa: F401  (the CLI package loads Blender modules)
+    from dualpose.addon.bench.infer import bench_infer
     from dualpose.addon.cli.bench import _print
     out = bench_infer(2)
     _print({"infer": out})   # the CLI's own printer, as `dualpose bench infer` runs it

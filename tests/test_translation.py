@@ -197,6 +197,7 @@ def test_root_branch_reads_the_window_not_the_trunk():
         fast(x[:1])
     assert torch.equal(contact, contact2) and torch.equal(vel, vel2)
     assert vel.abs().max() > 0.1
-    assert torch.allclose(fast.root_out[0], contact[0], atol=1e-5) and torch.allclose(fast.root_out[1], vel[0], atol=1e-5)
+    assert torch.allclose(fast.root_out[0], contact[0], atol=1e-5)
+    assert torch.allclose(fast.root_out[1], vel[0], atol=1e-5)
     with pytest.raises(ValueError, match="root must be one of"):
         config.model_config(root="trunk-and-imu")

@@ -167,7 +167,6 @@ def run(out_dir, bvh=None, model_path=None, progress=print):
     key_pose(person, action, applier, local, frames)
     streamed = stream["imu"].shape[0]
     first = last - streamed + 1
-    scene.frame_set(1)
     start = _pelvis_path(person, [1])[0] + torch.tensor([1.2, 0.0, 0.0], dtype=torch.float64)   # beside it
     _key_truth(truth, clip, first_frame=first, start=start)
     scene.frame_start, scene.frame_end = max(1, first), frames[-1]

@@ -74,7 +74,7 @@ def ik_targets(obj, ik, order):
     """{IK control: (DEF bone, role, (upper, mid, end) DEF bones)} of the limbs in ``ik``."""
     out = {}
     for limb, side in sorted(ik):
-        (base, upper, _), (_, end, _) = LIMBS[limb][2]
+        (_, upper, _), (_, end, _) = LIMBS[limb][2]
         chain = (upper + side, LIMBS[limb][3] + side, end + side)
         if all(b in order for b in chain):
             out.update({ctrl + side: (bone + side, role, chain) for ctrl, bone, role in LIMBS[limb][2]
@@ -112,7 +112,7 @@ def key_controls(obj, action, applier, basis, frames, interpolation="LINEAR"):
     fk = [(names[b], control_for(obj, names[b], ik)) for b, _ in applier.targets]
     targets = {c: (d, None, None) for d, c in fk if c}
     targets.update(ik_targets(obj, ik, names))
-    # FK controls parents first, then the IK end controls (placed from the posed pelvis), then
+    # FK controls parents first, then the IK end controls (placed from the posed shoulder or hip), then
     # the IK chain bases (their swivel reads where the end went).
     rank = {None: 0, "end": 1, "base": 2}
     targets = sorted(targets.items(), key=lambda cd: (rank[cd[1][1]], _depth(obj.pose.bones[cd[0]])))

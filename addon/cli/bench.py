@@ -35,8 +35,9 @@ def run(args):
         out["infer"] = infer.bench_infer(args.runs)
     if args.what in ("live", "all"):
         from ..bench import live
-        out["live"] = live.bench_live(seconds=args.seconds, model=args.model, ui_load_ms=args.ui_load, ui_load_gil=args.ui_load_python,
-                                      direct=args.direct, worker=not args.no_worker)
+        out["live"] = live.bench_live(seconds=args.seconds, model=args.model, ui_load_ms=args.ui_load,
+                                      ui_load_gil=args.ui_load_python, direct=args.direct,
+                                      worker=not args.no_worker)
     if args.what in ("bake", "all"):
         from ..bench import bake
         out["bake"] = bake.bench_bake(args.model, runs=args.runs)

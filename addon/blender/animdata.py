@@ -48,7 +48,7 @@ def sample(fcurve, frames):
     """Values [T] at the integer frames `frames` (consecutive): straight from the keys
     when the curve has one key on every frame of its range, else by evaluating it."""
     n = len(fcurve.keyframe_points)
-    if n >= len(frames):
+    if n >= len(frames) and len(frames) > 8:   # a few frames: evaluating beats reading every key
         co = array("f", bytes(8 * n))
         fcurve.keyframe_points.foreach_get("co", co)
         import torch

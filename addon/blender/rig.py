@@ -1,4 +1,6 @@
 """Reading an armature for the pure-torch code: bones, rest pose, channels."""
+import functools
+
 import torch
 from mathutils import Matrix
 
@@ -29,8 +31,15 @@ def unit_scale(obj):
 
 def bone_tuples(obj):
     """(name, parent, head, tail) in armature space, for bone detection."""
-    return [(b.name, b.parent.name if b.parent else None, tuple(b.head_local), tuple(b.tail_local))
-            for b in obj.data.bones]
+    return tuple((b.name, b.parent.name if b.parent else None, tuple(b.head_local), tuple(b.tail_local))
+                 for b in obj.data.bones)
+
+
+@functools.lru_cache(maxsize=32)
+def _detect(bones):
+    """bonemap.detect is a pure function of the bones' names, hierarchy and rest geometry:
+    a bake or synthesis on the same rig does not detect again."""
+    return bonemap.detect(bones)
 
 
 def joint_map(obj):
@@ -39,7 +48,7 @@ def joint_map(obj):
     manual = {e.joint: e.bone for e in rig.bone_map if e.bone} if rig else {}
     bones = bone_tuples(obj)
     try:
-        found = bonemap.detect(bones)
+        found = dict(_detect(bones))
     except bonemap.BoneMapError:
         if not manual:
             raise

@@ -27,6 +27,12 @@ LOW, HIGH = 0.5, 0.9   # contact probability where the foot term starts / fully 
 # translation): 1.0 gave 914 / 650 mm translation error and 0.6x / 0.9x the truth's skate,
 # 0.5 gives 398 / 404 mm and 1.8x / 1.6x.
 FOOT = 0.5
+
+
+def foot_weight(source):
+    """FOOT with the network's velocity; 1 for a pose-only model's fallback, whose velocity is
+    zero: there the planted foot is all there is to move the root."""
+    return 1.0 if source == "fallback" else FOOT
 FPS = 60.0
 _FEET = [skeleton.INDEX[j] for pair in contacts.FEET for j in pair]   # l ankle, l ball, r ankle, r ball
 
@@ -65,9 +71,10 @@ class RootTracker:
     def restore(self, state):
         self.position, self._feet = (None if s is None else s.clone() for s in state)
 
-    def step(self, feet, contact, velocity, root_rot):
+    def step(self, feet, contact, velocity, root_rot, foot=None):
         """feet [2, 2, 3] foot points relative to the pelvis (world axes), contact [2] in 0..1,
-        velocity [3] m/s in the heading frame of root_rot [3, 3] (the pose's root orientation)."""
+        velocity [3] m/s in the heading frame of root_rot [3, 3] (the pose's root orientation);
+        foot: this step's foot weight (default: the tracker's)."""
         feet = feet.to(torch.float64)
         contact = contact.to(torch.float64).clamp(0.0, 1.0)
         lowest = feet[..., 2].amin()
@@ -84,7 +91,7 @@ class RootTracker:
         foot_step = ((before - now) * contact[:, None]).sum(0) / weight.clamp(min=1e-6)
         vel_step = contacts.world_velocity(velocity.to(torch.float64), root_rot.to(torch.float64)) / self.fps
         s = smoothstep((contact.max() - self.low) / (self.high - self.low))
-        w = self.foot * s   # the foot term's share of the horizontal step
+        w = (self.foot if foot is None else foot) * s   # the foot term's share of the horizontal step
         step = w * foot_step + (1 - w) * vel_step
         p = self.position + step
         z = s * ground + (1 - s) * p[2]

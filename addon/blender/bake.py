@@ -70,7 +70,7 @@ def predict_with_root(model, clip, index):
     with torch.inference_mode():
         local, contact, vel, source = translation.root_outputs(model, _window(clip, index))
     check_finite(local)
-    return local[0], rootkeys.future_path(local[0], contact[0], vel[0], clip["root"][index, :3, 3]), source
+    return local[0], rootkeys.future_path(local[0], contact[0], vel[0], clip["root"][index, :3, 3], source), source
 
 
 def check_finite(local):

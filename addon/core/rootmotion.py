@@ -39,7 +39,7 @@ class RootMotion:
         else:
             contact, velocity = translation.fallback(local.double(), feet)
             self.source = "fallback"
-        return self.tracker.step(feet, contact, velocity, local[0].double())
+        return self.tracker.step(feet, contact, velocity, local[0].double(), translation.foot_weight(self.source))
 
 
 def describe(predictor):

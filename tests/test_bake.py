@@ -296,8 +296,8 @@ def test_bake_range_root_keys_follow_the_fused_path(cmu, which, request):
     # The reference trajectory, straight from the model and the fusion.
     windows = clip["imu"].unfold(0, data.WINDOW, 1).permute(0, 3, 1, 2)
     with torch.inference_mode():
-        local, contact, vel, _ = translation.root_outputs(model, windows)
-    path = translation.fuse(local[:, 0], contact[:, 0], vel[:, 0])
+        local, contact, vel, source = translation.root_outputs(model, windows)
+    path = translation.fuse(local[:, 0], contact[:, 0], vel[:, 0], foot=translation.foot_weight(source))
     bones = cmu.data.bones
     mw = cmu.matrix_world
     rest_pelvis = mw @ bones["Hips"].head_local

@@ -11,7 +11,8 @@ FORMAT_VERSION = 1
 KIND = "dualpose-checkpoint"
 
 
-def save(path, model, meta=None, optimizer=None, epoch=None):
+def save(path, model, meta=None, optimizer=None, epoch=None, state=None):
+    """``state``: the weights to write instead of the model's own (same keys)."""
     ckpt = {
         "kind": KIND,
         "format_version": FORMAT_VERSION,
@@ -21,7 +22,7 @@ def save(path, model, meta=None, optimizer=None, epoch=None):
         "output": {"sensed": model.sensed, "smooth": model.smooth},
         "skeleton": {"joints": list(skeleton.JOINTS), "parents": list(skeleton.PARENTS),
                      "offsets": [list(o) for o in skeleton.OFFSETS]},
-        "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
+        "state_dict": {k: v.detach().cpu() for k, v in (state or model.state_dict()).items()},
         "meta": dict(meta or {}),
     }
     if optimizer is not None:

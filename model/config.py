@@ -12,6 +12,9 @@ DEFAULTS = {
     "root": False,
 }
 ROOT_MODES = (False, True, "imu")
+# Output step on the sensed segments (model/sensed.py): none, the current frame, carried over
+# the forecast, or fading over it.
+SENSED_MODES = ("off", "current", "carry", "decay")
 
 
 def model_config(**overrides):

@@ -1,7 +1,7 @@
 """Training options, shared by `dualpose train` and `python -m dualpose.model.train` (no torch import)."""
 
 from .argtypes import float_in, int_in
-from .config import ARCHS
+from .config import ARCHS, SENSED_MODES
 
 
 def add_train_arguments(p):
@@ -21,7 +21,7 @@ def add_train_arguments(p):
     p.add_argument("--threads", type=int_in(1), default=None, help="CPU threads for torch")
     p.add_argument("--resume", action="store_true", help="continue from OUT.last if it exists")
     p.add_argument("--no-heading", action="store_true", help="do not normalise inputs to the pelvis heading")
-    p.add_argument("--sensed", choices=("off", "current", "carry", "decay"), default="decay",
+    p.add_argument("--sensed", choices=SENSED_MODES, default="decay",
                    help="output step: sensed segments set to what the sensors measure, for the current frame "
                         "(current), carried over the forecast (carry) or fading over it (decay, default)")
     p.add_argument("--smooth", type=float_in(0.01, 1.0), default=0.3,

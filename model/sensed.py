@@ -11,9 +11,10 @@ so hands follow their forearm. Future frames get the same local correction ("car
 import torch
 
 from . import skeleton
+from .config import SENSED_MODES
 from .rotations import axis_angle_from_matrix, matrix_from_axis_angle, matrix_from_sixd, sixd_from_matrix
 
-MODES = ("off", "current", "carry", "decay")
+MODES = SENSED_MODES
 DECAY_FRAMES = 10.0   # "decay": the correction fades as exp(-t / DECAY_FRAMES) over the forecast
 
 

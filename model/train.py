@@ -6,7 +6,6 @@ import argparse
 import json
 import math
 import os
-import pathlib
 import random
 import subprocess
 import sys
@@ -89,7 +88,7 @@ def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64,
     # The IMU root branch shares no weight with the pose network, so each keeps its own best
     # epoch: the saved model is the best pose with the best root branch.
     separate_root = getattr(model.net, "root_from_input", False)
-    best_root, root_state = math.inf, None
+    best_root, best_state, root_state = math.inf, None, None
     if resume and os.path.exists(resume):
         ckpt = checkpoint.read(resume)
         model.load_state_dict(ckpt["state_dict"])
@@ -100,7 +99,8 @@ def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64,
         best_root = ckpt["meta"].get("best_root_val", math.inf)
         history = list(ckpt["meta"].get("history", []))
         if separate_root and os.path.exists(out):
-            root_state = _root_state(checkpoint.read(out)["state_dict"])
+            best_state = checkpoint.read(out)["state_dict"]
+            root_state = _root_state(best_state)
         sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda e: 0.98 ** e, last_epoch=start - 1)
     net = model
     if world > 1:
@@ -166,6 +166,8 @@ def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64,
         root_improved = separate_root and root_val < best_root
         if improved:
             best = val
+            if separate_root:
+                best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
         if root_improved:
             best_root, root_state = root_val, _root_state(model.state_dict())
         bad = 0 if improved or root_improved else bad + 1
@@ -174,8 +176,9 @@ def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64,
             if separate_root:
                 meta["best_root_val"] = best_root
             checkpoint.save(out + ".last", model, meta, opt, epoch)
-            if improved or root_improved:
-                _save_best(out, model, meta, root_state if separate_root else None, improved)
+            if improved or root_improved:   # the best pose epoch's weights, with the best root branch's
+                state = {**(best_state or model.state_dict()), **root_state} if separate_root else None
+                checkpoint.save(out, model, meta, state=state)
         if bad >= patience:
             break
     if rank == 0 and not os.path.exists(out):
@@ -201,19 +204,6 @@ def _one_recipe(clips):
 
 def _root_state(state):
     return {k: v.detach().clone() for k, v in state.items() if k.startswith("net.root_head.")}
-
-
-def _save_best(out, model, meta, root_state, pose_improved):
-    """``out`` holds the best pose weights and, with a separate root branch, its best weights."""
-    if pose_improved or not os.path.exists(out):
-        checkpoint.save(out, model, meta)
-    if root_state is not None:
-        ckpt = checkpoint.read(out)
-        ckpt["state_dict"].update(root_state)
-        ckpt["meta"].update(best_root_val=meta["best_root_val"], history=meta["history"],
-                            epochs=meta["epochs"])
-        from . import files
-        files.save_torch(ckpt, pathlib.Path(out))
 
 
 @torch.no_grad()

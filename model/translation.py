@@ -27,14 +27,14 @@ LOW, HIGH = 0.5, 0.9   # contact probability where the foot term starts / fully 
 # translation): 1.0 gave 914 / 650 mm translation error and 0.6x / 0.9x the truth's skate,
 # 0.5 gives 398 / 404 mm and 1.8x / 1.6x.
 FOOT = 0.5
+FPS = 60.0
+_FEET = [skeleton.INDEX[j] for pair in contacts.FEET for j in pair]   # l ankle, l ball, r ankle, r ball
 
 
 def foot_weight(source):
     """FOOT with the network's velocity; 1 for a pose-only model's fallback, whose velocity is
     zero: there the planted foot is all there is to move the root."""
     return 1.0 if source == "fallback" else FOOT
-FPS = 60.0
-_FEET = [skeleton.INDEX[j] for pair in contacts.FEET for j in pair]   # l ankle, l ball, r ankle, r ball
 
 
 def feet_relative(local):

@@ -16,7 +16,7 @@ from ...model import data, evaluate, fk, resample
 from ...model.rotations import matrix_from_sixd
 from ..core import paths, portmap
 from ..core.sim import emulate
-from . import avatar, live, rootkeys, sensors, sources
+from . import avatar, live, rig, rootkeys, sensors, sources
 from .keying import Applier, key_pose, record_action
 
 TAKE = "demo_take.pt"
@@ -68,14 +68,19 @@ def _key_truth(obj, clip, first_frame, start):
     return action
 
 
-def _pelvis_path(obj, frames):
-    """World pelvis positions [T, 3] of obj over scene frames, through Blender's evaluation."""
-    pelvis = obj.pose.bones[Applier(obj).binding.bones[0]]
-    scene, out = bpy.context.scene, []
+def _pelvis(obj):
+    """The pelvis head in the world as Blender evaluates it now."""
+    return obj.matrix_world @ obj.pose.bones[rig.joint_map(obj)["pelvis"]].head
+
+
+def _pelvis_paths(objs, frames):
+    """World pelvis positions [T, 3] of each obj over scene frames, in one pass of frame changes."""
+    scene, out = bpy.context.scene, [[] for _ in objs]
     for f in frames:
         scene.frame_set(f)
-        out.append(tuple(obj.matrix_world @ pelvis.head))
-    return torch.tensor(out, dtype=torch.float64)
+        for path, obj in zip(out, objs, strict=True):
+            path.append(tuple(_pelvis(obj)))
+    return [torch.tensor(path, dtype=torch.float64) for path in out]
 
 
 def _trail(name, points, color):
@@ -124,7 +129,7 @@ def _render(png, avatar_obj, truth_obj, frame, paths):
         curve = bpy.data.curves.new(text, "FONT")
         curve.body, curve.align_x, curve.size, curve.extrude = text, "CENTER", 0.3, 0.02
         label = bpy.data.objects.new(f"Label {text}", curve)
-        pelvis = obj.matrix_world @ obj.pose.bones[Applier(obj).binding.bones[0]].head
+        pelvis = _pelvis(obj)
         label.location = Vector((pelvis.x + 0.3, pelvis.y, 2.2))
         label.rotation_euler = (math.radians(62), 0, math.pi / 2)   # facing the camera
         label.color = (0.95, 0.95, 0.95, 1)
@@ -167,11 +172,11 @@ def run(out_dir, bvh=None, model_path=None, progress=print):
     key_pose(person, action, applier, local, frames)
     streamed = stream["imu"].shape[0]
     first = last - streamed + 1
-    start = _pelvis_path(person, [1])[0] + torch.tensor([1.2, 0.0, 0.0], dtype=torch.float64)   # beside it
+    start = _pelvis_paths([person], [1])[0][0] + torch.tensor([1.2, 0.0, 0.0], dtype=torch.float64)   # beside it
     _key_truth(truth, clip, first_frame=first, start=start)
     scene.frame_start, scene.frame_end = max(1, first), frames[-1]
     shown = list(range(max(1, first), last + 1))
-    est_path, true_path = _pelvis_path(person, shown), _pelvis_path(truth, shown)
+    est_path, true_path = _pelvis_paths([person, truth], shown)
     offset = true_path[0] - est_path[0]
     travel = {"estimated_m": round(float((est_path[-1, :2] - est_path[0, :2]).norm()), 2),
               "true_m": round(float((true_path[-1, :2] - true_path[0, :2]).norm()), 2),

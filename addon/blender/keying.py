@@ -148,7 +148,7 @@ def key_pose(obj, action, applier, local, frames, root_loc=None, interpolation="
         raise DualPoseError("the pose to key is not finite (NaN/inf; a diverged model or bad IMU data): "
                             "no key written; retrain the model or check the take")
     from . import rigify
-    if rigify.is_rigify(obj):   # DEF bones are driven by the rig: key its FK controls
+    if rigify.is_rigify(obj):   # DEF bones are driven by the rig: key its controls
         return rigify.key_controls(obj, action, applier, basis, frames, interpolation)
     channels = 0
     curves = {(fc.data_path, fc.array_index): fc for fc in animdata.fcurves(obj, action)} \

@@ -124,15 +124,15 @@ def key_controls(obj, action, applier, basis, frames, interpolation="LINEAR"):
     try:
         for t, frame in enumerate(frames):
             scene.frame_set(int(frame), subframe=float(frame) - int(frame))
-            want = {d: _posed_matrix(obj, applier, basis[t], d) for _, (d, _, _) in targets}
+            bones = {d for _, (d, _, chain) in targets for d in (d, *(chain or ()))}
+            want = {d: _posed_matrix(obj, applier, basis[t], d) for d in bones}
             for ctrl, (d, role, chain) in targets:
                 pc = obj.pose.bones[ctrl]
                 if role:
                     # The network gives rotations; where the shoulder or hip is, the rig decides
                     # (its pelvis turns about the torso pivot). The hand or foot goes where the
                     # predicted limb puts it from there.
-                    top = chain[0]
-                    shift = obj.pose.bones[top].head - _posed_matrix(obj, applier, basis[t], top).translation
+                    shift = obj.pose.bones[chain[0]].head - want[chain[0]].translation
                 m = want[d] @ (obj.data.bones[d].matrix_local.inverted() @ obj.data.bones[ctrl].matrix_local)
                 loc = m.translation + shift if role == "end" else pc.matrix.to_translation()
                 m = m.to_3x3().normalized().to_4x4()
@@ -140,7 +140,7 @@ def key_controls(obj, action, applier, basis, frames, interpolation="LINEAR"):
                 pc.matrix = m
                 layer.update()
                 if role == "base":   # twice: the IK re-solves after each turn
-                    knee = _posed_matrix(obj, applier, basis[t], chain[1]).translation + shift
+                    knee = want[chain[1]].translation + shift
                     _swivel(obj, pc, chain, knee, layer)
                     _swivel(obj, pc, chain, knee, layer)
                 mats[ctrl].append(pc.matrix_basis.copy())

@@ -2,6 +2,7 @@
 import sys
 
 from ...model.argtypes import float_in, int_in
+from ...model.config import SENSED_MODES
 from ...model.errors import DualPoseError
 from ..core import torch_env
 from ..core.progress import Progress
@@ -23,7 +24,7 @@ def add_parser(sub):
     p.add_argument("--json", metavar="REPORT.json", nargs="?", const="-",
                    help="write the report as JSON (to a file, and always as the last stdout line)")
     p.add_argument("--runs", type=int_in(1), default=200, help="timed inference runs (median reported)")
-    p.add_argument("--sensed", choices=("off", "current", "carry", "decay"),
+    p.add_argument("--sensed", choices=SENSED_MODES,
                    help="override the checkpoint's sensed-segment output step (ablations)")
     p.add_argument("--smooth", type=float_in(0.01, 1.0), help="override the checkpoint's output filter")
     p.add_argument("--root-plot", metavar="PATHS.svg",

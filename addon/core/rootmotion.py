@@ -32,14 +32,15 @@ class RootMotion:
         if self.mode != "world":
             return None
         out = getattr(predictor, "root_out", None)
-        feet = translation.feet_relative(local.double())
+        local = local.double()
+        feet = translation.feet_relative(local)
         if out is not None:
             contact, velocity = out[0][0], out[1][0]
             self.source = "heads"
         else:
-            contact, velocity = translation.fallback(local.double(), feet)
+            contact, velocity = translation.fallback(local, feet)
             self.source = "fallback"
-        return self.tracker.step(feet, contact, velocity, local[0].double(), translation.foot_weight(self.source))
+        return self.tracker.step(feet, contact, velocity, local[0], translation.foot_weight(self.source))
 
 
 def describe(predictor):

@@ -28,6 +28,7 @@ FORMAT_VERSION = 1
 _CODES = {torch.float32: ("f4", "f"), torch.float64: ("f8", "d"), torch.int64: ("i8", "q"),
           torch.bool: ("b1", "b")}
 _DTYPES = {"f4": torch.float32, "f8": torch.float64, "i8": torch.int64, "b1": torch.bool}
+_NO_ROOT = (float("nan"),) * 3   # a frame's root in place (root motion off)
 
 
 def _enc(values, dtype, shape):
@@ -166,9 +167,6 @@ class TakeWriter:
                    "root": _enc([float(c) for f in frames for c in (f[6] if f[6] is not None else _NO_ROOT)],
                                 torch.float64, (t, 3))}
         yield from other
-
-
-_NO_ROOT = (float("nan"),) * 3
 
 
 def recover(journal):

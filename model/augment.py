@@ -9,7 +9,7 @@ far above what a sensor reads; accelerations get their noise directly.
 import torch
 
 from . import dataset
-from .rotations import matrix_from_axis_angle
+from .rotations import matrix_from_axis_angle, matrix_to_quat, quat_to_matrix, slerp
 
 DEFAULTS = {
     "acc_noise": 0.05,        # m/s^2 white noise (std)
@@ -50,3 +50,36 @@ def corrupt_windows(x, generator, params=None):
     seed = int(torch.randint(0, 2 ** 31 - 1, (1,), generator=generator))
     flat = x.permute(1, 0, 2, 3).reshape(s, b * n, f)
     return corrupt(flat, seed=seed, params=params).reshape(s, b, n, f).permute(1, 0, 2, 3)
+
+
+def time_warp(clip, factor):
+    """A dataset clip played ``factor`` times as fast (tempo variety; 0.8-1.25 in training).
+
+    Rotations slerp between the source frames; what is a time derivative scales with it, since
+    d/dt p(factor·t) = factor·p' and d²/dt² = factor²·p'': accelerations by factor², angular and
+    root velocities by factor. Contacts take the nearer source frame's label. Only the keys
+    training reads are warped (imu, rotations, contact, root_velocity)."""
+    t = clip["imu"].shape[0]
+    u = torch.arange(0.0, t - 1 + 1e-9, factor, dtype=torch.float64)
+    i0 = u.floor().long().clamp(max=t - 1)
+    i1 = (i0 + 1).clamp(max=t - 1)
+    w = u - i0.double()
+
+    def lerp(x):
+        wx = w.reshape(-1, *[1] * (x.dim() - 1)).to(x.dtype)
+        return x[i0] + (x[i1] - x[i0]) * wx
+
+    def slerp_matrices(m):
+        q = matrix_to_quat(m.double())
+        wq = w.reshape(-1, *[1] * (q.dim() - 1))
+        return quat_to_matrix(slerp(q[i0], q[i1], wq)).to(m.dtype)
+
+    rot, acc, gyro = dataset.split(clip["imu"])
+    out = dict(clip, imu=dataset.join(slerp_matrices(rot), lerp(acc) * factor ** 2, lerp(gyro) * factor),
+               rotations=slerp_matrices(clip["rotations"]),
+               source=dict(clip["source"], time_warp=factor))
+    if "contact" in clip:
+        out["contact"] = clip["contact"][torch.where(w < 0.5, i0, i1)]
+    if "root_velocity" in clip:
+        out["root_velocity"] = lerp(clip["root_velocity"]) * factor
+    return out

@@ -69,6 +69,8 @@ class SelfAttention(nn.Module):
     not, so call `forget_folds(model)` after one).
     """
 
+    dropout = 0.0  # training only (set_dropout); not in the config: inference is unchanged
+
     def __init__(self, width):
         super().__init__()
         self.width = width
@@ -86,7 +88,7 @@ class SelfAttention(nn.Module):
             k = x
         # SDPA's default scale is 1/sqrt(q.size(-1)) = 1/sqrt(d) (Eqs. 16-17); it
         # beat an explicit matmul-softmax-matmul ~2x at these sizes on CPU.
-        return x + fn.scaled_dot_product_attention(q, k, v)
+        return x + fn.dropout(fn.scaled_dot_product_attention(q, k, v), self.dropout, self.training)
 
     def folded(self):
         """[W_Q W_Kᵀ | W_V], cached per parameter version."""
@@ -113,11 +115,21 @@ def forget_folds(model):
             m._fold = (None, None)
 
 
+def set_dropout(model, p):
+    """Dropout p on every attention and feed-forward output before its residual add (training
+    only: eval() and the folded live network ignore it)."""
+    for m in model.modules():
+        if isinstance(m, (SelfAttention, FeedForward)):
+            m.dropout = p
+
+
 class FeedForward(nn.Module):
     """Post-norm transformer tail of a block: LN(h + FFN(h)), per frame.
 
     ReLU as in Vaswani et al.: GELU alone cost 5-10x more per call on this CPU.
     """
+
+    dropout = 0.0  # training only (set_dropout)
 
     def __init__(self, width, mult):
         super().__init__()
@@ -126,7 +138,7 @@ class FeedForward(nn.Module):
         self.norm = nn.LayerNorm(width)
 
     def forward(self, h):  # [B, S, d]
-        return self.norm(h + self.down(fn.relu(self.up(h))))
+        return self.norm(h + fn.dropout(self.down(fn.relu(self.up(h))), self.dropout, self.training))
 
     def macs(self, tokens):
         return 2 * tokens * self.up.in_features * self.up.out_features

@@ -34,5 +34,10 @@ def add_train_arguments(p):
     p.add_argument("--no-noise", action="store_true", help="no sensor noise / mounting-error augmentation")
     p.add_argument("--no-root", action="store_true",
                    help="pose only: no contact / root-velocity heads (Table 1's networks)")
+    p.add_argument("--dropout", type=float_in(0.0, 0.9), default=0.0,
+                   help="dropout on the attention and feed-forward outputs (training only)")
+    p.add_argument("--weight-decay", type=float_in(0.0), default=0.0, help="AdamW's decoupled weight decay")
+    p.add_argument("--time-warp", type=float_in(0.5, 2.0), nargs="+", default=(), metavar="F",
+                   help="also train on every training clip played F times as fast (e.g. 0.8 0.9 1.1 1.25)")
     p.add_argument("--rot-weight", type=float_in(0.0), default=0.1,
                    help="weight of the 6D rotation term added to Eq. 25")

@@ -53,7 +53,7 @@ def _dist():
 def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64, device="cpu", seed=0,
           epoch_windows=20000, patience=4, resume=None, progress=None, threads=None, heading=True, mirrored=True,
           noise=True, rot_weight=ROT_WEIGHT, return_model=False, root=True, val_subjects=None,
-          sensed="decay", smooth=0.3):
+          sensed="decay", smooth=0.3, dropout=0.0, weight_decay=0.0, time_warp=()):
     rank, world = _dist()
     if epochs < 1:
         raise DualPoseError(f"epochs={epochs}: train at least 1 epoch (an untrained model is never saved)")
@@ -73,7 +73,9 @@ def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64,
     data.check_sites(clips, sites)
     synthesis = _one_recipe(clips)
     train_ids, val_ids = data.split_by_subject(clips, seed=seed, val_subjects=val_subjects)
-    train_set = data.Windows([clips[i] for i in train_ids], sites, stride=1, pad_short=True)
+    train_clips = [clips[i] for i in train_ids]
+    train_clips += [augment.time_warp(c, f) for f in time_warp for c in train_clips]
+    train_set = data.Windows(train_clips, sites, stride=1, pad_short=True)
     val_set = data.Windows([clips[i] for i in val_ids], sites, stride=5)
     if len(train_set) == 0 or len(val_set) == 0:
         raise DualPoseError("too little data: training and validation each need clips of at least "
@@ -82,7 +84,8 @@ def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64,
     root = ("imu" if root is True else root) or False
     config = networks.model_config(arch=arch, layers=layers, sensors=sensors, root=root)
     model = PoseModel(config, sites, mean, std, heading=heading).to(device)
-    opt = torch.optim.Adam(model.parameters(), lr=1e-3)
+    networks.set_dropout(model, dropout)
+    opt = torch.optim.AdamW(model.parameters(), lr=1e-3, weight_decay=weight_decay)  # 0: Adam
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda e: 0.98 ** e)
     start, best, history = 0, math.inf, []
     # The IMU root branch shares no weight with the pose network, so each keeps its own best
@@ -113,7 +116,9 @@ def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64,
         "rot_weight": rot_weight, "heading": heading, "root": bool(root), "synthesis": synthesis,
         "skipped": skipped,
         "short_clips_padded": sum(1 for c in clips if c["imu"].shape[0] < data.WINDOW + data.FUTURE),
-        "augmentation": {"mirror": mirrored, "noise": augment.DEFAULTS if noise else None},
+        "augmentation": {"mirror": mirrored, "noise": augment.DEFAULTS if noise else None,
+                         "time_warp": list(time_warp)},
+        "regularisation": {"dropout": dropout, "weight_decay": weight_decay},
     }
     bad, t0 = 0, time.perf_counter()
     per_epoch = min(epoch_windows, len(train_set)) // (batch * world)
@@ -244,7 +249,8 @@ def run(args, progress=None):
                  progress=progress, threads=args.threads, mirrored=not args.no_mirror,
                  heading="root" if args.inputs == "root" else not args.no_heading,
                  noise=not args.no_noise, rot_weight=args.rot_weight, val_subjects=args.val_subjects,
-                 root=not getattr(args, "no_root", False), sensed=args.sensed, smooth=args.smooth)
+                 root=not getattr(args, "no_root", False), sensed=args.sensed, smooth=args.smooth,
+                 dropout=args.dropout, weight_decay=args.weight_decay, time_warp=tuple(args.time_warp))
 
 
 def _line_progress(epoch, step, steps, train_loss, val_loss):

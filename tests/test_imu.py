@@ -2,7 +2,7 @@
 import math
 
 import torch
-from dualpose.model import augment, imu, resample, rotations
+from dualpose.model import augment, dataset, imu, resample, rotations
 
 
 def spin(omega, fps, frames, axis=2):
@@ -82,6 +82,31 @@ def test_augmentation_is_reproducible_and_keeps_rotations_valid():
     eye = torch.eye(3, dtype=torch.float64).expand_as(rot)
     assert torch.allclose(rot @ rot.transpose(-1, -2), eye, atol=1e-9)
     assert a[..., 9:].abs().mean() > 0.01
+
+
+def test_time_warp_scales_derivatives_by_hand():
+    # A spin at 2 rad/s, a constant 1.5 m/s^2 and a walk at 1 m/s, played 1.25x as fast: frame k
+    # samples source time 1.25 k / 60; a rate scales by 1.25, an acceleration by 1.25^2.
+    t = 101
+    r = spin(2.0, 60.0, t).expand(t, 6, 3, 3)
+    acc = torch.tensor([0.0, 0.0, 1.5], dtype=torch.float64).expand(t, 6, 3)
+    gyro = torch.tensor([0.0, 0.0, 2.0], dtype=torch.float64).expand(t, 6, 3)
+    contact = (torch.arange(t) // 10 % 2).double()[:, None].expand(t, 2)
+    clip = {"imu": dataset.join(r, acc, gyro), "rotations": spin(2.0, 60.0, t).expand(t, 22, 3, 3),
+            "contact": contact, "root_velocity": torch.tensor([0.0, -1.0, 0.0], dtype=torch.float64).expand(t, 3),
+            "sites": ["pelvis"] * 6, "source": {"file": "hand-made"}}
+    w = augment.time_warp(clip, 1.25)
+    k = torch.arange(81)
+    assert w["imu"].shape == (81, 6, 15) and w["rotations"].shape == (81, 22, 3, 3)
+    rot, a, g = dataset.split(w["imu"])
+    want = spin(2.0, 60.0 / 1.25, 81)
+    assert torch.allclose(rot[:, 3], want[:, 0], atol=1e-9) and torch.allclose(w["rotations"][:, 7], want[:, 0], atol=1e-9)
+    assert torch.allclose(a[..., 2], torch.full((81, 6), 1.5 * 1.5625, dtype=torch.float64))
+    assert torch.allclose(g[..., 2], torch.full((81, 6), 2.5, dtype=torch.float64))
+    assert torch.allclose(w["root_velocity"][:, 1], torch.full((81,), -1.25, dtype=torch.float64))
+    nearest = ((k * 1.25).floor() + ((k * 1.25) % 1 >= 0.5)).long()
+    assert torch.equal(w["contact"], contact[nearest]) and w["source"]["time_warp"] == 1.25
+    assert clip["imu"].shape[0] == t   # the source clip is untouched
 
 
 def test_mirroring_is_consistent_with_the_equations_and_fk():

@@ -161,6 +161,20 @@ def test_streaming_equals_offline():
         live.push(torch.zeros(5, 15))
 
 
+def test_dropout_trains_only():
+    from dualpose.model.networks import set_dropout
+    torch.manual_seed(7)
+    net = build_model(model_config(layers=2, frames=10, future=4))
+    x = torch.randn(2, 10, 6, 15)
+    with torch.no_grad():
+        plain = net(x)
+        set_dropout(net, 0.3)
+        assert torch.equal(net.eval()(x), plain)          # inference: unchanged
+        noisy = net.train()(x)
+    assert not torch.allclose(noisy, plain, atol=1e-4)     # training: outputs dropped
+    assert {m.dropout for m in net.modules() if hasattr(m, "dropout")} == {0.3}
+
+
 def test_small_net_learns():
     torch.manual_seed(6)
     net = build_model(model_config(layers=1, frames=10, future=4, hidden=64))

@@ -71,10 +71,11 @@ class RootTracker:
     def restore(self, state):
         self.position, self._feet = (None if s is None else s.clone() for s in state)
 
-    def step(self, feet, contact, velocity, root_rot, foot=None):
+    def step(self, feet, contact, velocity, root_rot, foot=None, frames=1):
         """feet [2, 2, 3] foot points relative to the pelvis (world axes), contact [2] in 0..1,
         velocity [3] m/s in the heading frame of root_rot [3, 3] (the pose's root orientation);
-        foot: this step's foot weight (default: the tracker's)."""
+        foot: this step's foot weight (default: the tracker's); frames: how many frames passed
+        since the last step (live, after a backlog whose older ticks were not fused)."""
         feet = feet.to(torch.float64)
         contact = contact.to(torch.float64).clamp(0.0, 1.0)
         lowest = feet[..., 2].amin()
@@ -89,7 +90,7 @@ class RootTracker:
         before = self._feet[torch.arange(2), k]
         weight = contact.sum()
         foot_step = ((before - now) * contact[:, None]).sum(0) / weight.clamp(min=1e-6)
-        vel_step = contacts.world_velocity(velocity.to(torch.float64), root_rot.to(torch.float64)) / self.fps
+        vel_step = contacts.world_velocity(velocity.to(torch.float64), root_rot.to(torch.float64)) * frames / self.fps
         s = smoothstep((contact.max() - self.low) / (self.high - self.low))
         w = (self.foot if foot is None else foot) * s   # the foot term's share of the horizontal step
         step = w * foot_step + (1 - w) * vel_step

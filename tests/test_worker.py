@@ -99,6 +99,31 @@ def test_a_backlog_runs_the_network_once_on_the_newest_tick():
     assert len(s.stats.inference) == 1
 
 
+class Walking(Counting):
+    """The rest pose, both feet in the air and the root moving at 1 m/s along -y (heading frame)."""
+
+    def push(self, frame):
+        super().push(frame)
+        self.root_out = (torch.zeros(31, 2), torch.tensor([0.0, -1.0, 0.0]).expand(31, 3))
+        return sixd_from_matrix(torch.eye(3)).expand(31, 22, 6)
+
+
+def test_root_motion_spans_a_backlog():
+    # Fused every tick or once per backlog of four, the root covers the same ground: 4 frames at
+    # 1 m/s between two poses four ticks apart (the velocity term spans the skipped frames).
+    every = session.LiveSession(Walking(), SITES)
+    a = every.step(1 / 60, tick_items(0))
+    b = every.step(5 / 60, [p for k in range(1, 5) for p in tick_items(k)])
+    s = session.LiveSession(Walking(), SITES)
+    w = InferenceWorker(s, queue.Queue(), clock=lambda: 0.0)
+    c = w.process(tick_items(0), now=1 / 60)
+    assert w.take() is c
+    d = w.process([p for k in range(1, 5) for p in tick_items(k)], now=5 / 60)
+    assert s.stats.late == 3 and every.stats.late == 0
+    step = torch.tensor([0.0, -4.0 / 60, 0.0], dtype=torch.float64)
+    assert torch.allclose(b.root - a.root, step) and torch.allclose(d.root - c.root, step)
+
+
 def test_session_step_keeps_every_tick_without_the_worker():
     pred = Counting()
     s = session.LiveSession(pred, SITES)

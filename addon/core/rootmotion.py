@@ -26,9 +26,10 @@ class RootMotion:
     def reset(self, origin=None):
         self.tracker.reset(origin)
 
-    def step(self, local, predictor=None):
+    def step(self, local, predictor=None, frames=1):
         """local [J, 3, 3] the shown frame's canonical local rotations -> pelvis position [3]
-        (canonical metres, floor z = 0) or None in place."""
+        (canonical metres, floor z = 0) or None in place. frames: frames since the last step
+        (the feet span them already; the velocity term is scaled to them)."""
         if self.mode != "world":
             return None
         out = getattr(predictor, "root_out", None)
@@ -40,7 +41,7 @@ class RootMotion:
         else:
             contact, velocity = translation.fallback(local, feet)
             self.source = "fallback"
-        return self.tracker.step(feet, contact, velocity, local[0], translation.foot_weight(self.source))
+        return self.tracker.step(feet, contact, velocity, local[0], translation.foot_weight(self.source), frames)
 
 
 def describe(predictor):

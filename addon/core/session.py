@@ -89,6 +89,7 @@ class LiveSession:
         self._pending = []  # completion times of ticks not yet applied
         self._last_out = None  # the model's last output, to bridge a sensor gap
         self._gap = 0  # ticks into the current gap
+        self._skipped = 0  # backlog ticks not fused since the last pose (root motion spans them)
 
     # --- settings ---
     def set_ahead(self, k):
@@ -250,6 +251,7 @@ class LiveSession:
         if skip:  # a backlog: the frame enters the window, the network runs on a newer tick
             self.predictor.append(frame)
             self.stats.late += 1
+            self._skipped += 1
             if self.recorder is not None:
                 self.recorder.frame(tick.index, tick.time, frame, tick.fresh, None)
             return None
@@ -267,7 +269,8 @@ class LiveSession:
         ghost = matrix_from_sixd(out[1:].float()) if self.ghost else None
         self.stats.applied += 1
         self._pending.append(tick.complete)
-        root = self.root_motion.step(local, self.predictor)
+        root = self.root_motion.step(local, self.predictor, frames=1 + self._skipped)
+        self._skipped = 0
         if self.recorder is not None:
             self.recorder.frame(tick.index, tick.time, frame, tick.fresh, matrix_to_quat(local), root=root)
         return Pose(tick.index, tick.time, tick.complete, local, ghost, root=root)

@@ -520,7 +520,7 @@ def run_live(fr, protocol, obj, tmp_path, hold=1.5, **emu_kw):
     lp.open()
     emu.start()
     try:
-        summary = lp.run_headless(hold + len(fr) / 60 + 0.4)
+        summary = lp.run_headless(hold + len(fr) / 60 + 30, until=emu.finished)  # to the take's end
     finally:
         emu.stop()
     return lp, emu, summary, got
@@ -590,7 +590,7 @@ def test_unplug_mid_stream_survives_and_reconnects(scene, clip, tmp_path):
     lp.open()
     emu.start()
     try:
-        summary = lp.run_headless(len(fr) / 60 + 0.4 + 0.6)
+        summary = lp.run_headless(len(fr) / 60 + 30, until=emu.finished)
     finally:
         emu.stop()
     kinds = [k for _, k, _ in lp.session.messages]
@@ -791,10 +791,10 @@ def test_root_moves_on_a_replayed_walk_and_stays_on_a_stand(scene, clip, tmp_pat
         lp.open()
         emu.start()
         try:
-            lp.run_headless(1.5 + len(fr) / 60 + 0.4)
+            lp.run_headless(1.5 + len(fr) / 60 + 30, until=emu.finished)
         finally:
             emu.stop()
-        path = torch.tensor(seen[-120:], dtype=torch.float64)
+        path = torch.tensor(seen[-150:], dtype=torch.float64)   # the take after the T-pose hold (170 frames)
         travel[name] = float((path[-1, :2] - path[0, :2]).norm())
         # Recording keys the root as live showed it: the last keyed frame, through Blender's own
         # evaluation, puts the pelvis where the last live pose did.

@@ -253,7 +253,7 @@ def test_no_bpy_call_off_the_main_thread(monkeypatch, tmp_path):
     lp.open()
     emu.start()
     try:
-        summary = lp.run_headless(150 / 60 + 0.3)
+        summary = lp.run_headless(150 / 60 + 30, until=emu.finished)
     finally:
         emu.stop()
     assert summary["frames_applied"] > 40 and summary["model"].endswith("dualpose-da3.pt")

@@ -14,6 +14,7 @@ pump (what a bpy timer callback holds Blender's main thread for).
 import collections
 import contextlib
 import hashlib
+import math
 import queue
 import sys
 import time
@@ -26,6 +27,7 @@ from .session import ms_percentiles
 from .worker import InferenceWorker
 
 POLL_S = 1.0 / 240.0
+DRAIN_S = 0.4   # run_headless(until=...): pumping on after a replayed take ends, for its last ticks
 SWITCH_S = 0.0005
 _current = None
 _last = None
@@ -234,14 +236,18 @@ class LiveLoop:
             return None
         return self._interval
 
-    def run_headless(self, seconds=None, stop_on_fatal=True):
+    def run_headless(self, seconds=None, stop_on_fatal=True, until=None):
         """Pumps the step for ``seconds`` (None: until KeyboardInterrupt); raises DualPoseError on a
-        fatal port problem or failed calibration when ``stop_on_fatal``."""
+        fatal port problem or failed calibration when ``stop_on_fatal``. until: an Event (a
+        replayed take's end): once it is set, pump DRAIN_S more and stop, whatever ``seconds``."""
         try:
             if not self.running:
                 self.open()
             end = None if seconds is None else time.monotonic() + seconds
             while end is None or time.monotonic() < end:
+                if until is not None and until.is_set():
+                    end = min(end or math.inf, time.monotonic() + DRAIN_S)
+                    until = None
                 self.pump(wait=POLL_S)
                 if self.ui_load:
                     busy(self.ui_load, self.ui_load_gil)

@@ -141,6 +141,16 @@ def _loop(pred, tmp_path=None):
     return loop.LiveLoop(s, {}, "witmotion", worker=True, threads=0)
 
 
+def test_headless_run_ends_after_the_take_it_waits_for():
+    import time
+    ended = threading.Event()
+    ended.set()   # the replayed take already ended: pump DRAIN_S more, not the 60 s asked for
+    lp = _loop(Counting())
+    t0 = time.monotonic()
+    lp.run_headless(60.0, until=ended)
+    assert loop.DRAIN_S <= time.monotonic() - t0 < 10.0 and not lp.running
+
+
 def test_stop_while_an_inference_is_in_flight_then_start_again(tmp_path):
     gate = threading.Event()
     pred = Counting(gate)

@@ -516,7 +516,7 @@ def run_live(fr, protocol, obj, tmp_path, hold=1.5, **emu_kw):
     # machine the worker would rightly supersede some (tests/test_worker.py covers it, with clocks).
     lp = live.make_loop(SITES, portmap.bind(SITES, paths, protocol), protocol, obj=obj,
                         take_path=tmp_path / "t.take", on_pose=on_pose, worker=False)
-    lp.session.calibrate(None, "tpose", hold - 0.5)
+    lp.session.calibrate(None, "tpose", hold - 1.0)   # 1 s of margin: a slow start must not eat clip frames
     lp.open()
     emu.start()
     try:

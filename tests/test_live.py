@@ -257,6 +257,26 @@ def test_ticks_decimate_a_100hz_sensor_to_60():
     assert 175 <= len(out) <= 185 and sum(ta.resampled) == 300 - len(out)
 
 
+def test_ticks_keep_every_sample_of_a_60hz_sensor_that_arrives_in_bursts():
+    # The host stalls and reads 200 ms of samples at once (a loaded machine, a USB adapter's
+    # buffering): that is no faster sensor, so nothing is decimated and every sample is a tick.
+    ta = ticks.TickAssembler(1, stale_after=1.0)
+    out = []
+    for k in range(600):
+        arrival = (k // 12 + 1) * 0.2
+        ta.push(0, k, arrival)
+        out += ta.poll(arrival)
+    assert sum(ta.resampled) == 0 and [t.samples[0] for t in out] == list(range(600))
+    # A real 100 Hz sensor read in the same bursts is still decimated to 60 Hz.
+    ta = ticks.TickAssembler(1, stale_after=1.0)
+    kept = 0
+    for k in range(1000):
+        arrival = (k // 20 + 1) * 0.2
+        ta.push(0, k, arrival)
+        kept += len(ta.poll(arrival))
+    assert 595 <= kept <= 620  # 3 in 5, once two bursts have measured the rate
+
+
 def test_ticks_report_stale_and_back():
     ta = ticks.TickAssembler(2)
     for k in range(3):
@@ -494,7 +514,8 @@ def readings(clip, seed=3):
 
 
 def read_back(obj):
-    """on_pose hook: after each applied tick, the armature's canonical pose as Blender evaluates it."""
+    """on_pose hook: after each shown pose, (its tick index, the armature's canonical pose as
+    Blender evaluates it)."""
     b, world = Binding(obj), rig.world_matrix(obj)
     eye = torch.eye(4, dtype=torch.float64)
     out = []
@@ -503,7 +524,7 @@ def read_back(obj):
         bpy.context.view_layer.update()
         mats = torch.stack([world @ rig.to_tensor(obj.pose.bones[n].matrix) if n else eye for n in b.bones])
         r = torch.linalg.svd(mats[:, :3, :3])
-        out.append(b.retarget.global_rotations((r.U @ r.Vh).unsqueeze(0))[0])
+        out.append((pose and pose.index, b.retarget.global_rotations((r.U @ r.Vh).unsqueeze(0))[0]))
     return out, on_pose
 
 
@@ -535,7 +556,7 @@ def test_end_to_end_over_ptys(scene, mocap, clip, tmp_path, protocol):
     else:
         obj = avatar.build_avatar()
     lp, emu, summary, got = run_live(readings(clip), protocol, obj, tmp_path)
-    assert summary["calibrated"] and summary["frames_dropped"] == 0
+    assert summary["calibrated"] and summary["frames_dropped"] == summary["late"] <= 0.5 * len(got)
     sent = {s: 0 for s in range(6)}
     for port in emu.sent:
         for s, _, st in port:
@@ -543,20 +564,23 @@ def test_end_to_end_over_ptys(scene, mocap, clip, tmp_path, protocol):
     assert list(summary["frames_received"].values()) == [sent[s] for s in range(6)]
     assert set(summary) == {"frames_received", "frames_applied", "frames_dropped", "stale_events",
                             "latency_ms", "calibrated", "main_thread_ms", "inference_ms", "late", "model"}
-    # The last T shown poses are the clip: each segment of each pose is clip frame i-1, i or i+1
-    # (a sample that missed its tick's deadline is held a tick: on a loaded machine that shifts
-    # the poses before it by one). Where one shift alone matches, it is exact at the end and
-    # changes only at such holds: no pose is off by a frame for good.
+    # Each shown pose is its tick's clip frame, counted back from the last tick: the clip's last
+    # frame (ticks from before all sensors first spoke, or samples dropped from a stalled main
+    # thread's backlog, offset earlier ones by `slack`). A sample that missed its tick's deadline
+    # is held a tick, so each segment is frame j - 1, j or j + 1. On a loaded machine a pose
+    # superseded in the same step by a newer one is never shown (counted late): it is absent here.
     gt = retarget.to_global(clip["rotations"].to(torch.float64))[:, SEG]
-    n = gt.shape[0]
-    assert len(got) >= n
-    shown = torch.stack(got[-n:])[:, SEG]
-    err = torch.stack([angle_deg(shown, torch.roll(gt, k, 0)) for k in (-1, 0, 1)])  # [3, T, 6]
-    assert err[:, 1:-1].amin(0).max() < BOUND_DEG, err[:, 1:-1].amin(0).max()
-    match = err[:, 1:-1].amax(-1) < BOUND_DEG                                         # [3, T-2]
-    shift = match.float().argmax(0)[match.sum(0) == 1] - 1       # frames only one shift matches
-    holds = int((shift[1:] != shift[:-1]).sum())
-    assert len(shift) > n / 3 and shift[-1] == 0 and holds <= 3, (len(shift), n, shift.tolist())
+    n, ta = gt.shape[0], lp.session.ticks
+    slack = lp.session.stats.waiting + max(o + r for o, r in zip(ta.overflow, ta.realigned, strict=True))
+    last = ta.index - 1
+    assert got[-1][0] == last  # the last tick is shown
+    shown = [(k - last + n - 1, rots[SEG]) for k, rots in got if k is not None and k > last - n]
+    assert len(shown) > n / 3, (len(shown), n)
+    for j, rots in shown:
+        near = gt[max(0, j - 1 - slack):j + 2]
+        err = angle_deg(rots.expand_as(near), near).amin(0)  # per segment, its best frame
+        assert err.max() < BOUND_DEG, (j, slack, err.tolist())
+    assert angle_deg(shown[-1][1], gt[-1]).max() < BOUND_DEG  # the end is exact: no lasting shift
     # Gravity removed and gyro in the virtual sensor frame, as synthesis: the recorded frames.
     tk = lp.take
     assert tk["raw"]["sensor"].shape[0] == sum(sent.values())  # every sample received is recorded
@@ -623,7 +647,7 @@ def test_record_action_from_a_take(scene, tmp_path):
     got, on_pose = read_back(obj)
     scene.frame_set(7)  # tick 6: the pelvis turned 18 degrees
     on_pose(None)
-    assert angle_deg(got[0][0], rot(z=18)) < 0.01
+    assert angle_deg(got[0][1][0], rot(z=18)) < 0.01
 
 
 def test_ghost_copy_and_operators(scene):

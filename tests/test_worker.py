@@ -119,17 +119,20 @@ def test_root_motion_spans_a_backlog():
     c = w.process(tick_items(0), now=1 / 60)
     assert w.take() is c
     d = w.process([p for k in range(1, 5) for p in tick_items(k)], now=5 / 60)
-    assert s.stats.late == 3 and every.stats.late == 0
+    assert s.stats.late == 3 and every.stats.late == 3  # either way only the newest pose is shown
     step = torch.tensor([0.0, -4.0 / 60, 0.0], dtype=torch.float64)
     assert torch.allclose(b.root - a.root, step) and torch.allclose(d.root - c.root, step)
 
 
-def test_session_step_keeps_every_tick_without_the_worker():
+def test_session_step_runs_every_tick_without_the_worker():
+    # The network runs on every tick of a backlog; only the newest pose is shown, the older
+    # two are counted late (a backlog of poses is never played out behind time).
     pred = Counting()
     s = session.LiveSession(pred, SITES)
     items = [p for k in range(3) for p in tick_items(k)]
     pose = s.step(3 / 60, items)
-    assert pred.pushes == 3 and pred.appends == 0 and s.stats.late == 0 and len(pose.pending) == 3
+    assert pred.pushes == 3 and pred.appends == 0 and len(pose.pending) == 3
+    assert pose.index == 2 and s.stats.applied == 3 and s.stats.late == 2 and s.dropped() == 2
 
 
 # --- stop/start and unplug while an inference is in flight --------------------------------------

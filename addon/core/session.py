@@ -157,7 +157,10 @@ class LiveSession:
         ticks = list(self.ticks.poll(now))
         for k, tick in enumerate(ticks):
             skip = newest_only and k < len(ticks) - 1 and hasattr(self.predictor, "append")
-            pose = self._process(tick, skip) or pose
+            newer = self._process(tick, skip)
+            if newer is not None:
+                self.stats.late += pose is not None  # a backlog: only the newest pose is shown
+                pose = newer
         if pose is not None:
             pose.pending, self._pending = self._pending, []
         for ev in self.ticks.take_events():

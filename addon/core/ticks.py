@@ -5,8 +5,8 @@ pace. A grid on the host clock (the Timebase this replaced) either waits for the
 time (latency) or, with samples stamped on arrival, splits jittery ones across ticks
 (one used twice, the next never); FIFO uses every sample once, in order. Then:
 
-- a sensor faster than the tick rate (BNO08x RVC sends 100 Hz) is decimated at ingest: a
-  sample is kept when it is no earlier than half a period before the next due time;
+- a sensor faster than the tick rate (BNO08x RVC sends 100 Hz) is decimated at ingest by
+  its measured rate: of a 100 Hz stream 3 samples in 5 are kept, evenly, bursts or not;
 - a sensor whose sample is missing (a lost packet) is held: ``deadline`` s after the tick's
   first sample arrived the tick goes with that sensor's previous sample, flagged as a gap;
 - a sensor left a sample ahead of the others for ``realign_after`` ticks in a row (its
@@ -20,6 +20,9 @@ from collections import deque
 from dataclasses import dataclass
 
 from .devices.timebase import SequenceTracker, StaleEvent
+
+RATE_WINDOW = 1.0  # s over which a sensor's rate is measured
+RATE_SPAN = 0.1  # s of complete samples before a rate is measured
 
 
 @dataclass
@@ -45,9 +48,9 @@ class TickAssembler:
         self.last_arrival = [None] * n
         self.stale = [False] * n
         self.seq = [SequenceTracker(seq_bits) for _ in range(n)] if seq_bits else None
-        self._interval = [None] * n  # smoothed time between samples, for decimation
-        self._seen = [None] * n
-        self._due = [None] * n
+        self._seen = [deque() for _ in range(n)]  # the last RATE_WINDOW s of sample times
+        self._phase = [1.0] * n  # decimation: ticks' worth of samples since the last kept one
+        self._share = [1.0] * n  # measured sample interval, in ticks
         self._behind = [0] * n
         self._events = []
         self.index = 0
@@ -60,7 +63,8 @@ class TickAssembler:
         """Forget a sensor's sequence and rate state (after its port reconnects)."""
         if self.seq:
             self.seq[s] = SequenceTracker(self.seq[s].mod.bit_length() - 1)
-        self._interval[s] = self._due[s] = self._seen[s] = None
+        self._phase[s] = self._share[s] = 1.0
+        self._seen[s].clear()
 
     def push(self, s, sample, arrival, device_time=None):
         """Queue one sample of sensor s. device_time: the device's own clock in seconds, if any
@@ -78,19 +82,32 @@ class TickAssembler:
         self.queues[s].append((arrival, sample))
 
     def _keep(self, s, t):
-        p = self.period
-        last, self._seen[s] = self._seen[s], t
-        if last is not None:  # smoothed interval: a burst (two samples at once) averages out
-            iv, d = self._interval[s], max(0.0, t - last)
-            self._interval[s] = d if iv is None else 0.9 * iv + 0.1 * d
-        due = self._due[s]
-        if due is not None and t < due - 1.0:  # the device clock wrapped or restarted
-            due = None
-        fast = self._interval[s] is not None and self._interval[s] < 0.8 * p
-        if fast and due is not None and t < due - p / 2:
+        share = self._measure(s, t)  # of a tick, per sample
+        if share >= 0.8:
+            self._phase[s] = 1.0
+            return True
+        self._phase[s] += share  # keep a sample each time a whole tick's worth has come
+        if self._phase[s] < 1.0:
             return False
-        self._due[s] = t + p if due is None or t - due > p / 2 else due + p
+        self._phase[s] -= 1.0
         return True
+
+    def _measure(self, s, t):
+        """The sensor's sample interval in ticks, over the last RATE_WINDOW s. Read in bursts (a
+        stalled host, a USB adapter's buffering), samples share an arrival time: count those
+        after the window's first time and up to its last complete one, so a 60 Hz sensor still
+        measures 60 Hz and a 100 Hz one 100 Hz."""
+        seen = self._seen[s]
+        if seen and t < seen[-1] - 1.0:  # the device clock wrapped or restarted
+            seen.clear()
+            self._share[s] = 1.0
+        seen.append(t)
+        while t - seen[0] > RATE_WINDOW:
+            seen.popleft()
+        done = [x for x in seen if seen[0] < x < t]
+        if done and done[-1] - seen[0] >= RATE_SPAN:
+            self._share[s] = (done[-1] - seen[0]) / (len(done) * self.period)
+        return self._share[s]
 
     def take_events(self):
         events, self._events = self._events, []

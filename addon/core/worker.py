@@ -56,7 +56,7 @@ class InferenceWorker:
             self.published += 1
             if old is not None:
                 self.superseded += 1
-                self.session.stats.late += len(old.pending or ()) or 1
+                self.session.stats.late += 1  # its older backlog ticks were counted by the step
         self.ready.set()
 
     def _drain(self):

@@ -83,3 +83,15 @@ def time_warp(clip, factor):
     if "root_velocity" in clip:
         out["root_velocity"] = lerp(clip["root_velocity"]) * factor
     return out
+
+
+def scale_bodies(x, root_velocity, generator, spread):
+    """A body ``s`` times the size moving the same way, s ~ U(1 - spread, 1 + spread) per window:
+    every position scales by s, so (gravity-free) accelerations and the root velocity do too;
+    orientations and angular velocities do not. x [B, S, N, 15]; root_velocity [B, ..., 3] or None."""
+    s = 1.0 + (torch.rand(x.shape[0], generator=generator, dtype=x.dtype) * 2.0 - 1.0) * spread
+    x = x.clone()
+    x[..., dataset.ACC] *= s[:, None, None, None]
+    if root_velocity is not None:
+        root_velocity = root_velocity * s.reshape(-1, *[1] * (root_velocity.dim() - 1)).to(root_velocity.dtype)
+    return x, root_velocity

@@ -39,5 +39,10 @@ def add_train_arguments(p):
     p.add_argument("--weight-decay", type=float_in(0.0), default=0.0, help="AdamW's decoupled weight decay")
     p.add_argument("--time-warp", type=float_in(0.5, 2.0), nargs="+", default=(), metavar="F",
                    help="also train on every training clip played F times as fast (e.g. 0.8 0.9 1.1 1.25)")
+    p.add_argument("--body-scale", type=float_in(0.0, 0.5), default=0.0, metavar="S",
+                   help="body-size variety: each training window's accelerations and root velocity scaled "
+                        "by a size drawn from [1 - S, 1 + S] (e.g. 0.1)")
+    p.add_argument("--sensed-weight", type=float_in(0.0), default=0.0,
+                   help="weight of a loss on the sensed segments' global rotations (what the sensors measure)")
     p.add_argument("--rot-weight", type=float_in(0.0), default=0.1,
                    help="weight of the 6D rotation term added to Eq. 25")

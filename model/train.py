@@ -18,17 +18,23 @@ from .errors import DualPoseError
 from .options import add_train_arguments
 from .posemodel import PoseModel, feature_stats
 from .rotations import matrix_from_sixd
+from .sensed import sensed_joints
 
 ROT_WEIGHT = 0.1   # a small 6D term on top of Eq. 25 steadies the root and twist (docs/model.md)
 
 
-def pose_loss(out, rot, pos, rot_weight=ROT_WEIGHT):
-    """out [B, 31, J, 6]; targets: local rotations [B, 31, J, 3, 3], root-relative positions [B, 31, J, 3]."""
+def pose_loss(out, rot, pos, rot_weight=ROT_WEIGHT, sensed=None):
+    """out [B, 31, J, 6]; targets: local rotations [B, 31, J, 3, 3], root-relative positions [B, 31, J, 3].
+    sensed: (weight, joints, their true global rotations [B, 31, N, 3, 3]) adds a loss on the
+    sensed segments' global rotations, which the sensors measure."""
     mats = matrix_from_sixd(out)
-    pred = fk.canonical_fk(mats)[0]
+    pred, glob = fk.canonical_fk(mats)
     pos_loss = ((pred - pos) ** 2).sum(-1).mean()
-    rot_loss = ((mats - rot) ** 2).sum((-1, -2)).mean()
-    return pos_loss + rot_weight * rot_loss, pos_loss
+    loss = pos_loss + rot_weight * ((mats - rot) ** 2).sum((-1, -2)).mean()
+    if sensed is not None:
+        weight, joints, truth = sensed
+        loss = loss + weight * ((glob[..., joints, :, :] - truth) ** 2).sum((-1, -2)).mean()
+    return loss, pos_loss
 
 
 def git_commit():
@@ -53,7 +59,8 @@ def _dist():
 def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64, device="cpu", seed=0,
           epoch_windows=20000, patience=4, resume=None, progress=None, threads=None, heading=True, mirrored=True,
           noise=True, rot_weight=ROT_WEIGHT, return_model=False, root=True, val_subjects=None,
-          sensed="decay", smooth=0.3, dropout=0.0, weight_decay=0.0, time_warp=()):
+          sensed="decay", smooth=0.3, dropout=0.0, weight_decay=0.0, time_warp=(), body_scale=0.0,
+          sensed_weight=0.0):
     rank, world = _dist()
     if epochs < 1:
         raise DualPoseError(f"epochs={epochs}: train at least 1 epoch (an untrained model is never saved)")
@@ -117,9 +124,11 @@ def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64,
         "skipped": skipped,
         "short_clips_padded": sum(1 for c in clips if c["imu"].shape[0] < data.WINDOW + data.FUTURE),
         "augmentation": {"mirror": mirrored, "noise": augment.DEFAULTS if noise else None,
-                         "time_warp": list(time_warp)},
+                         "time_warp": list(time_warp), "body_scale": body_scale},
+        "sensed_weight": sensed_weight,
         "regularisation": {"dropout": dropout, "weight_decay": weight_decay},
     }
+    joints = sensed_joints(sites)
     bad, t0 = 0, time.perf_counter()
     per_epoch = min(epoch_windows, len(train_set)) // (batch * world)
     for epoch in range(start, epochs):
@@ -139,14 +148,18 @@ def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64,
                 pos[flip] = fk.canonical_fk(rot[flip])[0]
                 if root:
                     contact[flip], vel[flip] = translation.mirror_labels(contact[flip], vel[flip])
+            if body_scale:
+                x, vel = augment.scale_bodies(x, vel if root else None, g, body_scale)
             if noise:   # real sensors are noisy and never strapped on exactly
                 x = augment.corrupt_windows(x, g)
+            measured = (sensed_weight, joints, fk.canonical_fk(rot)[1][..., joints, :, :].to(device)) \
+                if sensed_weight else None
             if root:   # root-motion heads (issue 12), trained with the pose loss
                 pred, p_contact, p_vel = net(x.to(device), root=True)   # not `out`: that is the path
-                loss, pos_loss = pose_loss(pred, rot.to(device), pos.to(device), rot_weight)
+                loss, pos_loss = pose_loss(pred, rot.to(device), pos.to(device), rot_weight, measured)
                 loss = loss + translation.root_loss(p_contact, p_vel, contact.to(device), vel.to(device))[0]
             else:
-                loss, pos_loss = pose_loss(net(x.to(device)), rot.to(device), pos.to(device), rot_weight)
+                loss, pos_loss = pose_loss(net(x.to(device)), rot.to(device), pos.to(device), rot_weight, measured)
             if not math.isfinite(loss.item()):   # a diverged run is never saved as a model
                 raise DualPoseError(f"training diverged: the loss is {float(loss)} at epoch {epoch + 1}, step "
                                     f"{step + 1} (check --rot-weight and the data for NaN/inf); nothing saved "
@@ -250,7 +263,8 @@ def run(args, progress=None):
                  heading="root" if args.inputs == "root" else not args.no_heading,
                  noise=not args.no_noise, rot_weight=args.rot_weight, val_subjects=args.val_subjects,
                  root=not getattr(args, "no_root", False), sensed=args.sensed, smooth=args.smooth,
-                 dropout=args.dropout, weight_decay=args.weight_decay, time_warp=tuple(args.time_warp))
+                 dropout=args.dropout, weight_decay=args.weight_decay, time_warp=tuple(args.time_warp),
+                 body_scale=args.body_scale, sensed_weight=args.sensed_weight)
 
 
 def _line_progress(epoch, step, steps, train_loss, val_loss):

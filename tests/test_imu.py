@@ -186,3 +186,21 @@ def test_noise_model_has_no_position_jitter_through_eq1():
     f[..., 0] = f[..., 4] = f[..., 8] = 1.0
     acc = augment.corrupt(f, seed=0)[..., 9:12]
     assert float(acc.norm(dim=-1).median()) < 0.5
+
+
+def test_body_scaling_scales_accelerations_and_root_velocity_only():
+    # A body s times the size moving the same way: positions, so accelerations and the root
+    # velocity, scale by s (one s per window, within the spread); orientations and rates do not.
+    b = 64
+    x = torch.randn(b, 5, 6, 15, dtype=torch.float64)
+    vel = torch.randn(b, 31, 3, dtype=torch.float64)
+    g = torch.Generator().manual_seed(0)
+    y, v = augment.scale_bodies(x, vel, g, 0.1)
+    s = y[..., dataset.ACC] / x[..., dataset.ACC]
+    per_window = s[:, 0, 0, 0]
+    assert torch.allclose(s, per_window[:, None, None, None].expand_as(s))
+    assert per_window.min() >= 0.9 and per_window.max() <= 1.1 and per_window.std() > 0.03
+    assert torch.allclose(v, vel * per_window[:, None, None])
+    for unchanged in (dataset.ROT, dataset.GYRO):
+        assert torch.equal(y[..., unchanged], x[..., unchanged])
+    assert torch.equal(augment.scale_bodies(x, None, g, 0.0)[0], x)

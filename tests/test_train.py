@@ -82,6 +82,29 @@ def test_short_training_lowers_validation_loss(clips_dir, tmp_path):
     assert abs(train.validate(model, val_set, "cpu") - ckpt["meta"]["best_val"]) < 1e-6
 
 
+def test_sensed_rotation_loss_by_hand():
+    # The output is the truth except the pelvis, turned by 30 degrees about z: every sensed
+    # segment hangs below it, so each global rotation is off by the same turn, and
+    # |Rz(a) G - G|_F^2 = |Rz(a) - I|_F^2 = 4 (1 - cos a) for each of them.
+    from dualpose.model import fk, skeleton
+    from dualpose.model.rotations import matrix_from_axis_angle, sixd_from_matrix
+    from dualpose.model.sensed import sensed_joints
+    j = len(skeleton.PARENTS)
+    rot = matrix_from_axis_angle(torch.randn(2, 31, j, 3) * 0.3)
+    pos, glob = fk.canonical_fk(rot)
+    joints = sensed_joints(skeleton.layout(6))
+    turned = rot.clone()
+    turned[:, :, 0] = matrix_from_axis_angle(torch.tensor([0.0, 0.0, torch.pi / 6])) @ rot[:, :, 0]
+    out = sixd_from_matrix(turned)
+    plain, pos_loss = train.pose_loss(out, rot, pos, rot_weight=0.0)
+    measured = (0.5, joints, glob[..., joints, :, :])
+    with_sensed, same_pos = train.pose_loss(out, rot, pos, rot_weight=0.0, sensed=measured)
+    assert torch.allclose(with_sensed - plain, torch.tensor(0.5 * 4 * (1 - 3 ** 0.5 / 2)), atol=1e-5)
+    assert torch.equal(pos_loss, same_pos) and plain > 0
+    exact, _ = train.pose_loss(sixd_from_matrix(rot), rot, pos, sensed=measured)
+    assert exact < 1e-10
+
+
 DDP_SCRIPT = """
 import json, os, sys, torch, torch.distributed as dist
 from dualpose.model import train

@@ -248,6 +248,28 @@ def test_ticks_hold_a_missing_sample_after_the_deadline():
     assert tk.samples == ["a1", "b0"] and tk.fresh == [True, False]
 
 
+def test_ticks_wait_for_a_late_first_sample_and_pair_it_with_its_frame():
+    # Sensor 1 opens late: every sample of it comes 12 ms after sensor 0's, past the 10 ms
+    # deadline. Going without its first sample would pair 0's frame k with 1's frame k - 1 for
+    # good; waited for at the start, every tick pairs frame k with frame k.
+    ta = ticks.TickAssembler(2)
+    out = []
+    for k in range(20):
+        for s, t in ((0, k / 60), (1, k / 60 + 0.012)):
+            ta.push(s, (s, k), t)
+            out += ta.poll(t + 0.0005)
+    assert [tk.samples for tk in out[:19]] == [[(0, k), (1, k)] for k in range(19)]
+    # A sensor that never sends is waited for only stale_after (0.1 s) from the start.
+    ta = ticks.TickAssembler(2)
+    ta.push(0, "a0", 0.0)
+    assert ta.poll(0.05) == []
+    (tk,) = ta.poll(0.1)
+    assert tk.samples == ["a0", None]
+    ta.push(0, "a1", 0.11)
+    (tk,) = ta.poll(0.1205)  # then only the deadline holds ticks back for it, as for any gap
+    assert tk.samples == ["a1", None]
+
+
 def test_ticks_decimate_a_100hz_sensor_to_60():
     ta = ticks.TickAssembler(1)
     out = []
@@ -620,8 +642,10 @@ def test_unplug_mid_stream_survives_and_reconnects(scene, clip, tmp_path):
     kinds = [k for _, k, _ in lp.session.messages]
     assert "lost" in kinds and "reconnected" in kinds and summary["stale_events"] >= 6
     d = lp.session.details()
-    # No sample lost (a pose superseded while the CPU is busy is `late`, counted apart).
-    assert d["port_losses"] == 6 and d["reconnects"] == 6 and summary["frames_dropped"] == summary["late"]
+    # Nothing discarded but what a busy CPU makes so, counted: poses superseded (`late`) and a
+    # stalled thread's backlog (`overflow`); invalid or realigned samples would be a fault.
+    assert d["port_losses"] == 6 and d["reconnects"] == 6
+    assert summary["frames_dropped"] == summary["late"] + d["overflow"] and d["invalid"] == d["realigned"] == 0
     sent = [sum(st == "ok" for _, _, st in port) for port in emu.sent]
     before = [sum(st == "ok" for _, i, st in port if i < 55) for port in emu.sent]
     received = list(summary["frames_received"].values())

@@ -9,6 +9,8 @@ time (latency) or, with samples stamped on arrival, splits jittery ones across t
   its measured rate: of a 100 Hz stream 3 samples in 5 are kept, evenly, bursts or not;
 - a sensor whose sample is missing (a lost packet) is held: ``deadline`` s after the tick's
   first sample arrived the tick goes with that sensor's previous sample, flagged as a gap;
+- at the start, a sensor that has not sent yet is waited for up to ``stale_after`` (its first
+  sample may come later than the deadline; going without it would pair it a frame off);
 - a sensor left a sample ahead of the others for ``realign_after`` ticks in a row (its
   sample came just after a gap's deadline) skips its oldest sample to pair up again;
 - a sensor with no sample for ``stale_after`` s is stale: held, and no longer waited for;
@@ -52,6 +54,7 @@ class TickAssembler:
         self._phase = [1.0] * n  # decimation: ticks' worth of samples since the last kept one
         self._share = [1.0] * n  # measured sample interval, in ticks
         self._behind = [0] * n
+        self._start = None  # the first sample's arrival
         self._events = []
         self.index = 0
         self.lost = [0] * n  # packets the device sent that never arrived (sequence gaps)
@@ -72,6 +75,8 @@ class TickAssembler:
         if self.seq and getattr(sample, "seq", None) is not None:
             self.lost[s] += self.seq[s].update(sample.seq)
         prev = self.last_arrival[s]
+        if self._start is None:
+            self._start = arrival
         if self.stale[s]:
             self.stale[s] = False
             self._events.append(StaleEvent(s, arrival, False, arrival - prev))
@@ -128,13 +133,17 @@ class TickAssembler:
             heads = [q[0][0] for q in self.queues if q]
             if not heads:
                 return ticks
+            # At the start a sensor that has not spoken yet is waited for up to stale_after: a
+            # tick without its first sample would pair every later one a frame off.
+            starting = now - self._start < self.stale_after
             missing = [s for s in range(self.n) if not self.queues[s] and not self.stale[s]
-                       and self.last_arrival[s] is not None]
+                       and (self.last_arrival[s] is not None or starting)]
             first = min(heads)
             if missing:
-                if now - first < self.deadline:
+                wait = self.deadline if all(self.last_arrival[s] is not None for s in missing) else self.stale_after
+                if now - first < wait:
                     return ticks
-                complete = first + self.deadline
+                complete = first + wait
             else:
                 complete = max(heads)
             ticks.append(self._emit(complete))

@@ -42,7 +42,8 @@ def add_train_arguments(p):
     p.add_argument("--body-scale", type=float_in(0.0, 0.5), default=0.0, metavar="S",
                    help="body-size variety: each training window's accelerations and root velocity scaled "
                         "by a size drawn from [1 - S, 1 + S] (e.g. 0.1)")
-    p.add_argument("--sensed-weight", type=float_in(0.0), default=0.0,
-                   help="weight of a loss on the sensed segments' global rotations (what the sensors measure)")
+    p.add_argument("--sensed-weight", type=float_in(0.0), default=0.3,
+                   help="weight of a loss on the sensed segments' global rotations, what the sensors measure "
+                        "(default 0.3; 0: Eq. 25 and the 6D term only)")
     p.add_argument("--rot-weight", type=float_in(0.0), default=0.1,
                    help="weight of the 6D rotation term added to Eq. 25")

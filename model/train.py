@@ -21,6 +21,7 @@ from .rotations import matrix_from_sixd
 from .sensed import sensed_joints
 
 ROT_WEIGHT = 0.1   # a small 6D term on top of Eq. 25 steadies the root and twist (docs/model.md)
+SENSED_WEIGHT = 0.3   # the sensed segments' global rotations: -6 mm at DA-1 and DA-3 (docs/benchmarks.md)
 
 
 def pose_loss(out, rot, pos, rot_weight=ROT_WEIGHT, sensed=None):
@@ -60,7 +61,7 @@ def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64,
           epoch_windows=20000, patience=4, resume=None, progress=None, threads=None, heading=True, mirrored=True,
           noise=True, rot_weight=ROT_WEIGHT, return_model=False, root=True, val_subjects=None,
           sensed="decay", smooth=0.3, dropout=0.0, weight_decay=0.0, time_warp=(), body_scale=0.0,
-          sensed_weight=0.0):
+          sensed_weight=SENSED_WEIGHT):
     rank, world = _dist()
     if epochs < 1:
         raise DualPoseError(f"epochs={epochs}: train at least 1 epoch (an untrained model is never saved)")

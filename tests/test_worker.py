@@ -157,10 +157,11 @@ def test_headless_run_ends_after_the_take_it_waits_for():
 def test_stop_while_an_inference_is_in_flight_then_start_again(tmp_path):
     gate = threading.Event()
     pred = Counting(gate)
-    lp = _loop(pred, tmp_path).open()
+    lp = _loop(pred, tmp_path)
+    for it in tick_items(0, now=True):  # queued before the worker starts: its first round has the whole tick
+        lp.queue.put(it)
+    lp.open()
     try:
-        for it in tick_items(0, now=True):
-            lp.queue.put(it)
         assert pred.entered.wait(WAIT)          # the worker is inside the network now
         stopper = threading.Thread(target=lp.stop)
         stopper.start()
@@ -187,10 +188,11 @@ def test_stop_while_an_inference_is_in_flight_then_start_again(tmp_path):
 def test_unplug_while_an_inference_is_in_flight():
     gate = threading.Event()
     pred = Counting(gate)
-    lp = _loop(pred).open()
+    lp = _loop(pred)
+    for it in tick_items(0, now=True):  # as above: one whole tick in the first round
+        lp.queue.put(it)
+    lp.open()
     try:
-        for it in tick_items(0, now=True):
-            lp.queue.put(it)
         assert pred.entered.wait(WAIT)
         lp.queue.put(PortEvent("/dev/imu2", "lost", "unplugged", 0.01, (2,)))
         gate.set()
@@ -212,10 +214,11 @@ def test_a_worker_error_reaches_the_main_thread():
     class Broken(Counting):
         def push(self, frame):
             raise RuntimeError("boom")
-    lp = _loop(Broken()).open()
+    lp = _loop(Broken())
+    for it in tick_items(0, now=True):  # as above: one whole tick in the first round
+        lp.queue.put(it)
+    lp.open()
     try:
-        for it in tick_items(0, now=True):
-            lp.queue.put(it)
         assert lp.worker.wait(WAIT)
         with pytest.raises(RuntimeError, match="boom"):
             lp.pump()

@@ -20,6 +20,7 @@ Pure logic with explicit times (seconds, time.monotonic()), so tests need no sle
 """
 from collections import deque
 from dataclasses import dataclass
+from itertools import takewhile
 
 from .devices.timebase import SequenceTracker, StaleEvent
 
@@ -109,9 +110,13 @@ class TickAssembler:
         seen.append(t)
         while t - seen[0] > RATE_WINDOW:
             seen.popleft()
-        done = [x for x in seen if seen[0] < x < t]
-        if done and done[-1] - seen[0] >= RATE_SPAN:
-            self._share[s] = (done[-1] - seen[0]) / (len(done) * self.period)
+        # Times only grow, so the samples sharing the first or the newest time sit at the ends.
+        first = seen[0]
+        lead = sum(1 for _ in takewhile(lambda x: x == first, seen))
+        tail = sum(1 for _ in takewhile(lambda x: x == t, reversed(seen)))
+        done = len(seen) - lead - tail
+        if done > 0 and seen[-tail - 1] - first >= RATE_SPAN:
+            self._share[s] = (seen[-tail - 1] - first) / (done * self.period)
         return self._share[s]
 
     def take_events(self):

@@ -15,6 +15,8 @@ ROOT_MODES = (False, True, "imu")
 # Output step on the sensed segments (model/sensed.py): none, the current frame, carried over
 # the forecast, or fading over it.
 SENSED_MODES = ("off", "current", "carry", "decay")
+# The forecast's anchor to the current frame (smoothing.anchor), in frames; 0: off.
+ANCHOR_FRAMES = 6.0
 
 
 def model_config(**overrides):

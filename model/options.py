@@ -1,7 +1,7 @@
 """Training options, shared by `dualpose train` and `python -m dualpose.model.train` (no torch import)."""
 
 from .argtypes import float_in, int_in
-from .config import ARCHS, SENSED_MODES
+from .config import ANCHOR_FRAMES, ARCHS, SENSED_MODES
 
 
 def add_train_arguments(p):
@@ -26,6 +26,9 @@ def add_train_arguments(p):
                         "(current), carried over the forecast (carry) or fading over it (decay, default)")
     p.add_argument("--smooth", type=float_in(0.01, 1.0), default=0.3,
                    help="causal output filter: y = a x + (1 - a) y (1: off; default 0.3)")
+    p.add_argument("--anchor", type=float_in(0.0), default=ANCHOR_FRAMES, metavar="FRAMES",
+                   help="output step: the forecast leans on the current frame over its first FRAMES frames "
+                        f"(default {ANCHOR_FRAMES:g}; 0: off)")
     p.add_argument("--inputs", choices=("heading", "root"), default="heading",
                    help="heading: inputs turned into the pelvis heading; root: every sensor in the pelvis "
                         "sensor's frame, the pelvis in the heading frame (TransPose/PIP)")

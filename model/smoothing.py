@@ -1,4 +1,21 @@
-"""A causal output filter, the same in live mode and in eval."""
+"""Output shaping, the same in live mode and in eval: a causal filter over successive outputs,
+and the forecast's anchor to the current frame."""
+import torch
+
+
+def anchor(out, frames):
+    """Forecast frame k of out [..., 1 + future, J, 6] moved toward the current frame (index 0):
+    y_k = y_0 + b_k (y_k - y_0), b_k = 1 - exp(-(k / frames)^2). The network's first forecast
+    frames are worse than holding its own current frame (the sensed correction and the
+    reconstruction are sharper there), its later ones better; the blend beats both near the
+    present and leaves the far forecast as it was. frames = 0: unchanged."""
+    if not frames:
+        return out
+    k = torch.arange(1, out.shape[-3], dtype=out.dtype, device=out.device)
+    b = (1 - torch.exp(-(k / float(frames)) ** 2))[:, None, None]
+    cur = out[..., :1, :, :]
+    return torch.cat((cur, cur + b * (out[..., 1:, :, :] - cur)), -3)
+
 
 
 class OutputFilter:

@@ -33,6 +33,25 @@ def test_round_trip_same_output(tmp_path):
     assert set(raw) >= {"config", "skeleton", "sites", "state_dict", "format_version"}
 
 
+def test_output_steps_are_recorded_and_older_files_read_as_off(tmp_path):
+    model = make().eval()
+    path = checkpoint.save(tmp_path / "m.pt", model)
+    assert checkpoint.load(path)[0].anchor == 0.0
+    checkpoint.set_output(path, "decay", 0.3, 6.0)
+    loaded = checkpoint.load(path)[0]
+    assert (loaded.sensed, loaded.smooth, loaded.anchor) == ("decay", 0.3, 6.0)
+    with torch.no_grad():   # the anchor changes the forecast, never the current frame
+        x, plain = window(), model(window())
+        out = loaded(x)
+    assert torch.allclose(out[:, 0], checkpoint.load(path)[0](x)[:, 0].detach()) and not torch.allclose(out, plain)
+    raw = torch.load(path, weights_only=True)
+    del raw["output"]["anchor"]                       # a checkpoint from before the anchor
+    torch.save(raw, path)
+    assert checkpoint.load(path)[0].anchor == 0.0
+    with pytest.raises(DualPoseError, match="anchor"):
+        checkpoint.set_output(path, "decay", 0.3, -1.0)
+
+
 def test_truncated_file_refused(tmp_path):
     path = checkpoint.save(tmp_path / "m.pt", make())
     data = path.read_bytes()

@@ -4,7 +4,7 @@ import math
 import torch
 from dualpose.model import retarget, sensed, skeleton
 from dualpose.model.rotations import matrix_from_axis_angle, sixd_from_matrix
-from dualpose.model.smoothing import OutputFilter
+from dualpose.model.smoothing import OutputFilter, anchor
 
 SITES = list(skeleton.layout(6))
 
@@ -57,6 +57,18 @@ def test_output_filter_is_a_causal_exponential_average():
     assert math.isclose(float(OutputFilter(1.0)(torch.ones(1))[0]), 1.0)
 
 
+def test_anchor_moves_the_first_forecast_frames_toward_the_current_one():
+    out = torch.ones(2, 31, 22, 6)
+    out[:, 0] = 0.0                                   # current frame 0, every forecast frame 1
+    y = anchor(out, 6.0)
+    assert torch.equal(y[:, 0], out[:, 0])            # the current frame is never moved
+    # y_k = b_k = 1 - exp(-(k / 6)^2), hand-computed: k = 1, 6, 30
+    assert math.isclose(float(y[0, 1, 0, 0]), 0.027396, abs_tol=1e-6)
+    assert math.isclose(float(y[1, 6, 5, 3]), 0.632121, abs_tol=1e-6)
+    assert math.isclose(float(y[0, 30, 0, 0]), 1.0, abs_tol=1e-9)
+    assert torch.equal(anchor(out, 0.0), out)         # off
+
+
 def test_root_relative_inputs_put_each_sensor_in_the_pelvis_frame():
     from dualpose.model import data
     g = torch.Generator().manual_seed(7)
@@ -80,7 +92,7 @@ def test_live_predictor_gives_eval_outputs_with_every_output_step(cmu_clip):
     from dualpose.model import checkpoint, data
     from dualpose.model.streaming import FastStreamingPredictor
     model, _ = checkpoint.load(paths.bundled("dualpose-da3.pt"))
-    model.sensed, model.smooth = "current", 0.5
+    model.sensed, model.smooth, model.anchor = "current", 0.5, 6.0
     imu = cmu_clip["imu"][:, [cmu_clip["sites"].index(s) for s in model.sites]].float()
     live = FastStreamingPredictor(model)
     offline = OutputFilter(model.smooth)

@@ -578,7 +578,11 @@ def test_end_to_end_over_ptys(scene, mocap, clip, tmp_path, protocol):
     else:
         obj = avatar.build_avatar()
     lp, emu, summary, got = run_live(readings(clip), protocol, obj, tmp_path)
-    assert summary["calibrated"] and summary["frames_dropped"] == summary["late"] <= 0.5 * len(got)
+    # Discarded only what a stalled machine makes so, all counted: superseded poses and a stalled
+    # main thread's backlog (overflow; CI once saw a 180 ms stall); never an invalid sample.
+    d = lp.session.details()
+    assert summary["calibrated"] and d["invalid"] == 0 and summary["late"] <= 0.5 * len(got)
+    assert summary["frames_dropped"] == summary["late"] + d["overflow"] + d["realigned"]
     sent = {s: 0 for s in range(6)}
     for port in emu.sent:
         for s, _, st in port:

@@ -78,7 +78,7 @@ def test_short_training_lowers_validation_loss(clips_dir, tmp_path):
     assert ckpt["meta"]["best_val"] == min(h["val"] for h in history)
     val_set = data.Windows([clips[i] for i in va], sites, stride=5)
     assert abs(train.validate_root(model, val_set, "cpu") - ckpt["meta"]["best_root_val"]) < 1e-5
-    model.sensed, model.anchor = "off", 0.0   # training validates the raw network; the output steps are set on the saved file
+    model.sensed, model.anchor = "off", 0.0   # training validates the raw network; output steps are set after
     assert abs(train.validate(model, val_set, "cpu") - ckpt["meta"]["best_val"]) < 1e-6
 
 

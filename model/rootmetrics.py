@@ -5,8 +5,9 @@ window, fused into a trajectory (model/translation.py) and compared with the moc
   the truth at the segment's first frame (position, and heading about Z); the error is the
   world distance between the two roots 120 frames later; the mean over all segments.
 * still_translation_mm: the same for a root that stays where it was (the truth's travel).
-* foot_skate_mm_s: the mean horizontal speed of the estimated foot (midpoint of ankle and
-  ball) over frame pairs where the truth says that foot is in contact; foot_skate_truth_mm_s:
+* foot_skate_mm_s: the mean horizontal speed of the shown foot (midpoint of ankle and ball,
+  after the foot lock, model/footlock.py) over frame pairs where the truth says that foot is
+  in contact; foot_skate_truth_mm_s:
   the same measured on the truth's own feet.
 * contact_accuracy / contact_f1: contact probability > 0.5 against the labels.
 """
@@ -14,7 +15,7 @@ import math
 
 import torch
 
-from . import contacts, data, fk, translation
+from . import contacts, data, fk, footlock, translation
 
 SEGMENT = 120
 STRIDE = 30   # segments start every 0.5 s (overlapping): short mocap walks still give several
@@ -41,7 +42,8 @@ def trajectories(model, clip, batch=256):
     true_rot = clip["root"][first:, :3, :3].double()
     est = translation.fuse(local, contact, vel, origin=tuple(true[0, :2].tolist()),
                            foot=translation.foot_weight(source))
-    est_feet = (est[:, None, None] + translation.feet_relative(local)).mean(2)
+    shown = footlock.lock_clip(local, est, contact, source)
+    est_feet = (est[:, None, None] + translation.feet_relative(shown)).mean(2)
     _, glob = fk.canonical_fk(clip["rotations"][first:].double())
     true_feet = contacts.foot_points(clip["joints"][first:].double(), None, glob).mean(2)
     labels = clip.get("contact")

@@ -7,13 +7,15 @@ the contact probabilities of the two feet and the root velocity in the heading f
   the pelvis, reversed (p_t - p_{t-1} = f_{t-1} - f_t), feet weighted by probability
   (with weight ``FOOT`` against the regressed velocity: 1 pins the foot exactly);
 * with no contact the regressed velocity moves it (turned into the world by the
-  pose's heading);
+  pose's heading, then by the angle between the planted feet's travel and its own over
+  the last ``TURN`` seconds: the regressed speed is right, its direction is not, and the
+  feet's direction is right, their stride short);
 * the two blend smoothly: s = smoothstep((max contact - LOW) / (HIGH - LOW));
 * height: in contact the lowest foot point stands on the floor; in flight the
   velocity carries it; no foot ever goes below the floor (TransPose's gravity rule).
 
 ``RootTracker`` is the online form (live, one frame at a time), ``fuse`` runs it over
-a clip (bake range, eval). ``root_outputs`` gives a pose-only model's fallback:
+a clip (bake range, eval). The shown pose's planted feet are then held by model/footlock.py. ``root_outputs`` gives a pose-only model's fallback:
 contacts from the pose (the lower foot is planted), zero velocity.
 """
 import torch
@@ -22,11 +24,11 @@ from . import contacts, fk, skeleton
 
 LOW, HIGH = 0.5, 0.9   # contact probability where the foot term starts / fully takes over
 # The foot term's weight in a fully planted frame's horizontal step (the rest: the velocity).
-# 1 pins the contact foot; the network's legs swing less than the truth's, so pinning them
-# shortens every stride. Chosen on the validation walks and kicks (docs/benchmarks.md, root
-# translation): 1.0 gave 914 / 650 mm translation error and 0.6x / 0.9x the truth's skate,
-# 0.5 gives 398 / 404 mm and 1.8x / 1.6x.
-FOOT = 0.5
+# 1 pins the contact foot; the network's legs swing less than the truth's (0.73x the stride),
+# so pinning them shortens every stride, and the foot lock keeps the shown feet planted
+# anyway. Chosen on the validation walks and kicks (docs/benchmarks.md, root translation).
+FOOT = 0.25
+TURN = 1.0   # s: the window over which the velocity's direction is turned onto the feet's
 FPS = 60.0
 _FEET = [skeleton.INDEX[j] for pair in contacts.FEET for j in pair]   # l ankle, l ball, r ankle, r ball
 
@@ -63,13 +65,25 @@ class RootTracker:
             self.floor = float(floor)
         self.position = None
         self._feet = None
+        self._travel = torch.zeros(2, 2, dtype=torch.float64)   # running (feet, velocity) horizontal steps
 
     def state(self):
-        return (None if self.position is None else self.position.clone(),
-                None if self._feet is None else self._feet.clone())
+        return tuple(None if s is None else s.clone() for s in (self.position, self._feet, self._travel))
 
     def restore(self, state):
-        self.position, self._feet = (None if s is None else s.clone() for s in state)
+        self.position, self._feet, self._travel = (None if s is None else s.clone() for s in state)
+
+    def _turned(self, foot_step, vel_step, s, frames):
+        """vel_step turned about Z by the angle from the velocity's recent planted travel to the
+        feet's (exponential averages over TURN seconds, planted frames weighted by s)."""
+        a = min(1.0, frames / (TURN * self.fps))
+        self._travel.mul_(1 - a).add_(s * a * torch.stack((foot_step[:2], vel_step[:2])))
+        f, v = self._travel
+        if f.norm() < 1e-6 or v.norm() < 1e-6:
+            return vel_step
+        angle = torch.atan2(v[0] * f[1] - v[1] * f[0], torch.dot(v, f))
+        c, si = torch.cos(angle), torch.sin(angle)
+        return torch.stack((c * vel_step[0] - si * vel_step[1], si * vel_step[0] + c * vel_step[1], vel_step[2]))
 
     def step(self, feet, contact, velocity, root_rot, foot=None, frames=1):
         """feet [2, 2, 3] foot points relative to the pelvis (world axes), contact [2] in 0..1,
@@ -92,6 +106,7 @@ class RootTracker:
         foot_step = ((before - now) * contact[:, None]).sum(0) / weight.clamp(min=1e-6)
         vel_step = contacts.world_velocity(velocity.to(torch.float64), root_rot.to(torch.float64)) * frames / self.fps
         s = smoothstep((contact.max() - self.low) / (self.high - self.low))
+        vel_step = self._turned(foot_step, vel_step, s, frames)
         w = (self.foot if foot is None else foot) * s   # the foot term's share of the horizontal step
         step = w * foot_step + (1 - w) * vel_step
         p = self.position + step

@@ -59,7 +59,7 @@ def test_bake_keys_equal_the_model_through_blender(cmu, model_path):
     # Blender's evaluation of the baked frames gives back the model's rotations.
     clip, start = bake.history(cmu, user_action, frame, recipe=getattr(model, "synthesis", None))
     index, step = bake.imu_index(clip, frame, start)
-    expected = retarget.to_global(bake.predict(model, clip, index)[1:])
+    expected = retarget.to_global(bake.predict_with_root(model, clip, index)[0][1:])   # what bake keys
     b = Binding(cmu)
     mapped = [j for j, name in enumerate(b.bones) if name and b.bones.count(name) == 1]
     for i in (0, 14, 29):
@@ -140,7 +140,7 @@ applier = Applier(rig)
 # would see the baked frame after it).
 clip, start = bake.history(rig, rig.animation_data.action, 100, applier.binding, getattr(model, "synthesis", None))
 index, step = bake.imu_index(clip, 100, start)
-basis = applier.basis(bake.predict(model, clip, index)[1:13])
+basis = applier.basis(bake.predict_with_root(model, clip, index)[0][1:13])   # the keyed pose: feet locked
 summary = bake.bake(rig, model, 100, 12, "new-action")
 after = {fc.data_path + str(fc.array_index): sum(1 for k in fc.keyframe_points if k.co.x > 100)
          for fc in animdata.fcurves(rig, rig.animation_data.action)}

@@ -81,11 +81,14 @@ def test_fusion_contact_foot_does_not_slide():
     tr = translation.RootTracker(origin=(0.0, 0.0), floor=0.0)
     left0, left1 = (torch.tensor([0.1, 0.3 - 0.02 * t, -0.85], dtype=torch.float64) for t in (0, 1))
     right = torch.tensor([-0.1, -0.3, -0.75], dtype=torch.float64)
-    vel = torch.tensor([0.0, -1.2, 0.0])   # m/s in the heading frame (identity heading)
+    # m/s in the heading frame (identity heading): the feet's way (+Y in the world), half as fast
+    vel = torch.tensor([0.0, 0.6, 0.0])
+    world = float(contacts.world_velocity(vel.double(), eye)[1])
+    assert abs(world - 0.6) < 1e-6
     p0 = tr.step(_feet_rel(left0, right), torch.tensor([1.0, 0.0]), vel, eye)
     p1 = tr.step(_feet_rel(left1, right), torch.tensor([1.0, 0.0]), vel, eye)
     w = translation.FOOT
-    want_y = w * 0.02 + (1 - w) * float(contacts.world_velocity(vel.double(), eye)[1]) / 60
+    want_y = w * 0.02 + (1 - w) * world / 60
     assert abs(float(p1[1] - p0[1]) - want_y) < 1e-9 and 0 < w < 1
 
 
@@ -201,3 +204,86 @@ def test_root_branch_reads_the_window_not_the_trunk():
     assert torch.allclose(fast.root_out[1], vel[0], atol=1e-5)
     with pytest.raises(ValueError, match="root must be one of"):
         config.model_config(root="trunk-and-imu")
+
+
+def _standing(knee_bend=0.3):
+    """Canonical locals [J, 3, 3]: upright, both knees bent by knee_bend rad about X."""
+    from dualpose.model.rotations import matrix_from_axis_angle
+    local = torch.eye(3, dtype=torch.float64).repeat(22, 1, 1)
+    for hip, knee in (("left_hip", "left_knee"), ("right_hip", "right_knee")):
+        local[skeleton.INDEX[hip]] = matrix_from_axis_angle(torch.tensor([-knee_bend / 2, 0.0, 0.0], dtype=torch.float64))
+        local[skeleton.INDEX[knee]] = matrix_from_axis_angle(torch.tensor([knee_bend, 0.0, 0.0], dtype=torch.float64))
+    return local
+
+
+def _ankles(local, root):
+    from dualpose.model import fk
+    pos, glob = fk.canonical_fk(local, root)
+    return pos[[skeleton.INDEX["left_ankle"], skeleton.INDEX["right_ankle"]]], glob
+
+
+def test_foot_lock_holds_a_planted_foot_while_the_root_moves():
+    """The root glides 0.5 cm a frame for 20 frames; the left foot is planted (contact 1), the
+    right one in the air (contact 0): the left ankle stays put, the right one follows the body,
+    and the leg keeps its bone lengths (rotations only) and the foot its global rotation."""
+    from dualpose.model import footlock
+    lock = footlock.FootLock()
+    local = _standing()
+    start, _ = _ankles(local, torch.zeros(3, dtype=torch.float64))
+    for t in range(20):
+        root = torch.tensor([0.0, -0.005 * t, 0.0], dtype=torch.float64)
+        shown = lock.step(local, root, torch.tensor([1.0, 0.0]))
+        ankles, glob = _ankles(shown, root)
+        assert (ankles[0] - start[0]).norm() < 1e-6                   # planted: never moves
+        assert torch.allclose(ankles[1], start[1] + root, atol=1e-9)  # in the air: as predicted
+        assert torch.allclose(shown[skeleton.INDEX["right_knee"]], local[skeleton.INDEX["right_knee"]])
+        _, want = _ankles(local, root)
+        a = skeleton.INDEX["left_ankle"]
+        assert torch.allclose(glob[a], want[a], atol=1e-9)            # the foot keeps its orientation
+        r = shown[1:] @ shown[1:].transpose(-1, -2)
+        assert torch.allclose(r, torch.eye(3, dtype=torch.float64).expand_as(r), atol=1e-9)
+    # Contact released: the pose is the network's again; a new contact plants where the foot is.
+    root = torch.tensor([0.0, -0.2, 0.0], dtype=torch.float64)
+    assert torch.allclose(lock.step(local, root, torch.zeros(2)), local)
+    lock.step(local, root, torch.tensor([1.0, 1.0]))
+    ankles, _ = _ankles(lock.step(local, root + 0.005, torch.tensor([1.0, 1.0])), root + 0.005)
+    assert torch.allclose(ankles, start + root, atol=1e-6)   # (0.01 up is beyond the legs' reach)
+
+
+def test_foot_lock_blends_with_the_contact_probability_and_clamps_to_reach():
+    from dualpose.model import footlock
+    local = _standing()
+    start, _ = _ankles(local, torch.zeros(3, dtype=torch.float64))
+    lock = footlock.FootLock()
+    lock.step(local, torch.zeros(3, dtype=torch.float64), torch.tensor([0.9, 0.0]))   # planted at start
+    root = torch.tensor([0.0, -0.04, 0.0], dtype=torch.float64)
+    # probability 0.7: s = smoothstep((0.7 - 0.5) / 0.4) = 0.5 -> half-way between the two
+    ankles, _ = _ankles(lock.step(local, root, torch.tensor([0.7, 0.0])), root)
+    assert torch.allclose(ankles[0], start[0] + 0.5 * root, atol=1e-6)
+    # out of reach (the body 2 m away): the leg points straight at the target
+    far = torch.tensor([0.0, -2.0, 0.0], dtype=torch.float64)
+    shown = lock.step(local, far, torch.tensor([1.0, 0.0]))
+    from dualpose.model import fk
+    pos, _ = fk.canonical_fk(shown, far)
+    hip, knee, ankle = (pos[skeleton.INDEX[j]] for j in ("left_hip", "left_knee", "left_ankle"))
+    want = (start[0] - hip) / (start[0] - hip).norm()
+    assert torch.allclose((ankle - hip) / (ankle - hip).norm(), want, atol=1e-4)
+    assert torch.allclose((knee - hip) / (knee - hip).norm(), want, atol=1e-2)   # nearly straight
+
+
+def test_fusion_turns_the_velocity_onto_the_feet_direction():
+    """Planted feet travel along -Y, the regressed velocity points 30 degrees off it: after a
+    few TURN windows the velocity's step points along the feet's travel, its speed kept."""
+    tr = translation.RootTracker(origin=(0.0, 0.0), floor=0.0, foot=0.0)   # velocity only
+    eye = torch.eye(3, dtype=torch.float64)
+    a = math.radians(30)
+    vel = torch.tensor([math.sin(a), -math.cos(a), 0.0]) * 1.2
+    ps = []
+    for t in range(int(5 * translation.TURN * FPS)):
+        left = torch.tensor([0.1, 0.3 - 0.02 * t, -0.85], dtype=torch.float64)   # the pelvis moves -Y... feet +Y
+        right = torch.tensor([-0.1, 0.3 - 0.02 * t, -0.85], dtype=torch.float64)
+        ps.append(tr.step(_feet_rel(left, right), torch.tensor([1.0, 1.0]), vel, eye))
+    step = ps[-1] - ps[-2]
+    heading = contacts.world_velocity(vel.double(), eye) / FPS
+    assert abs(float(step[:2].norm() - heading[:2].norm())) < 1e-9            # speed kept
+    assert abs(math.degrees(math.atan2(float(step[0]), float(step[1])))) < 1.0   # along +Y, the feet's way

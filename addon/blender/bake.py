@@ -66,11 +66,13 @@ def predict(model, clip, index):
 
 
 def predict_with_root(model, clip, index):
-    """``predict`` and the fused root path [31, 3] from the same network pass, and its source."""
+    """``predict`` with the planted feet locked (model/footlock.py), the fused root path [31, 3]
+    from the same network pass, and its source."""
     with torch.inference_mode():
         local, contact, vel, source = translation.root_outputs(model, _window(clip, index))
     check_finite(local)
-    return local[0], rootkeys.future_path(local[0], contact[0], vel[0], clip["root"][index, :3, 3], source), source
+    path, shown = rootkeys.future_path(local[0], contact[0], vel[0], clip["root"][index, :3, 3], source)
+    return shown, path, source
 
 
 def check_finite(local):

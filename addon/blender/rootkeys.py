@@ -94,18 +94,21 @@ class RootKeys:
 
 
 def future_path(local, contact, vel, start, source="heads"):
-    """Fused canonical pelvis path [31, 3] of one window's outputs (frame 0: now: local
-    [31, J, 3, 3], contact [31, 2], velocity [31, 3]), started at ``start`` [3]."""
-    from ...model import translation
+    """(fused canonical pelvis path [31, 3] started at ``start`` [3], the local rotations to key
+    with the planted feet locked [31, J, 3, 3]) of one window's outputs (frame 0: now: local
+    [31, J, 3, 3], contact [31, 2], velocity [31, 3])."""
+    from ...model import footlock, translation
     path = translation.fuse(local, contact, vel, origin=(0.0, 0.0), foot=translation.foot_weight(source))
-    return path - path[0] + start.double()
+    return path - path[0] + start.double(), footlock.lock_clip(local, path, contact, source)
 
 
 def range_outputs(model, windows):
-    """(local [W, J, 3, 3], fused path [W, 3], source) of every window's current frame."""
-    from ...model import translation
+    """(local [W, J, 3, 3] with the planted feet locked, fused path [W, 3], source) of every
+    window's current frame."""
+    from ...model import footlock, translation
     local, contact, vel, source = translation.current_outputs(model, windows)
-    return local, translation.fuse(local, contact, vel, foot=translation.foot_weight(source)), source
+    path = translation.fuse(local, contact, vel, foot=translation.foot_weight(source))
+    return footlock.lock_clip(local, path, contact, source), path, source
 
 
 def key_path(obj, action, applier, path, anchor, frames, interpolation="LINEAR", skip=0):

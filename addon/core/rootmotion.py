@@ -4,9 +4,10 @@ Mode "world" moves the root (model/translation.RootTracker); "in_place" keeps to
 walk-on-the-spot. A predictor may expose ``root_out = (contact [31, 2], velocity [31, 3])``
 for its last push (a checkpoint with the root heads); otherwise, and with pose-only
 checkpoints or the direct predictor, the fallback plants the lower foot (velocity zero).
-``reset`` puts the root back on the origin; a calibration does the same.
+``reset`` puts the root back on the origin; a calibration does the same. In world mode the
+shown pose's planted feet are held where they landed (model/footlock.py).
 """
-from ...model import translation
+from ...model import footlock, translation
 
 MODES = ("world", "in_place")
 
@@ -14,6 +15,7 @@ MODES = ("world", "in_place")
 class RootMotion:
     def __init__(self, mode="world", origin=(0.0, 0.0)):
         self.tracker = translation.RootTracker(origin)
+        self.lock = footlock.FootLock()
         self.mode = "world"
         self.set_mode(mode)
         self.source = None   # "heads" or "fallback", once a frame was fused
@@ -25,23 +27,28 @@ class RootMotion:
 
     def reset(self, origin=None):
         self.tracker.reset(origin)
+        self.lock.reset()
 
     def step(self, local, predictor=None, frames=1):
-        """local [J, 3, 3] the shown frame's canonical local rotations -> pelvis position [3]
-        (canonical metres, floor z = 0) or None in place. frames: frames since the last step
-        (the feet span them already; the velocity term is scaled to them)."""
+        """local [J, 3, 3] the frame's canonical local rotations -> (pelvis position [3] in
+        canonical metres, floor z = 0, or None in place; the local rotations to show, with the
+        planted feet locked in world mode). frames: frames since the last step (the feet span
+        them already; the velocity term is scaled to them)."""
         if self.mode != "world":
-            return None
+            return None, local
         out = getattr(predictor, "root_out", None)
-        local = local.double()
-        feet = translation.feet_relative(local)
+        pose = local.double()
+        feet = translation.feet_relative(pose)
         if out is not None:
             contact, velocity = out[0][0], out[1][0]
             self.source = "heads"
         else:
-            contact, velocity = translation.fallback(local, feet)
+            contact, velocity = translation.fallback(pose, feet)
             self.source = "fallback"
-        return self.tracker.step(feet, contact, velocity, local[0], translation.foot_weight(self.source), frames)
+        root = self.tracker.step(feet, contact, velocity, pose[0], translation.foot_weight(self.source), frames)
+        if not footlock.needed(self.source):
+            return root, local
+        return root, self.lock.step(pose, root, contact).to(local.dtype)
 
 
 def describe(predictor):

@@ -272,7 +272,7 @@ class LiveSession:
         ghost = matrix_from_sixd(out[1:].float()) if self.ghost else None
         self.stats.applied += 1
         self._pending.append(tick.complete)
-        root = self.root_motion.step(local, self.predictor, frames=1 + self._skipped)
+        root, local = self.root_motion.step(local, self.predictor, frames=1 + self._skipped)
         self._skipped = 0
         if self.recorder is not None:
             self.recorder.frame(tick.index, tick.time, frame, tick.fresh, matrix_to_quat(local), root=root)
@@ -294,7 +294,7 @@ class LiveSession:
         self.stats.filled += 1
         self.stats.applied += 1
         self._pending.append(tick.complete)
-        root = self.root_motion.step(local)
+        root, local = self.root_motion.step(local)
         if self.recorder is not None:
             self.recorder.frame(tick.index, tick.time, frame, tick.fresh, matrix_to_quat(local), filled=True,
                                 root=root)

@@ -15,8 +15,9 @@ the contact probabilities of the two feet and the root velocity in the heading f
   velocity carries it; no foot ever goes below the floor (TransPose's gravity rule).
 
 ``RootTracker`` is the online form (live, one frame at a time), ``fuse`` runs it over
-a clip (bake range, eval). The shown pose's planted feet are then held by model/footlock.py. ``root_outputs`` gives a pose-only model's fallback:
-contacts from the pose (the lower foot is planted), zero velocity.
+a clip (bake range, eval); the shown pose's planted feet are then held by model/footlock.py.
+``root_outputs`` gives a pose-only model's fallback: contacts from the pose (the lower foot
+is planted), zero velocity.
 """
 import torch
 

@@ -210,9 +210,10 @@ def _standing(knee_bend=0.3):
     """Canonical locals [J, 3, 3]: upright, both knees bent by knee_bend rad about X."""
     from dualpose.model.rotations import matrix_from_axis_angle
     local = torch.eye(3, dtype=torch.float64).repeat(22, 1, 1)
+    x = torch.tensor([1.0, 0.0, 0.0], dtype=torch.float64)
     for hip, knee in (("left_hip", "left_knee"), ("right_hip", "right_knee")):
-        local[skeleton.INDEX[hip]] = matrix_from_axis_angle(torch.tensor([-knee_bend / 2, 0.0, 0.0], dtype=torch.float64))
-        local[skeleton.INDEX[knee]] = matrix_from_axis_angle(torch.tensor([knee_bend, 0.0, 0.0], dtype=torch.float64))
+        local[skeleton.INDEX[hip]] = matrix_from_axis_angle(-knee_bend / 2 * x)
+        local[skeleton.INDEX[knee]] = matrix_from_axis_angle(knee_bend * x)
     return local
 
 

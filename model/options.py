@@ -39,6 +39,9 @@ def add_train_arguments(p):
                    help="pose only: no contact / root-velocity heads (Table 1's networks)")
     p.add_argument("--dropout", type=float_in(0.0, 0.9), default=0.0,
                    help="dropout on the attention and feed-forward outputs (training only)")
+    p.add_argument("--swa", type=int_in(0), default=0, metavar="EPOCH",
+                   help="weight averaging: from EPOCH on, the pose network's weights averaged over epochs "
+                        "compete with each epoch's own for the best validation (0: off)")
     p.add_argument("--weight-decay", type=float_in(0.0), default=0.0, help="AdamW's decoupled weight decay")
     p.add_argument("--time-warp", type=float_in(0.5, 2.0), nargs="+", default=(), metavar="F",
                    help="also train on every training clip played F times as fast (e.g. 0.8 0.9 1.1 1.25)")

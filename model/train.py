@@ -3,6 +3,7 @@ early stopping on validation. Runs alone, under torchrun (DDP), or as a child
 process of Blender's Train Model operator (`python -m dualpose.model.train`).
 """
 import argparse
+import copy
 import json
 import math
 import os
@@ -62,7 +63,7 @@ def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64,
           epoch_windows=20000, patience=4, resume=None, progress=None, threads=None, heading=True, mirrored=True,
           noise=True, rot_weight=ROT_WEIGHT, return_model=False, root=True, val_subjects=None,
           sensed="decay", smooth=0.3, dropout=0.0, weight_decay=0.0, time_warp=(), body_scale=0.0,
-          sensed_weight=SENSED_WEIGHT, anchor=ANCHOR_FRAMES):
+          sensed_weight=SENSED_WEIGHT, anchor=ANCHOR_FRAMES, swa=0):
     rank, world = _dist()
     if epochs < 1:
         raise DualPoseError(f"epochs={epochs}: train at least 1 epoch (an untrained model is never saved)")
@@ -101,6 +102,9 @@ def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64,
     # epoch: the saved model is the best pose with the best root branch.
     separate_root = getattr(model.net, "root_from_input", False)
     best_root, best_state, root_state = math.inf, None, None
+    # Weight averaging (--swa E): from epoch E on, the pose network's weights averaged over
+    # epochs compete with the epoch's own for the best validation.
+    averaged, swa_model = None, (copy.deepcopy(model) if swa else None)
     if resume and os.path.exists(resume):
         ckpt = checkpoint.read(resume)
         model.load_state_dict(ckpt["state_dict"])
@@ -110,9 +114,10 @@ def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64,
         best = ckpt["meta"].get("best_val", math.inf)
         best_root = ckpt["meta"].get("best_root_val", math.inf)
         history = list(ckpt["meta"].get("history", []))
-        if separate_root and os.path.exists(out):
+        averaged = ckpt["meta"].get("swa_state")
+        if (separate_root or swa) and os.path.exists(out):
             best_state = checkpoint.read(out)["state_dict"]
-            root_state = _root_state(best_state)
+            root_state = _root_state(best_state) if separate_root else None
         sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda e: 0.98 ** e, last_epoch=start - 1)
     net = model
     if world > 1:
@@ -128,7 +133,7 @@ def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64,
         "augmentation": {"mirror": mirrored, "noise": augment.DEFAULTS if noise else None,
                          "time_warp": list(time_warp), "body_scale": body_scale},
         "sensed_weight": sensed_weight,
-        "regularisation": {"dropout": dropout, "weight_decay": weight_decay},
+        "regularisation": {"dropout": dropout, "weight_decay": weight_decay, "swa_from_epoch": swa},
     }
     joints = sensed_joints(sites)
     bad, t0 = 0, time.perf_counter()
@@ -186,8 +191,15 @@ def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64,
         root_improved = separate_root and root_val < best_root
         if improved:
             best = val
-            if separate_root:
+            if separate_root or swa:
                 best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
+        if swa and epoch + 1 >= swa:
+            averaged = _average(averaged, model.state_dict(), epoch + 2 - swa)
+            swa_model.load_state_dict({**model.state_dict(), **averaged})
+            row["val_swa"] = validate(swa_model, val_set, device, batch)
+            if row["val_swa"] < best:
+                improved, best = True, row["val_swa"]
+                best_state = {k: v.detach().clone() for k, v in swa_model.state_dict().items()}
         if root_improved:
             best_root, root_state = root_val, _root_state(model.state_dict())
         bad = 0 if improved or root_improved else bad + 1
@@ -195,9 +207,10 @@ def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64,
             meta.update(best_val=best, history=history, epochs=epoch + 1)
             if separate_root:
                 meta["best_root_val"] = best_root
-            checkpoint.save(out + ".last", model, meta, opt, epoch)
+            checkpoint.save(out + ".last", model, {**meta, "swa_state": averaged} if averaged else meta, opt, epoch)
             if improved or root_improved:   # the best pose epoch's weights, with the best root branch's
-                state = {**(best_state or model.state_dict()), **root_state} if separate_root else None
+                state = {**(best_state or model.state_dict()), **(root_state or {})} \
+                    if separate_root or best_state else None
                 checkpoint.save(out, model, meta, state=state)
         if bad >= patience:
             break
@@ -220,6 +233,15 @@ def _one_recipe(clips):
                             f"({sorted(dict(r).get('acc_stencil') for r in recipes)} stencils): synthesize them again "
                             "with one `dualpose synth` version")
     return dict(next(iter(recipes)))
+
+
+def _average(averaged, state, count):
+    """Running mean of the pose network's float weights: ``count`` states including ``state``
+    (the root branch keeps its own best epoch, so it is not averaged)."""
+    keep = {k: v.detach() for k, v in state.items() if v.is_floating_point() and not k.startswith("net.root_head.")}
+    if averaged is None or count <= 1:
+        return {k: v.clone() for k, v in keep.items()}
+    return {k: averaged[k] + (v - averaged[k]) / count for k, v in keep.items()}
 
 
 def _root_state(state):
@@ -266,7 +288,8 @@ def run(args, progress=None):
                  noise=not args.no_noise, rot_weight=args.rot_weight, val_subjects=args.val_subjects,
                  root=not getattr(args, "no_root", False), sensed=args.sensed, smooth=args.smooth,
                  dropout=args.dropout, weight_decay=args.weight_decay, time_warp=tuple(args.time_warp),
-                 body_scale=args.body_scale, sensed_weight=args.sensed_weight, anchor=args.anchor)
+                 body_scale=args.body_scale, sensed_weight=args.sensed_weight, anchor=args.anchor,
+                 swa=args.swa)
 
 
 def _line_progress(epoch, step, steps, train_loss, val_loss):

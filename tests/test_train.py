@@ -82,6 +82,33 @@ def test_short_training_lowers_validation_loss(clips_dir, tmp_path):
     assert abs(train.validate(model, val_set, "cpu") - ckpt["meta"]["best_val"]) < 1e-6
 
 
+@pytest.mark.slow
+def test_weight_averaging_competes_for_the_best_epoch(clips_dir, tmp_path):
+    """--swa 1: each epoch also validates the running mean of the pose weights so far; the
+    first mean is the epoch itself; the saved pose is whichever validated best, and a resumed
+    run goes on averaging from the saved mean."""
+    out = str(tmp_path / "m.pt")
+    kw = dict(arch="dual", layers=1, batch=32, epoch_windows=600, patience=5, swa=1)
+    train.train([clips_dir], out, epochs=2, **kw)
+    train.train([clips_dir], out, epochs=3, resume=out + ".last", **kw)
+    model, ckpt = checkpoint.load(out)
+    history = ckpt["meta"]["history"]
+    assert [h["epoch"] for h in history] == [0, 1, 2] and all("val_swa" in h for h in history)
+    assert abs(history[0]["val_swa"] - history[0]["val"]) < 1e-9
+    assert ckpt["meta"]["best_val"] == min(min(h["val"], h["val_swa"]) for h in history)
+    last = torch.load(out + ".last", weights_only=True)["meta"]["swa_state"]
+    net = next(k for k in last if k.startswith("net.blocks."))
+    assert not any(k.startswith("net.root_head.") for k in last)
+    clips = [dataset.load_clip(f) for f in data.clip_files([clips_dir])]
+    clips = [c for c in clips if c["imu"].shape[0] >= data.WINDOW + data.FUTURE]
+    _, va = data.split_by_subject(clips)
+    val_set = data.Windows([clips[i] for i in va], clips[0]["sites"], stride=5)
+    model.sensed, model.anchor = "off", 0.0
+    assert abs(train.validate(model, val_set, "cpu") - ckpt["meta"]["best_val"]) < 1e-6
+    if ckpt["meta"]["best_val"] == history[2]["val_swa"]:   # the mean of three epochs won: it is saved
+        assert torch.allclose(model.state_dict()[net], last[net])
+
+
 def test_sensed_rotation_loss_by_hand():
     # The output is the truth except the pelvis, turned by 30 degrees about z: every sensed
     # segment hangs below it, so each global rotation is off by the same turn, and

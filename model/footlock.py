@@ -2,7 +2,8 @@
 
 The fused root (model/translation.py) follows the regressed velocity as much as the feet, so a
 planted foot of the network's pose would slide; this step bends that leg instead. Per foot,
-with the contact weight s = smoothstep of its probability (translation.LOW .. HIGH):
+with the contact weight s = smoothstep of its probability (translation.LOW .. HIGH, as the
+fusion weighs the foot):
 
 * the ankle's world point when s first rises above 0 is its lock target, kept while s > 0;
 * the ankle is moved to A + s (target - A): a two-bone IK on the canonical leg (thigh, shank)
@@ -16,79 +17,91 @@ the online form (live, one frame at a time); ``lock_clip`` runs it over a clip (
 import torch
 
 from . import skeleton
-from .rotations import matrix_from_axis_angle
+from .translation import HIGH, LOW, smoothstep
 
-LEGS = tuple(tuple(skeleton.INDEX[j] for j in (f"{side}_hip", f"{side}_knee", f"{side}_ankle"))
-             for side in ("left", "right"))   # thigh, shank, foot joints
+LEGS = torch.tensor([[skeleton.INDEX[f"{side}_{j}"] for side in ("left", "right")]
+                     for j in ("hip", "knee", "ankle")])   # [3, 2]: thigh, shank, foot joint per leg
 _EPS = 1e-6
 
 
-def _smoothstep(x):
-    x = x.clamp(0.0, 1.0)
-    return x * x * (3 - 2 * x)
+def _apply(m, x):
+    return (m @ x.unsqueeze(-1)).squeeze(-1)
+
+
+def _rotation(axis, angle):
+    """Rodrigues: rotations [..., 3, 3] by ``angle`` [...] about unit ``axis`` [..., 3]
+    (fewer small ops than the quaternion path: this runs every live tick)."""
+    eye = torch.eye(3, dtype=axis.dtype)
+    rows = axis.unsqueeze(-2).expand(*axis.shape[:-1], 3, 3)
+    skew = torch.linalg.cross(rows, eye.expand_as(rows)).transpose(-1, -2)   # skew @ x = axis x x
+    c, s = torch.cos(angle)[..., None, None], torch.sin(angle)[..., None, None]
+    return c * eye + s * skew + (1 - c) * axis.unsqueeze(-1) * axis.unsqueeze(-2)
 
 
 def _turn(a, b):
-    """The smallest rotation [3, 3] taking direction a to direction b (both [3])."""
+    """The smallest rotations [..., 3, 3] taking directions a to b [..., 3] (identity where
+    they are parallel; never opposite for a leg within reach)."""
     axis = torch.linalg.cross(a, b)
-    sin, cos = axis.norm(), torch.dot(a, b)
-    if sin < _EPS:   # parallel (no turn) or opposite (never for a leg within reach)
-        return torch.eye(3, dtype=a.dtype)
-    return matrix_from_axis_angle(axis / sin * torch.atan2(sin, cos))
+    sin = axis.norm(dim=-1)
+    angle = torch.where(sin > _EPS, torch.atan2(sin, (a * b).sum(-1)), 0.0)
+    return _rotation(axis / sin.clamp(min=_EPS).unsqueeze(-1), angle)
 
 
 def two_bone(hip, thigh, shank, u0, v0, target):
-    """Thigh and shank global rotations [3, 3] that put the ankle on ``target`` [3] (or as near as
-    the leg reaches), from the current ones; u0, v0: the knee and ankle rest offsets [3]."""
-    u, v = thigh @ u0, shank @ v0                       # hip -> knee, knee -> ankle
-    l1, l2 = u.norm(), v.norm()
-    d = (target - hip).norm().clamp(float(abs(l1 - l2)) + 1e-6, float(l1 + l2) - 1e-6)
-    # flexion phi (0: straight) with |u + v| = d
+    """Thigh and shank global rotations [..., 3, 3] that put the ankle on ``target`` [..., 3] (or
+    as near as the leg reaches), from the current ones; u0, v0 [..., 3]: the knee and ankle
+    rest offsets."""
+    u, v = _apply(thigh, u0), _apply(shank, v0)          # hip -> knee, knee -> ankle
+    l1, l2 = u.norm(dim=-1), v.norm(dim=-1)
+    d = torch.minimum(torch.maximum((target - hip).norm(dim=-1), (l1 - l2).abs() + _EPS), l1 + l2 - _EPS)
+    # flexion phi (0: straight) with |u + v| = d, about the knee's hinge (the thigh's x axis when straight)
     want = torch.acos(((d * d - l1 * l1 - l2 * l2) / (2 * l1 * l2)).clamp(-1.0, 1.0))
-    now = torch.acos((torch.dot(u, v) / (l1 * l2)).clamp(-1.0, 1.0))
+    now = torch.acos(((u * v).sum(-1) / (l1 * l2)).clamp(-1.0, 1.0))
     hinge = torch.linalg.cross(u, v)
-    hinge = hinge / hinge.norm() if hinge.norm() > _EPS else thigh[:, 0]   # straight: the thigh's x axis
-    bend = matrix_from_axis_angle(hinge * (want - now))
-    v = bend @ v
-    swing = _turn(u + v, target - hip)
+    size = hinge.norm(dim=-1, keepdim=True)
+    hinge = torch.where(size > _EPS, hinge / size.clamp(min=_EPS), thigh[..., :, 0])
+    bend = _rotation(hinge, want - now)
+    swing = _turn(u + _apply(bend, v), target - hip)
     return swing @ thigh, swing @ bend @ shank
 
 
 class FootLock:
     """Online foot lock. ``step`` returns the shown frame's local rotations with locked legs."""
 
-    def __init__(self, low=0.5, high=0.9):
+    def __init__(self, low=LOW, high=HIGH):
         self.low, self.high = low, high
         self.offsets = torch.tensor(skeleton.OFFSETS, dtype=torch.float64)
         self.reset()
 
     def reset(self):
-        self.targets = [None, None]
+        self.planted = torch.zeros(2, dtype=torch.bool)
+        self.targets = torch.zeros(2, 3, dtype=torch.float64)
 
     def step(self, local, root, contact):
         """local [J, 3, 3] (joint 0: the root's global rotation), root [3] the pelvis world
-        position, contact [2] probabilities -> local [J, 3, 3] (a new tensor)."""
+        position, contact [2] probabilities -> local [J, 3, 3] (a new float64 tensor)."""
         local = local.to(torch.float64).clone()
-        root = root.to(torch.float64)
-        weights = _smoothstep((contact.to(torch.float64) - self.low) / (self.high - self.low))
+        s = smoothstep((contact.to(torch.float64) - self.low) / (self.high - self.low))   # [2]
+        on = s > 0
+        if not bool(on.any()):
+            self.planted = on
+            return local
+        h, k, a = LEGS
         pelvis = local[0]
-        for i, (h, k, a) in enumerate(LEGS):
-            s = float(weights[i])
-            thigh = pelvis @ local[h]
-            shank = thigh @ local[k]
-            foot = shank @ local[a]
-            hip = root + pelvis @ self.offsets[h]
-            ankle = hip + thigh @ self.offsets[k] + shank @ self.offsets[a]
-            if s <= 0.0:
-                self.targets[i] = None
-                continue
-            if self.targets[i] is None:
-                self.targets[i] = ankle.clone()
-            goal = ankle + s * (self.targets[i] - ankle)
-            thigh, shank = two_bone(hip, thigh, shank, self.offsets[k], self.offsets[a], goal)
-            local[h] = pelvis.transpose(-1, -2) @ thigh
-            local[k] = thigh.transpose(-1, -2) @ shank
-            local[a] = shank.transpose(-1, -2) @ foot
+        thigh = pelvis @ local[h]                                   # both legs at once: [2, 3, 3]
+        shank = thigh @ local[k]
+        foot = shank @ local[a]
+        hip = root.to(torch.float64) + _apply(pelvis, self.offsets[h])
+        ankle = hip + _apply(thigh, self.offsets[k]) + _apply(shank, self.offsets[a])
+        self.targets = torch.where((on & ~self.planted)[:, None], ankle, self.targets)   # newly planted
+        self.planted = on
+        goal = ankle + s[:, None] * (self.targets - ankle)
+        new_thigh, new_shank = two_bone(hip, thigh, shank, self.offsets[k], self.offsets[a], goal)
+        thigh = torch.where(on[:, None, None], new_thigh, thigh)
+        shank = torch.where(on[:, None, None], new_shank, shank)
+        local[h] = pelvis.transpose(-1, -2) @ thigh
+        local[k] = thigh.transpose(-1, -2) @ shank
+        local[a] = shank.transpose(-1, -2) @ foot
         return local
 
 

@@ -288,3 +288,12 @@ def test_fusion_turns_the_velocity_onto_the_feet_direction():
     heading = contacts.world_velocity(vel.double(), eye) / FPS
     assert abs(float(step[:2].norm() - heading[:2].norm())) < 1e-9            # speed kept
     assert abs(math.degrees(math.atan2(float(step[0]), float(step[1])))) < 1.0   # along +Y, the feet's way
+
+
+def test_foot_lock_rotations_equal_the_quaternion_path():
+    from dualpose.model import footlock
+    from dualpose.model.rotations import matrix_from_axis_angle
+    torch.manual_seed(0)
+    axis = torch.nn.functional.normalize(torch.randn(5, 3, dtype=torch.float64), dim=-1)
+    angle = torch.linspace(-3.0, 3.0, 5, dtype=torch.float64)
+    assert torch.allclose(footlock._rotation(axis, angle), matrix_from_axis_angle(axis * angle[:, None]), atol=1e-12)

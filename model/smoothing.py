@@ -17,7 +17,6 @@ def anchor(out, frames):
     return torch.cat((cur, cur + b * (out[..., 1:, :, :] - cur)), -3)
 
 
-
 class OutputFilter:
     """Exponential average of successive outputs [1 + future, J, 6]: y = a x + (1 - a) y.
 

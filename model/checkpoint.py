@@ -4,6 +4,7 @@ import pathlib
 import torch
 
 from . import imu, skeleton
+from .config import ANCHOR_FRAMES
 from .errors import DualPoseError
 from .posemodel import PoseModel
 
@@ -88,7 +89,7 @@ def read(path):
     return ckpt
 
 
-def set_output(path, sensed="decay", smooth=0.3, anchor=0.0):
+def set_output(path, sensed="decay", smooth=0.3, anchor=ANCHOR_FRAMES):
     """Record a checkpoint's output steps (model/sensed.py mode, smoothing.OutputFilter alpha,
     smoothing.anchor frames): inference-time choices, so training runs without them and they
     are set on the best file."""

@@ -12,11 +12,12 @@ fusion weighs the foot):
 * the foot keeps its global rotation; every other joint its local one.
 
 So the lock fades in and out with the contact probability and never snaps. ``FootLock`` is
-the online form (live, one frame at a time); ``lock_clip`` runs it over a clip (bake, eval).
+the online form (live, one frame at a time); ``fuse_and_lock`` fuses a clip's root path and
+locks its feet on it (bake, bake --range, eval).
 """
 import torch
 
-from . import skeleton
+from . import skeleton, translation
 from .translation import HIGH, LOW, smoothstep
 
 LEGS = torch.tensor([[skeleton.INDEX[f"{side}_{j}"] for side in ("left", "right")]
@@ -111,11 +112,13 @@ def needed(source):
     return source != "fallback"
 
 
-def lock_clip(local, root, contact, source="heads"):
-    """FootLock over a clip: local [T, J, 3, 3], root [T, 3], contact [T, 2] -> [T, J, 3, 3]
-    (float64; unchanged where ``needed(source)`` is false)."""
+def fuse_and_lock(local, contact, velocity, source="heads", origin=(0.0, 0.0)):
+    """A clip's root path and the pose to show, as live gives them frame by frame: the fused
+    pelvis path [T, 3] (translation.fuse, with the source's foot weight) and local [T, J, 3, 3]
+    with the planted feet locked on it (float64; unlocked where ``needed(source)`` is false)."""
+    path = translation.fuse(local, contact, velocity, origin=origin, foot=translation.foot_weight(source))
     local = local.to(torch.float64)
     if not needed(source) or not local.shape[0]:
-        return local.clone()
+        return path, local.clone()
     lock = FootLock()
-    return torch.stack([lock.step(local[t], root[t], contact[t]) for t in range(local.shape[0])])
+    return path, torch.stack([lock.step(local[t], path[t], contact[t]) for t in range(local.shape[0])])

@@ -40,9 +40,7 @@ def trajectories(model, clip, batch=256):
     first = data.WINDOW - 1
     true = clip["root"][first:, :3, 3].double()
     true_rot = clip["root"][first:, :3, :3].double()
-    est = translation.fuse(local, contact, vel, origin=tuple(true[0, :2].tolist()),
-                           foot=translation.foot_weight(source))
-    shown = footlock.lock_clip(local, est, contact, source)
+    est, shown = footlock.fuse_and_lock(local, contact, vel, source, origin=tuple(true[0, :2].tolist()))
     est_feet = (est[:, None, None] + translation.feet_relative(shown)).mean(2)
     _, glob = fk.canonical_fk(clip["rotations"][first:].double())
     true_feet = contacts.foot_points(clip["joints"][first:].double(), None, glob).mean(2)

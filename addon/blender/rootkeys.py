@@ -97,9 +97,9 @@ def future_path(local, contact, vel, start, source="heads"):
     """(fused canonical pelvis path [31, 3] started at ``start`` [3], the local rotations to key
     with the planted feet locked [31, J, 3, 3]) of one window's outputs (frame 0: now: local
     [31, J, 3, 3], contact [31, 2], velocity [31, 3])."""
-    from ...model import footlock, translation
-    path = translation.fuse(local, contact, vel, origin=(0.0, 0.0), foot=translation.foot_weight(source))
-    return path - path[0] + start.double(), footlock.lock_clip(local, path, contact, source)
+    from ...model import footlock
+    path, shown = footlock.fuse_and_lock(local, contact, vel, source)
+    return path - path[0] + start.double(), shown
 
 
 def range_outputs(model, windows):
@@ -107,8 +107,8 @@ def range_outputs(model, windows):
     window's current frame."""
     from ...model import footlock, translation
     local, contact, vel, source = translation.current_outputs(model, windows)
-    path = translation.fuse(local, contact, vel, foot=translation.foot_weight(source))
-    return footlock.lock_clip(local, path, contact, source), path, source
+    path, shown = footlock.fuse_and_lock(local, contact, vel, source)
+    return shown, path, source
 
 
 def key_path(obj, action, applier, path, anchor, frames, interpolation="LINEAR", skip=0):

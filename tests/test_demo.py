@@ -30,6 +30,8 @@ def test_demo_end_to_end(tmp_path, scene):
     # The walk travels and so does the avatar (root motion recorded and keyed), against the truth.
     travel = summary["root_travel"]
     assert travel["true_m"] > 2.0 and travel["estimated_m"] > 0.5 * travel["true_m"], travel
+    # The baked forecast walks on from the live take (root keys, as `bake` writes them).
+    assert travel["forecast_m"] > 0.2 and travel["forecast_error_m"] < 0.5, travel
 
     import bpy
     bpy.ops.wm.open_mainfile(filepath=summary["blend"])

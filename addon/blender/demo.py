@@ -12,8 +12,7 @@ import bpy
 import torch
 from mathutils import Vector
 
-from ...model import data, evaluate, fk, resample
-from ...model.rotations import matrix_from_sixd
+from ...model import data, evaluate, fk, resample, translation
 from ..core import paths, portmap
 from ..core.sim import emulate
 from . import avatar, live, rig, rootkeys, sensors, sources
@@ -96,13 +95,15 @@ def _trail(name, points, color):
     return obj
 
 
-def _prediction_error(model, imu, rotations):
-    """mm error of the 30 frames predicted from the last 50 streamed frames against the truth."""
+def _forecast(model, imu, rotations):
+    """The 30 frames predicted from the last 50 streamed frames as ``bake`` keys them (planted
+    feet locked, root path [31, 3] fused from now), and their mm error against the truth."""
     with torch.inference_mode():
-        local = matrix_from_sixd(model(imu[-data.WINDOW:].unsqueeze(0))[0]).double()
-    pred = fk.canonical_fk(local[1:])[0]
+        local, contact, vel, source = translation.root_outputs(model, imu[-data.WINDOW:].unsqueeze(0))
+    path, shown = rootkeys.future_path(local[0], contact[0], vel[0], torch.zeros(3), source)
+    pred = fk.canonical_fk(shown[1:])[0]
     true = fk.canonical_fk(rotations.double())[0]
-    return local[1:], float((pred - true).norm(dim=-1).mean()) * 1000
+    return shown[1:], path, float((pred - true).norm(dim=-1).mean()) * 1000
 
 
 def _render(png, avatar_obj, truth_obj, frame, paths):
@@ -166,10 +167,12 @@ def run(out_dir, bvh=None, model_path=None, progress=print):
     last = int(action.frame_range[1])
     progress(f"recorded {loop.take['posed'].sum().item()} live frames into '{action.name}'; baking 30 predicted")
     received = loop.take["imu"][loop.take["posed"]]
-    local, bake_mm = _prediction_error(model, received, clip["rotations"][-data.FUTURE:])
+    local, future, bake_mm = _forecast(model, received, clip["rotations"][-data.FUTURE:])
     applier = Applier(person)
     frames = [last + i + 1 for i in range(data.FUTURE)]
     key_pose(person, action, applier, local, frames)
+    anchor = _pelvis_paths([person], [last])[0][0]   # the forecast's root goes on from the live take's
+    rootkeys.key_path(person, action, applier, future, anchor, frames, skip=1)
     streamed = stream["imu"].shape[0]
     first = last - streamed + 1
     start = _pelvis_paths([person], [1])[0][0] + torch.tensor([1.2, 0.0, 0.0], dtype=torch.float64)   # beside it
@@ -181,6 +184,9 @@ def run(out_dir, bvh=None, model_path=None, progress=print):
     travel = {"estimated_m": round(float((est_path[-1, :2] - est_path[0, :2]).norm()), 2),
               "true_m": round(float((true_path[-1, :2] - true_path[0, :2]).norm()), 2),
               "end_error_m": round(float((est_path[-1, :2] + offset[:2] - true_path[-1, :2]).norm()), 2)}
+    est_f, true_f = _pelvis_paths([person, truth], [last, frames[-1]])   # the baked forecast's 0.5 s
+    step, true_step = (est_f[1] - est_f[0])[:2], (true_f[1] - true_f[0])[:2]
+    travel |= {"forecast_m": round(float(step.norm()), 2), "forecast_error_m": round(float((step - true_step).norm()), 2)}
     report = evaluate.evaluate(model, [clip], runs=20, groups=False)
     blend = out / "demo.blend"
     png = out / "demo.png"

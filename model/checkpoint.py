@@ -20,7 +20,8 @@ def save(path, model, meta=None, optimizer=None, epoch=None, state=None):
         "config": dict(model.config),
         "sites": list(model.sites),
         "heading": model.use_heading,
-        "output": {"sensed": model.sensed, "smooth": model.smooth, "anchor": model.anchor},
+        "output": {"sensed": model.sensed, "smooth": model.smooth, "anchor": model.anchor,
+                   "knee_hinge": model.knee_hinge},
         "skeleton": {"joints": list(skeleton.JOINTS), "parents": list(skeleton.PARENTS),
                      "offsets": [list(o) for o in skeleton.OFFSETS]},
         "state_dict": {k: v.detach().cpu() for k, v in (state or model.state_dict()).items()},
@@ -89,16 +90,17 @@ def read(path):
     return ckpt
 
 
-def set_output(path, sensed="decay", smooth=0.3, anchor=ANCHOR_FRAMES):
+def set_output(path, sensed="decay", smooth=0.3, anchor=ANCHOR_FRAMES, knee_hinge=True):
     """Record a checkpoint's output steps (model/sensed.py mode, smoothing.OutputFilter alpha,
-    smoothing.anchor frames): inference-time choices, so training runs without them and they
-    are set on the best file."""
+    smoothing.anchor frames, model/hinge.py on or off): inference-time choices, so training
+    runs without them and they are set on the best file."""
     from . import sensed as sensed_steps
     if sensed not in sensed_steps.MODES or not 0.0 < float(smooth) <= 1.0 or not float(anchor) >= 0.0:
         raise DualPoseError(f"output steps: sensed must be one of {sensed_steps.MODES}, smooth in (0, 1] "
                             "and anchor >= 0 frames")
     ckpt = read(path)
-    ckpt["output"] = {"sensed": sensed, "smooth": float(smooth), "anchor": float(anchor)}
+    ckpt["output"] = {"sensed": sensed, "smooth": float(smooth), "anchor": float(anchor),
+                      "knee_hinge": bool(knee_hinge)}
     from . import files
     return files.save_torch(ckpt, pathlib.Path(path))
 
@@ -124,6 +126,7 @@ def load(path, sites=None, device="cpu"):
     output = ckpt.get("output") or {}
     model.sensed, model.smooth = output.get("sensed", "off"), float(output.get("smooth", 1.0))
     model.anchor = float(output.get("anchor", 0.0))   # checkpoints from before the anchor: none
+    model.knee_hinge = bool(output.get("knee_hinge", False))   # nor the hinge
     from .networks import forget_folds
     forget_folds(model)
     return model.to(device).eval(), ckpt

@@ -7,7 +7,7 @@ share one call.
 import torch
 from torch import nn
 
-from . import data, imu, networks, sensed, smoothing
+from . import data, hinge, imu, networks, sensed, smoothing
 
 
 class PoseModel(nn.Module):
@@ -25,7 +25,7 @@ class PoseModel(nn.Module):
         # The IMU recipe its training data was synthesized with (model/imu.py); checkpoint.load sets it.
         self.synthesis = dict(imu.RECIPE)
         # Output post-steps (model/sensed.py, smoothing.OutputFilter); checkpoint.load sets them.
-        self.sensed, self.smooth, self.anchor = "off", 1.0, 0.0
+        self.sensed, self.smooth, self.anchor, self.knee_hinge = "off", 1.0, 0.0, False
 
     def normalise(self, x):
         h = None
@@ -50,9 +50,10 @@ class PoseModel(nn.Module):
         return self._output(pose, h, x), torch.sigmoid(out[..., :2]), out[..., 2:]
 
     def _output(self, out, h, x):
-        """World-frame root, the sensed segments set to what the sensors measure, then the
-        forecast anchored to the current frame (smoothing.anchor)."""
-        return smoothing.anchor(sensed.impose_sixd(self._unhead(out, h), x, self.sites, self.sensed), self.anchor)
+        """World-frame root, the sensed segments set to what the sensors measure, the forecast
+        anchored to the current frame (smoothing.anchor), then the knees made hinges (model/hinge.py)."""
+        out = smoothing.anchor(sensed.impose_sixd(self._unhead(out, h), x, self.sites, self.sensed), self.anchor)
+        return hinge.knees_sixd(out) if self.knee_hinge else out
 
     def forward_root(self, x):
         """x raw -> (pose [B, 31, J, 6], contact probabilities [B, 31, 2], root velocity

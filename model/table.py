@@ -29,6 +29,7 @@ def run(data_dirs, out_dir, quick=False, scarcity=True, progress=None, runs=200)
             progress(i, len(models), name)
         summary = train.train(data_dirs, path, arch=arch, layers=1 if arch == "birnn" else layers,
                               sensors=sensors, patience=3, root=False, sensed="off", smooth=1.0, anchor=0.0,
+                              knee_hinge=False,
                               val_subjects=None if quick else data.VAL_SUBJECTS,
                               **settings)   # the paper's networks as they are: no heads, no output steps
         model, ckpt = checkpoint.load(path)

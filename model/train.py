@@ -63,7 +63,7 @@ def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64,
           epoch_windows=20000, patience=4, resume=None, progress=None, threads=None, heading=True, mirrored=True,
           noise=True, rot_weight=ROT_WEIGHT, return_model=False, root=True, val_subjects=None,
           sensed="decay", smooth=0.3, dropout=0.0, weight_decay=0.0, time_warp=(), body_scale=0.0,
-          sensed_weight=SENSED_WEIGHT, anchor=ANCHOR_FRAMES, swa=0):
+          sensed_weight=SENSED_WEIGHT, anchor=ANCHOR_FRAMES, swa=0, knee_hinge=True):
     rank, world = _dist()
     if epochs < 1:
         raise DualPoseError(f"epochs={epochs}: train at least 1 epoch (an untrained model is never saved)")
@@ -217,7 +217,7 @@ def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64,
     if rank == 0 and not os.path.exists(out):
         checkpoint.save(out, model, meta)
     if rank == 0:
-        checkpoint.set_output(out, sensed, smooth, anchor)
+        checkpoint.set_output(out, sensed, smooth, anchor, knee_hinge)
     summary = {"out": out, "best_val": best, "history": history, "train_windows": len(train_set),
                "val_windows": len(val_set), "seconds": round(time.perf_counter() - t0, 1), "world": world,
                "skipped": skipped, "short_clips_padded": meta["short_clips_padded"]}
@@ -289,7 +289,7 @@ def run(args, progress=None):
                  root=not getattr(args, "no_root", False), sensed=args.sensed, smooth=args.smooth,
                  dropout=args.dropout, weight_decay=args.weight_decay, time_warp=tuple(args.time_warp),
                  body_scale=args.body_scale, sensed_weight=args.sensed_weight, anchor=args.anchor,
-                 swa=args.swa)
+                 swa=args.swa, knee_hinge=not args.no_knee_hinge)
 
 
 def _line_progress(epoch, step, steps, train_loss, val_loss):

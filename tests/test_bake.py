@@ -174,7 +174,7 @@ def test_bake_on_generated_rigify_rig(tmp_path):
     from dualpose.addon.core import paths
     script = tmp_path / "rigify_bake.py"
     script.write_text(RIGIFY)
-    proc = subprocess.run([sys.executable, str(script), str(paths.bundled("dualpose-da3.pt"))], capture_output=True,
+    proc = subprocess.run([sys.executable, str(script), str(paths.bundled("dualpose.pt"))], capture_output=True,
                           text=True, timeout=300)
     line = next((ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT ")), None)
     assert line, proc.stdout[-2000:] + proc.stderr[-2000:]

@@ -14,7 +14,7 @@ pytestmark = pytest.mark.usefixtures("registered")
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(not paths.bundled("dualpose-da3.pt").is_file(), reason="no bundled checkpoint")
+@pytest.mark.skipif(not paths.bundled("dualpose.pt").is_file(), reason="no bundled checkpoint")
 def test_demo_end_to_end(tmp_path, scene):
     proc = subprocess.run([str(DUALPOSE), "demo", "--out", str(tmp_path), "--json"], capture_output=True,
                           text=True, timeout=600)

@@ -755,7 +755,7 @@ def test_cli_replay_drives_live(mocap, tmp_path):
     summary = json.loads(lout.strip().splitlines()[-1])
     assert set(summary) == {"frames_received", "frames_applied", "frames_dropped", "stale_events", "latency_ms",
                             "inference_ms", "main_thread_ms", "late", "calibrated", "model"}
-    assert summary["model"].endswith("dualpose-da3.pt")  # the bundled model by default
+    assert summary["model"].endswith("dualpose.pt")  # the bundled model by default
     # Wall clock: nothing lost on the data path; superseded poses (late) only within a loaded machine's margin.
     assert summary["calibrated"] and summary["frames_dropped"] == summary["late"] <= 0.5 * summary["frames_applied"]
     assert min(summary["frames_received"].values()) > 250 and summary["frames_applied"] > 150

@@ -2,7 +2,7 @@
 import math
 
 import torch
-from dualpose.model import retarget, sensed, skeleton
+from dualpose.model import hinge, retarget, sensed, skeleton
 from dualpose.model.rotations import matrix_from_axis_angle, sixd_from_matrix
 from dualpose.model.smoothing import OutputFilter, anchor
 
@@ -24,6 +24,34 @@ def test_sensed_segments_take_the_measured_rotation_and_the_rest_keep_their_loca
     unsensed = [j for j in range(22) if j not in joints]
     assert torch.allclose(fixed[:, 0, unsensed], pred[:, 0, unsensed], atol=1e-12)   # hands follow forearms
     assert torch.equal(fixed[:, 1:], pred[:, 1:])                   # no carry: the future is untouched
+
+
+def _about(axis, angle):
+    r = torch.zeros(3, dtype=torch.float64)
+    r[axis] = angle
+    return matrix_from_axis_angle(r)
+
+
+def test_knee_hinge_keeps_each_shank_and_turns_the_thigh():
+    local = _random_local(2, 3, 4)
+    out = hinge.knees(local)
+    before, after = retarget.to_global(local), retarget.to_global(out)
+    for _, knee in hinge.KNEES:
+        assert torch.allclose(after[..., knee, :, :], before[..., knee, :, :], atol=1e-9)   # the shank as it was
+        ex = torch.tensor([1.0, 0.0, 0.0], dtype=torch.float64)
+        k = out[..., knee, :, :]
+        assert torch.allclose(k[..., 0, :], ex.expand_as(k[..., 0, :]), atol=1e-12)      # a rotation about x
+        assert torch.allclose(k[..., :, 0], ex.expand_as(k[..., :, 0]), atol=1e-12)
+    others = [j for j in range(22) if j not in {i for pair in hinge.KNEES for i in pair}]
+    assert torch.equal(out[..., others, :, :], local[..., others, :, :])
+    # By hand: Rx(a) Ry(b) = [[cb, 0, sb], [sa sb, ca, -sa cb], [-ca sb, sa, ca cb]], whose y-z block
+    # fits atan2(sa (1 + cb), ca (1 + cb)) = a: the nearest hinge is Rx(a), and a hinge stays as it is.
+    a, b = 0.7, 0.25
+    bent = local[0, 0].clone()
+    bent[hinge.KNEES[0][1]] = _about(0, a) @ _about(1, b)
+    assert torch.allclose(hinge.knees(bent)[hinge.KNEES[0][1]], _about(0, a), atol=1e-12)
+    once = hinge.knees(bent)
+    assert torch.allclose(hinge.knees(once), once, atol=1e-12)
 
 
 def test_carry_applies_the_same_local_correction_to_future_frames():
@@ -91,8 +119,8 @@ def test_live_predictor_gives_eval_outputs_with_every_output_step(cmu_clip):
     from dualpose.addon.core import paths
     from dualpose.model import checkpoint, data
     from dualpose.model.streaming import FastStreamingPredictor
-    model, _ = checkpoint.load(paths.bundled("dualpose-da3.pt"))
-    model.sensed, model.smooth, model.anchor = "current", 0.5, 6.0
+    model, _ = checkpoint.load(paths.bundled("dualpose.pt"))
+    model.sensed, model.smooth, model.anchor, model.knee_hinge = "current", 0.5, 6.0, True
     imu = cmu_clip["imu"][:, [cmu_clip["sites"].index(s) for s in model.sites]].float()
     live = FastStreamingPredictor(model)
     offline = OutputFilter(model.smooth)

@@ -78,7 +78,7 @@ def test_short_training_lowers_validation_loss(clips_dir, tmp_path):
     assert ckpt["meta"]["best_val"] == min(h["val"] for h in history)
     val_set = data.Windows([clips[i] for i in va], sites, stride=5)
     assert abs(train.validate_root(model, val_set, "cpu") - ckpt["meta"]["best_root_val"]) < 1e-5
-    model.sensed, model.anchor = "off", 0.0   # training validates the raw network; output steps are set after
+    model.sensed, model.anchor, model.knee_hinge = "off", 0.0, False   # training validates the raw network
     assert abs(train.validate(model, val_set, "cpu") - ckpt["meta"]["best_val"]) < 1e-6
 
 
@@ -103,7 +103,7 @@ def test_weight_averaging_competes_for_the_best_epoch(clips_dir, tmp_path):
     clips = [c for c in clips if c["imu"].shape[0] >= data.WINDOW + data.FUTURE]
     _, va = data.split_by_subject(clips)
     val_set = data.Windows([clips[i] for i in va], clips[0]["sites"], stride=5)
-    model.sensed, model.anchor = "off", 0.0
+    model.sensed, model.anchor, model.knee_hinge = "off", 0.0, False
     assert abs(train.validate(model, val_set, "cpu") - ckpt["meta"]["best_val"]) < 1e-6
     if ckpt["meta"]["best_val"] == history[2]["val_swa"]:   # the mean of three epochs won: it is saved
         assert torch.allclose(model.state_dict()[net], last[net])

@@ -272,7 +272,7 @@ def test_no_bpy_call_off_the_main_thread(monkeypatch, tmp_path):
         summary = lp.run_headless(150 / 60 + 30, until=emu.finished)
     finally:
         emu.stop()
-    assert summary["frames_applied"] > 40 and summary["model"].endswith("dualpose-da3.pt")
+    assert summary["frames_applied"] > 40 and summary["model"].endswith("dualpose.pt")
     assert summary["inference_ms"]["p50"] is not None and summary["main_thread_ms"]["p99"] is not None
     assert log and all(log), f"{log.count(False)} of {len(log)} bpy accesses off the main thread"
 

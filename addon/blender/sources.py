@@ -7,7 +7,7 @@ import bpy
 from ...model.errors import DualPoseError
 from ..core import paths, torch_env
 
-BUNDLED = "dualpose-da3.pt"
+BUNDLED = "dualpose.pt"
 
 
 def empty_scene(fps=None):

@@ -29,6 +29,8 @@ def add_parser(sub):
     p.add_argument("--smooth", type=float_in(0.01, 1.0), help="override the checkpoint's output filter")
     p.add_argument("--anchor", type=float_in(0.0), metavar="FRAMES",
                    help="override the checkpoint's forecast anchor (0: off)")
+    p.add_argument("--knee-hinge", choices=("on", "off"),
+                   help="override the checkpoint's knee-hinge output step")
     p.add_argument("--root-plot", metavar="PATHS.svg",
                    help="also draw the first clip's estimated and true root paths from above (SVG)")
     p.set_defaults(run=run_eval)
@@ -97,6 +99,7 @@ def run_eval(args):
     model.sensed = args.sensed or model.sensed   # overrides for ablations; the checkpoint's otherwise
     model.smooth = args.smooth or model.smooth
     model.anchor = model.anchor if args.anchor is None else args.anchor
+    model.knee_hinge = model.knee_hinge if args.knee_hinge is None else args.knee_hinge == "on"
     if args.bvh:
         clips = clips_from_bvh(args.bvh, model.sites, model.synthesis)
     else:

@@ -1,0 +1,41 @@
+"""The knee is a hinge: an output step that re-solves the thigh above each sensed shank.
+
+In the training clips the true knee turns about the canonical x axis (the leg's lateral
+axis) to within 0.9 degrees (median; p90 1.6). The network predicts thigh and shank apart,
+and with the shank set to what its sensor measures (model/sensed.py) the predicted thigh
+leaves the knee bent sideways or twisted. This step keeps each shank's global rotation and
+turns the thigh so that the knee's local rotation is the nearest rotation about x: the
+knee, ankle and foot then sit where a real leg can put them.
+"""
+import torch
+
+from . import skeleton
+from .rotations import matrix_from_sixd, sixd_from_matrix
+
+KNEES = tuple((skeleton.INDEX[f"{side}_hip"], skeleton.INDEX[f"{side}_knee"]) for side in ("left", "right"))
+
+
+def about_x(m):
+    """The rotation about x nearest to m [..., 3, 3] (Frobenius): the angle that best fits
+    its y-z block."""
+    angle = torch.atan2(m[..., 2, 1] - m[..., 1, 2], m[..., 1, 1] + m[..., 2, 2])
+    c, s = angle.cos(), angle.sin()
+    one, zero = torch.ones_like(c), torch.zeros_like(c)
+    return torch.stack((one, zero, zero, zero, c, -s, zero, s, c), -1).reshape(m.shape)
+
+
+def knees(local):
+    """Local rotations [..., J, 3, 3] with each knee a hinge and each shank's global rotation
+    unchanged (the thigh takes the difference)."""
+    out = local.clone()
+    for hip, knee in KNEES:
+        k = local[..., knee, :, :]
+        h = about_x(k)
+        out[..., hip, :, :] = local[..., hip, :, :] @ k @ h.transpose(-1, -2)
+        out[..., knee, :, :] = h
+    return out
+
+
+def knees_sixd(x):
+    """``knees`` on 6D rotations [..., J, 6]."""
+    return sixd_from_matrix(knees(matrix_from_sixd(x)))

@@ -29,6 +29,9 @@ def add_train_arguments(p):
     p.add_argument("--anchor", type=float_in(0.0), default=ANCHOR_FRAMES, metavar="FRAMES",
                    help="output step: the forecast leans on the current frame over its first FRAMES frames "
                         f"(default {ANCHOR_FRAMES:g}; 0: off)")
+    p.add_argument("--through-output", action="store_true",
+                   help="train and validate through the output steps (sensed, anchor, knee hinge) that eval and "
+                        "live apply, so the network learns what they leave to it")
     p.add_argument("--no-knee-hinge", action="store_true",
                    help="output step off: the knees are not made hinges under the sensed shanks (model/hinge.py)")
     p.add_argument("--inputs", choices=("heading", "root"), default="heading",

@@ -63,7 +63,7 @@ def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64,
           epoch_windows=20000, patience=4, resume=None, progress=None, threads=None, heading=True, mirrored=True,
           noise=True, rot_weight=ROT_WEIGHT, return_model=False, root=True, val_subjects=None,
           sensed="decay", smooth=0.3, dropout=0.0, weight_decay=0.0, time_warp=(), body_scale=0.0,
-          sensed_weight=SENSED_WEIGHT, anchor=ANCHOR_FRAMES, swa=0, knee_hinge=True):
+          sensed_weight=SENSED_WEIGHT, anchor=ANCHOR_FRAMES, swa=0, knee_hinge=True, through_output=False):
     rank, world = _dist()
     if epochs < 1:
         raise DualPoseError(f"epochs={epochs}: train at least 1 epoch (an untrained model is never saved)")
@@ -95,6 +95,8 @@ def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64,
     config = networks.model_config(arch=arch, layers=layers, sensors=sensors, root=root)
     model = PoseModel(config, sites, mean, std, heading=heading).to(device)
     networks.set_dropout(model, dropout)
+    if through_output:   # the loss and the validation see the output steps that eval and live apply
+        model.sensed, model.anchor, model.knee_hinge = sensed, anchor, knee_hinge
     opt = torch.optim.AdamW(model.parameters(), lr=1e-3, weight_decay=weight_decay)  # 0: Adam
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda e: 0.98 ** e)
     start, best, history = 0, math.inf, []
@@ -132,7 +134,7 @@ def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64,
         "short_clips_padded": sum(1 for c in clips if c["imu"].shape[0] < data.WINDOW + data.FUTURE),
         "augmentation": {"mirror": mirrored, "noise": augment.DEFAULTS if noise else None,
                          "time_warp": list(time_warp), "body_scale": body_scale},
-        "sensed_weight": sensed_weight,
+        "sensed_weight": sensed_weight, "through_output": through_output,
         "regularisation": {"dropout": dropout, "weight_decay": weight_decay, "swa_from_epoch": swa},
     }
     joints = sensed_joints(sites)
@@ -289,7 +291,7 @@ def run(args, progress=None):
                  root=not getattr(args, "no_root", False), sensed=args.sensed, smooth=args.smooth,
                  dropout=args.dropout, weight_decay=args.weight_decay, time_warp=tuple(args.time_warp),
                  body_scale=args.body_scale, sensed_weight=args.sensed_weight, anchor=args.anchor,
-                 swa=args.swa, knee_hinge=not args.no_knee_hinge)
+                 swa=args.swa, knee_hinge=not args.no_knee_hinge, through_output=args.through_output)
 
 
 def _line_progress(epoch, step, steps, train_loss, val_loss):

@@ -165,3 +165,19 @@ def test_ddp_two_gloo_processes_stay_in_sync(clips_dir, tmp_path):
     assert result["world"] == 2 and result["same"]
     assert result["history"][-1]["train"] < result["history"][0]["train"] * 1.05
     assert result["history"][-1]["val"] < result["history"][0]["val"] or result["history"][0]["val"] < 0.05
+
+
+@pytest.mark.slow
+def test_training_through_the_output_steps_validates_what_eval_sees(clips_dir, tmp_path):
+    """--through-output: the loss and the validation see the sensed step, the anchor and the knee
+    hinge, so the best epoch is chosen on the output eval measures (the raw network's differs)."""
+    out = str(tmp_path / "m.pt")
+    train.train([clips_dir], out, arch="dual", layers=1, epochs=1, batch=32, epoch_windows=600,
+                through_output=True)
+    model, ckpt = checkpoint.load(out)
+    assert ckpt["meta"]["through_output"] and model.sensed == "decay" and model.knee_hinge
+    clips = [dataset.load_clip(f) for f in ckpt["meta"]["clips_val"]]
+    val_set = data.Windows(clips, model.sites, stride=5)
+    assert abs(train.validate(model, val_set, "cpu") - ckpt["meta"]["best_val"]) < 1e-6
+    model.sensed, model.anchor, model.knee_hinge = "off", 0.0, False
+    assert abs(train.validate(model, val_set, "cpu") - ckpt["meta"]["best_val"]) > 1e-6

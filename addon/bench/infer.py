@@ -3,8 +3,9 @@
 Each row's ``peak_pct`` is its nominal FLOPs (networks.count_flops: the paper's Q, K, V
 products, attention and feed-forward, whatever a variant skips) per second as a percentage
 of a 1024x1024 fp32 matmul on the same threads, measured before and after the models in the
-same run (their mean). The ``fast`` rows are model/fastnet.py's inference forms of DA-3 (folded,
-pruned to what the head reads; ``int8``: the IMU branch's weights in int8).
+same run (their mean). The ``fast`` rows are model/fastnet.py's inference forms of DA-1 (the
+bundled network: what live runs) and DA-3 (folded, pruned to what the head reads; ``int8``: the
+IMU branch's weights in int8).
 """
 import time
 
@@ -33,7 +34,7 @@ def bench_infer(runs, threads=2):
     rows = []
     variants = [(a, n, None) for a, n in (("birnn", 2), ("seq", 1), ("seq", 3), ("seq", 6), ("dual", 1), ("dual", 3),
                                            ("dual", 6))]
-    variants += [("dual", 3, "fp32"), ("dual", 3, "int8")]
+    variants += [("dual", n, fast) for n in (1, 3) for fast in ("fp32", "int8")]
     for arch, layers, fast in variants:
         cfg = networks.model_config(arch=arch, layers=layers if arch != "birnn" else 1)
         torch.manual_seed(0)

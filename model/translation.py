@@ -7,9 +7,10 @@ the contact probabilities of the two feet and the root velocity in the heading f
   the pelvis, reversed (p_t - p_{t-1} = f_{t-1} - f_t), feet weighted by probability
   (with weight ``FOOT`` against the regressed velocity: 1 pins the foot exactly);
 * with no contact the regressed velocity moves it (turned into the world by the
-  pose's heading, then by the angle between the planted feet's travel and its own over
-  the last ``TURN`` seconds: the regressed speed is right, its direction is not, and the
-  feet's direction is right, their stride short);
+  pose's heading, then halfway (``TURN_SHARE``) by the angle between the planted feet's
+  travel and its own over the last ``TURN`` seconds: the regressed speed is right and its
+  direction off; the feet's stride is short and each foot's direction off by the leg's
+  toe-out, so the two directions are averaged);
 * the two blend smoothly: s = smoothstep((max contact - LOW) / (HIGH - LOW));
 * height: in contact the lowest foot point stands on the floor; in flight the
   velocity carries it; no foot ever goes below the floor (TransPose's gravity rule).
@@ -30,6 +31,9 @@ LOW, HIGH = 0.5, 0.9   # contact probability where the foot term starts / fully 
 # anyway. Chosen on the validation walks and kicks (docs/benchmarks.md, root translation).
 FOOT = 0.25
 TURN = 1.0   # s: the window over which the velocity's direction is turned onto the feet's
+# How far onto the feet's direction: both directions are estimates, off by similar amounts
+# (the regressed velocity's own, each planted foot's by the leg's toe-out), so halfway.
+TURN_SHARE = 0.5
 FPS = 60.0
 _FEET = [skeleton.INDEX[j] for pair in contacts.FEET for j in pair]   # l ankle, l ball, r ankle, r ball
 
@@ -75,14 +79,14 @@ class RootTracker:
         self.position, self._feet, self._travel = (None if s is None else s.clone() for s in state)
 
     def _turned(self, foot_step, vel_step, s, frames):
-        """vel_step turned about Z by the angle from the velocity's recent planted travel to the
-        feet's (exponential averages over TURN seconds, planted frames weighted by s)."""
+        """vel_step turned about Z by TURN_SHARE of the angle from the velocity's recent planted
+        travel to the feet's (exponential averages over TURN seconds, planted frames weighted by s)."""
         a = min(1.0, frames / (TURN * self.fps))
         self._travel.mul_(1 - a).add_(s * a * torch.stack((foot_step[:2], vel_step[:2])))
         f, v = self._travel
         if f.norm() < 1e-6 or v.norm() < 1e-6:
             return vel_step
-        angle = torch.atan2(v[0] * f[1] - v[1] * f[0], torch.dot(v, f))
+        angle = TURN_SHARE * torch.atan2(v[0] * f[1] - v[1] * f[0], torch.dot(v, f))
         c, si = torch.cos(angle), torch.sin(angle)
         return torch.stack((c * vel_step[0] - si * vel_step[1], si * vel_step[0] + c * vel_step[1], vel_step[2]))
 

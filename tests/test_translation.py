@@ -272,22 +272,27 @@ def test_foot_lock_blends_with_the_contact_probability_and_clamps_to_reach():
     assert torch.allclose((knee - hip) / (knee - hip).norm(), want, atol=1e-2)   # nearly straight
 
 
-def test_fusion_turns_the_velocity_onto_the_feet_direction():
-    """Planted feet travel along -Y, the regressed velocity points 30 degrees off it: after a
-    few TURN windows the velocity's step points along the feet's travel, its speed kept."""
+def test_fusion_turns_the_velocity_halfway_onto_the_feet_direction():
+    """Planted feet carry the pelvis along +Y, the regressed velocity points 30 degrees off it:
+    after a few TURN windows the velocity's step points TURN_SHARE of the way onto the feet's
+    travel (halfway: 15 degrees off), its speed kept."""
     tr = translation.RootTracker(origin=(0.0, 0.0), floor=0.0, foot=0.0)   # velocity only
     eye = torch.eye(3, dtype=torch.float64)
     a = math.radians(30)
-    vel = torch.tensor([math.sin(a), -math.cos(a), 0.0]) * 1.2
+    vel = torch.tensor([math.sin(a), math.cos(a), 0.0]) * 1.2
     ps = []
     for t in range(int(5 * translation.TURN * FPS)):
-        left = torch.tensor([0.1, 0.3 - 0.02 * t, -0.85], dtype=torch.float64)   # the pelvis moves -Y... feet +Y
+        left = torch.tensor([0.1, 0.3 - 0.02 * t, -0.85], dtype=torch.float64)   # feet -Y: the pelvis moves +Y
         right = torch.tensor([-0.1, 0.3 - 0.02 * t, -0.85], dtype=torch.float64)
         ps.append(tr.step(_feet_rel(left, right), torch.tensor([1.0, 1.0]), vel, eye))
     step = ps[-1] - ps[-2]
     heading = contacts.world_velocity(vel.double(), eye) / FPS
+
+    def off_feet(v):   # degrees from the feet's travel (+Y)
+        return math.degrees(math.atan2(float(v[0]), float(v[1])))
     assert abs(float(step[:2].norm() - heading[:2].norm())) < 1e-9            # speed kept
-    assert abs(math.degrees(math.atan2(float(step[0]), float(step[1])))) < 1.0   # along +Y, the feet's way
+    assert abs(abs(off_feet(heading)) - 30.0) < 1e-4 and translation.TURN_SHARE == 0.5
+    assert abs(off_feet(step) - (1 - translation.TURN_SHARE) * off_feet(heading)) < 1.0   # halfway
 
 
 def test_foot_lock_rotations_equal_the_quaternion_path():

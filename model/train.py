@@ -7,6 +7,7 @@ import copy
 import json
 import math
 import os
+import pathlib
 import random
 import subprocess
 import sys
@@ -14,7 +15,7 @@ import time
 
 import torch
 
-from . import augment, checkpoint, data, dataset, fk, imu, mirror, networks, skeleton, translation
+from . import augment, checkpoint, data, dataset, files, fk, imu, mirror, networks, skeleton, translation
 from .config import ANCHOR_FRAMES
 from .errors import DualPoseError
 from .options import add_train_arguments
@@ -63,7 +64,8 @@ def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64,
           epoch_windows=20000, patience=4, resume=None, progress=None, threads=None, heading=True, mirrored=True,
           noise=True, rot_weight=ROT_WEIGHT, return_model=False, root=True, val_subjects=None,
           sensed="decay", smooth=0.3, dropout=0.0, weight_decay=0.0, time_warp=(), body_scale=0.0,
-          sensed_weight=SENSED_WEIGHT, anchor=ANCHOR_FRAMES, swa=0, knee_hinge=True, through_output=False):
+          sensed_weight=SENSED_WEIGHT, anchor=ANCHOR_FRAMES, swa=0, knee_hinge=True, through_output=False,
+          root_from=None):
     rank, world = _dist()
     if epochs < 1:
         raise DualPoseError(f"epochs={epochs}: train at least 1 epoch (an untrained model is never saved)")
@@ -91,6 +93,7 @@ def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64,
         raise DualPoseError("too little data: training and validation each need clips of at least "
                             f"{data.WINDOW + data.FUTURE} frames at 60 Hz")
     mean, std = feature_stats(train_set, sites, heading=heading)
+    branch = _root_branch_of(root_from, mean, std) if root_from else None   # checked before the work
     root = ("imu" if root is True else root) or False
     config = networks.model_config(arch=arch, layers=layers, sensors=sensors, root=root)
     model = PoseModel(config, sites, mean, std, heading=heading).to(device)
@@ -218,6 +221,8 @@ def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64,
             break
     if rank == 0 and not os.path.exists(out):
         checkpoint.save(out, model, meta)
+    if rank == 0 and branch:
+        _put_root_branch(out, *branch)
     if rank == 0:
         checkpoint.set_output(out, sensed, smooth, anchor, knee_hinge)
     summary = {"out": out, "best_val": best, "history": history, "train_windows": len(train_set),
@@ -248,6 +253,31 @@ def _average(averaged, state, count):
 
 def _root_state(state):
     return {k: v.detach().clone() for k, v in state.items() if k.startswith("net.root_head.")}
+
+
+def _root_branch_of(path, mean, std):
+    """(weights, provenance) of another run's IMU root branch (--root-from), refused unless that
+    run normalised the same training data: the branch reads the normalised window."""
+    ckpt = checkpoint.read(path)
+    state = ckpt["state_dict"]
+    weights = _root_state(state)
+    if ckpt["config"].get("root") != "imu" or not weights:
+        raise DualPoseError(f"--root-from {path}: it has no IMU root branch (config root = "
+                            f"{ckpt['config'].get('root')!r}): give a checkpoint trained with the branch")
+    if not (torch.allclose(state["mean"], mean) and torch.allclose(state["std"], std)):
+        raise DualPoseError(f"--root-from {path}: it was trained on other data (its input statistics differ): "
+                            "train both runs on the same --data")
+    meta = ckpt.get("meta", {})
+    return weights, {"from": str(path), "commit": meta.get("commit"), "best_root_val": meta.get("best_root_val"),
+                     "history": [{"epoch": h["epoch"], "val_root": h.get("val_root")} for h in meta.get("history", [])]}
+
+
+def _put_root_branch(out, weights, provenance):
+    """The saved model with another run's root branch (it shares no weight with the pose network)."""
+    ckpt = checkpoint.read(out)
+    ckpt["state_dict"].update(weights)
+    ckpt["meta"].update(root_branch=provenance, best_root_val=provenance["best_root_val"])
+    files.save_torch(ckpt, pathlib.Path(out))
 
 
 @torch.no_grad()
@@ -291,7 +321,8 @@ def run(args, progress=None):
                  root=not getattr(args, "no_root", False), sensed=args.sensed, smooth=args.smooth,
                  dropout=args.dropout, weight_decay=args.weight_decay, time_warp=tuple(args.time_warp),
                  body_scale=args.body_scale, sensed_weight=args.sensed_weight, anchor=args.anchor,
-                 swa=args.swa, knee_hinge=not args.no_knee_hinge, through_output=args.through_output)
+                 swa=args.swa, knee_hinge=not args.no_knee_hinge, through_output=args.through_output,
+                 root_from=args.root_from)
 
 
 def _line_progress(epoch, step, steps, train_loss, val_loss):

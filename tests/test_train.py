@@ -181,3 +181,26 @@ def test_training_through_the_output_steps_validates_what_eval_sees(clips_dir, t
     assert abs(train.validate(model, val_set, "cpu") - ckpt["meta"]["best_val"]) < 1e-6
     model.sensed, model.anchor, model.knee_hinge = "off", 0.0, False
     assert abs(train.validate(model, val_set, "cpu") - ckpt["meta"]["best_val"]) > 1e-6
+
+
+@pytest.mark.slow
+def test_root_branch_from_another_run(clips_dir, tmp_path):
+    """--root-from: the saved model keeps the other run's IMU root branch (with where it came
+    from) and this run's pose; a checkpoint without the branch is refused before training."""
+    from dualpose.model.errors import DualPoseError
+    kw = dict(arch="dual", layers=1, epochs=1, batch=32, epoch_windows=300)
+    donor, out = str(tmp_path / "donor.pt"), str(tmp_path / "m.pt")
+    train.train([clips_dir], donor, seed=1, **kw)
+    train.train([clips_dir], out, seed=0, root_from=donor, **kw)
+    got, given = torch.load(out, weights_only=True), torch.load(donor, weights_only=True)
+    branch = [k for k in given["state_dict"] if k.startswith("net.root_head.")]
+    assert branch and all(torch.equal(got["state_dict"][k], given["state_dict"][k]) for k in branch)
+    pose = next(k for k in got["state_dict"] if k.startswith("net.") and k not in branch and "weight" in k)
+    assert not torch.equal(got["state_dict"][pose], given["state_dict"][pose])   # this run's own pose
+    assert got["meta"]["root_branch"]["from"] == donor
+    assert got["meta"]["best_root_val"] == given["meta"]["best_root_val"]
+    checkpoint.load(out)
+    plain = str(tmp_path / "plain.pt")
+    train.train([clips_dir], plain, root=False, **kw)
+    with pytest.raises(DualPoseError, match="no IMU root branch"):
+        train.train([clips_dir], str(tmp_path / "x.pt"), root_from=plain, **kw)

@@ -4,7 +4,7 @@ import pathlib
 import torch
 
 from . import imu, skeleton
-from .config import ANCHOR_FRAMES
+from .config import ANCHOR_FRAMES, SMOOTH
 from .errors import DualPoseError
 from .posemodel import PoseModel
 
@@ -90,7 +90,7 @@ def read(path):
     return ckpt
 
 
-def set_output(path, sensed="decay", smooth=0.3, anchor=ANCHOR_FRAMES, knee_hinge=True):
+def set_output(path, sensed="decay", smooth=SMOOTH, anchor=ANCHOR_FRAMES, knee_hinge=True):
     """Record a checkpoint's output steps (model/sensed.py mode, smoothing.OutputFilter alpha,
     smoothing.anchor frames, model/hinge.py on or off): inference-time choices, so training
     runs without them and they are set on the best file."""

@@ -17,6 +17,9 @@ ROOT_MODES = (False, True, "imu")
 SENSED_MODES = ("off", "current", "carry", "decay")
 # The forecast's anchor to the current frame (smoothing.anchor), in frames; 0: off.
 ANCHOR_FRAMES = 6.0
+# The causal output filter's a (smoothing.OutputFilter: y = a x + (1 - a) y); 1: off. Chosen on
+# the validation subjects for the bundled DA-1: its jitter 1.1x the truth's (docs/benchmarks.md).
+SMOOTH = 0.4
 
 
 def model_config(**overrides):

@@ -1,7 +1,7 @@
 """Training options, shared by `dualpose train` and `python -m dualpose.model.train` (no torch import)."""
 
 from .argtypes import float_in, int_in
-from .config import ANCHOR_FRAMES, ARCHS, SENSED_MODES
+from .config import ANCHOR_FRAMES, ARCHS, SENSED_MODES, SMOOTH
 
 
 def add_train_arguments(p):
@@ -24,8 +24,8 @@ def add_train_arguments(p):
     p.add_argument("--sensed", choices=SENSED_MODES, default="decay",
                    help="output step: sensed segments set to what the sensors measure, for the current frame "
                         "(current), carried over the forecast (carry) or fading over it (decay, default)")
-    p.add_argument("--smooth", type=float_in(0.01, 1.0), default=0.3,
-                   help="causal output filter: y = a x + (1 - a) y (1: off; default 0.3)")
+    p.add_argument("--smooth", type=float_in(0.01, 1.0), default=SMOOTH,
+                   help=f"causal output filter: y = a x + (1 - a) y (1: off; default {SMOOTH:g})")
     p.add_argument("--anchor", type=float_in(0.0), default=ANCHOR_FRAMES, metavar="FRAMES",
                    help="output step: the forecast leans on the current frame over its first FRAMES frames "
                         f"(default {ANCHOR_FRAMES:g}; 0: off)")

@@ -16,7 +16,7 @@ import time
 import torch
 
 from . import augment, checkpoint, data, dataset, files, fk, imu, mirror, networks, skeleton, translation
-from .config import ANCHOR_FRAMES
+from .config import ANCHOR_FRAMES, SMOOTH
 from .errors import DualPoseError
 from .options import add_train_arguments
 from .posemodel import PoseModel, feature_stats
@@ -63,7 +63,7 @@ def _dist():
 def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64, device="cpu", seed=0,
           epoch_windows=20000, patience=4, resume=None, progress=None, threads=None, heading=True, mirrored=True,
           noise=True, rot_weight=ROT_WEIGHT, return_model=False, root=True, val_subjects=None,
-          sensed="decay", smooth=0.3, dropout=0.0, weight_decay=0.0, time_warp=(), body_scale=0.0,
+          sensed="decay", smooth=SMOOTH, dropout=0.0, weight_decay=0.0, time_warp=(), body_scale=0.0,
           sensed_weight=SENSED_WEIGHT, anchor=ANCHOR_FRAMES, swa=0, knee_hinge=True, through_output=False,
           root_from=None):
     rank, world = _dist()

@@ -13,7 +13,7 @@ def _model_problem(settings):
     if settings.direct:
         return ("No network: each sensor drives its own segment", "Untick it to run the model")
     if not settings.model:
-        return ("The bundled model runs (DA-3, CMU data)", "Set a checkpoint to run your own")
+        return ("The bundled model runs (trained on CMU data)", "Set a checkpoint to run your own")
     if not os.path.isfile(bpy.path.abspath(settings.model)):
         return ("Model file not found", "Pick an existing .pt checkpoint")
     return None

@@ -24,7 +24,7 @@ class PoseModel(nn.Module):
         self.pelvis = self.sites.index("pelvis") if "pelvis" in self.sites else 0
         # The IMU recipe its training data was synthesized with (model/imu.py); checkpoint.load sets it.
         self.synthesis = dict(imu.RECIPE)
-        # Output post-steps (model/sensed.py, smoothing.OutputFilter); checkpoint.load sets them.
+        # Output post-steps (model/sensed.py, smoothing, model/hinge.py); checkpoint.load sets them.
         self.sensed, self.smooth, self.anchor, self.knee_hinge = "off", 1.0, 0.0, False
 
     def normalise(self, x):

@@ -184,8 +184,8 @@ def run(out_dir, bvh=None, model_path=None, progress=print):
     travel = {"estimated_m": round(float((est_path[-1, :2] - est_path[0, :2]).norm()), 2),
               "true_m": round(float((true_path[-1, :2] - true_path[0, :2]).norm()), 2),
               "end_error_m": round(float((est_path[-1, :2] + offset[:2] - true_path[-1, :2]).norm()), 2)}
-    est_f, true_f = _pelvis_paths([person, truth], [last, frames[-1]])   # the baked forecast's 0.5 s
-    step, true_step = (est_f[1] - est_f[0])[:2], (true_f[1] - true_f[0])[:2]
+    est_f, true_f = _pelvis_paths([person, truth], [frames[-1]])   # the baked forecast's end, 0.5 s on
+    step, true_step = (est_f[0] - est_path[-1])[:2], (true_f[0] - true_path[-1])[:2]
     travel |= {"forecast_m": round(float(step.norm()), 2),
                "forecast_error_m": round(float((step - true_step).norm()), 2)}
     report = evaluate.evaluate(model, [clip], runs=20, groups=False)

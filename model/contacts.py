@@ -8,7 +8,10 @@ ankle, or the ball of the foot: the canonical foot offset turned by the ankle's 
     s either side. So a constant root-height offset (the CC3 exports), a slightly tilted
     capture floor and short flight phases all leave the labels right.
 Either point counts so that a heel strike (ankle still, toes coming down) and a
-toe-off (ball still, heel rising) are both contact.
+toe-off (ball still, heel rising) are both contact. A stance does not break for less
+than ``GAP`` s: mocap marker noise lifts a planted foot's one-frame speed above SPEED
+(the CMU walks' labels flickered there), and no gait lifts a foot and sets it down again
+that fast (a run's swing takes some 400 ms), so such gaps between two contacts are filled.
 
 The root velocity is the pelvis joint's backward difference (p_t - p_{t-1}) * fps in
 the heading frame of frame t: the yaw-only rotation of the canonical pelvis
@@ -23,6 +26,7 @@ SPEED = 0.4           # m/s: a planted foot moves less than this (a swinging one
 HEIGHT = 0.08         # m above the point's floor level
 FLOOR_WINDOW = 1.0    # s: the floor is the lowest foot point within this time either side
 MAX_FOOT = 0.3        # m: farther than this from its ankle, a "ball" is not a foot point
+GAP = 0.07            # s: a shorter break between two contacts is filled (4 frames at 60 Hz)
 
 FEET = (("left_ankle", "left_foot"), ("right_ankle", "right_foot"))
 
@@ -69,7 +73,19 @@ def contact_labels(joints, fps=60.0, mapped=None, glob=None, speed_limit=SPEED, 
     floor = local_floor(z.amin(1), int(round(FLOOR_WINDOW * fps))).unsqueeze(1)   # [T, 1, 2]
     low = z - floor < height
     slow = speed(pts, fps) < speed_limit
-    return (low & slow).any(-1).float()
+    return fill_gaps((low & slow).any(-1).float(), int(GAP * fps / 2))
+
+
+def fill_gaps(flags, r):
+    """flags [T, P] 0/1: every run of zeros of at most 2r frames between two ones set to one
+    (a morphological closing; outside the clip counts as no contact, so ends stay as they are)."""
+    if r < 1 or flags.shape[0] == 0:
+        return flags
+    pool = torch.nn.functional.max_pool1d
+    x = torch.nn.functional.pad(flags.T.unsqueeze(0), (r, r))       # [1, P, T + 2r]
+    grown = pool(x, 2 * r + 1, stride=1, padding=r)
+    closed = -pool(-grown, 2 * r + 1, stride=1, padding=r)
+    return closed[0, :, r:-r].T.contiguous()
 
 
 def local_floor(z, half):

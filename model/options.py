@@ -30,7 +30,8 @@ def add_train_arguments(p):
                    help="output step: the forecast leans on the current frame over its first FRAMES frames "
                         f"(default {ANCHOR_FRAMES:g}; 0: off)")
     p.add_argument("--root-from", metavar="CKPT",
-                   help="keep the IMU root branch of CKPT (a run on the same data) instead of this run's own")
+                   help="keep the IMU root branch of CKPT (a run with the same sensors) instead of this run's own; "
+                        "its input normalisation is carried over exactly")
     p.add_argument("--through-output", action="store_true",
                    help="train and validate through the output steps (sensed, anchor, knee hinge) that eval and "
                         "live apply, so the network learns what they leave to it")

@@ -7,22 +7,33 @@ import torch
 
 from . import contacts, dataset, imu, resample, retarget, skeleton
 
+JUMP = 0.3   # m in one frame: no body part moves that far between two frames of a capture
 
-def leading_reference_frames(rot, limit=10):
-    """How many leading frames are a reference pose, not motion.
+
+def leading_reference_frames(world, limit=10):
+    """How many leading frames of world [T, B, 4, 4] are a reference pose, not motion.
 
     cgspeed files open with a T-pose frame; Daz-friendly files with a reference
     pose that blends into the motion over a few frames. Both show as
-    frame-to-frame changes far above the clip's typical change.
+    frame-to-frame changes far above the clip's typical change. Some (CMU 09_10) hold the
+    reference for several frames, then jump metres to where the motion starts: every frame
+    before such a jump within the first ``limit`` is dropped too (a jump would read as a
+    hundred m/s of root velocity and a spike of acceleration).
     """
-    if rot.shape[0] < 8:
+    if world.shape[0] < 8:
         return 0
-    d = (rot[1:] - rot[:-1]).flatten(2).norm(dim=-1).amax(-1)
-    threshold = max(3 * float(d[limit:limit + 120].median() if d.shape[0] > limit + 8 else d.median()), 0.15)
+
+    def above(d, floor):
+        typical = d[limit:limit + 120].median() if d.shape[0] > limit + 8 else d.median()
+        return d > max(3 * float(typical), floor)
+
+    turn = above((world[1:, :, :3, :3] - world[:-1, :, :3, :3]).flatten(2).norm(dim=-1).amax(-1), 0.15)
+    jump = above((world[1:, :, :3, 3] - world[:-1, :, :3, 3]).norm(dim=-1).amax(-1), JUMP)
     count = 0
-    while count < min(limit, d.shape[0]) and d[count] > threshold:
+    while count < min(limit, turn.shape[0]) and turn[count]:
         count += 1
-    return count
+    jumps = [k for k in range(min(limit, jump.shape[0])) if jump[k]]
+    return max(count, jumps[-1] + 1) if jumps else count
 
 
 def absent_joint_positions(j_pos, glob, mapped):
@@ -51,7 +62,7 @@ def synthesize(bone_world, fps, sensor_bone, sensor_offset, joint_bone, mapped, 
     """
     bone_world = bone_world.to(torch.float64)
     if drop_leading is None:
-        drop_leading = leading_reference_frames(bone_world[:, :, :3, :3])
+        drop_leading = leading_reference_frames(bone_world)
     bone_world = bone_world[int(drop_leading):]
     if bone_world.shape[0] < 3:
         raise ValueError(f"the clip has {bone_world.shape[0]} frames; IMU synthesis needs at least 3")

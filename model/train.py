@@ -256,19 +256,28 @@ def _root_state(state):
 
 
 def _root_branch_of(path, mean, std):
-    """(weights, provenance) of another run's IMU root branch (--root-from), refused unless that
-    run normalised the same training data: the branch reads the normalised window."""
+    """(weights, provenance) of another run's IMU root branch (--root-from). The branch reads the
+    window normalised by that run's statistics; where this run's differ, its first (per-frame
+    linear) layer takes the difference in, exactly: W z_old + b with z_old = z r + c."""
     ckpt = checkpoint.read(path)
     state = ckpt["state_dict"]
     weights = _root_state(state)
     if ckpt["config"].get("root") != "imu" or not weights:
         raise DualPoseError(f"--root-from {path}: it has no IMU root branch (config root = "
                             f"{ckpt['config'].get('root')!r}): give a checkpoint trained with the branch")
-    if not (torch.allclose(state["mean"], mean) and torch.allclose(state["std"], std)):
-        raise DualPoseError(f"--root-from {path}: it was trained on other data (its input statistics differ): "
-                            "train both runs on the same --data")
+    if state["mean"].shape != mean.shape:
+        raise DualPoseError(f"--root-from {path}: it reads {tuple(state['mean'].shape)} inputs (sensors, "
+                            f"features), this run {tuple(mean.shape)}: give a run with the same sensors")
+    renormalised = not (torch.equal(state["mean"], mean) and torch.equal(state["std"], std))
+    if renormalised:
+        r = (std / state["std"]).flatten().double()
+        c = ((mean - state["mean"]) / state["std"]).flatten().double()
+        w, b = weights["net.root_head.embed.weight"].double(), weights["net.root_head.embed.bias"].double()
+        weights["net.root_head.embed.weight"] = (w * r).float()
+        weights["net.root_head.embed.bias"] = (b + w @ c).float()
     meta = ckpt.get("meta", {})
     return weights, {"from": str(path), "commit": meta.get("commit"), "best_root_val": meta.get("best_root_val"),
+                     "renormalised": renormalised,
                      "history": [{"epoch": h["epoch"], "val_root": h.get("val_root")} for h in meta.get("history", [])]}
 
 

@@ -107,6 +107,16 @@ def test_reference_first_frame_dropped_and_units_in_metres(scene, mocap):
     assert float(clip["imu"][:3, :, 9:12].norm(dim=-1).max()) < 60
 
 
+def test_held_reference_pose_before_a_jump_dropped(scene, mocap):
+    # CMU 09_10 (Daz-friendly) holds its reference pose for frames 0-4, then jumps 2 m.
+    obj, fps = load(mocap, "cmu_daz_przestr/09_10.bvh")
+    sensors.place(obj, 6)
+    clip = synth.synthesize(obj, fps=fps)
+    assert 5 <= clip["dropped_frames"] <= 7
+    assert float(clip["root_velocity"][:10].norm(dim=-1).max()) < 8   # a run's start, not a 100 m/s jump
+    assert float(clip["imu"][:10, :, 9:12].norm(dim=-1).max()) < 200
+
+
 def test_dataset_round_trips_weights_only(scene, mocap, tmp_path):
     obj, fps = load(mocap, "cmu_cgspeed_mb/02_01.bvh")
     sensors.place(obj, 6)

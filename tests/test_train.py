@@ -204,3 +204,18 @@ def test_root_branch_from_another_run(clips_dir, tmp_path):
     train.train([clips_dir], plain, root=False, **kw)
     with pytest.raises(DualPoseError, match="no IMU root branch"):
         train.train([clips_dir], str(tmp_path / "x.pt"), root_from=plain, **kw)
+    # Another run's statistics: the branch's first layer absorbs the difference, so the kept
+    # branch gives the donor's root outputs on the same raw windows.
+    donor_ckpt = torch.load(donor, weights_only=True)
+    donor_ckpt["state_dict"]["mean"] += 0.3
+    donor_ckpt["state_dict"]["std"] *= 1.7
+    other = str(tmp_path / "other.pt")
+    torch.save(donor_ckpt, other)
+    moved = str(tmp_path / "moved.pt")
+    train.train([clips_dir], moved, seed=0, root_from=other, **kw)
+    assert torch.load(moved, weights_only=True)["meta"]["root_branch"]["renormalised"]
+    x = torch.randn(3, 50, 6, 15)
+    (a, _), (b, _) = checkpoint.load(moved), checkpoint.load(other)
+    with torch.no_grad():
+        assert torch.allclose(a.forward_root(x)[2], b.forward_root(x)[2], atol=1e-4)
+        assert torch.allclose(a.forward_root(x)[1], b.forward_root(x)[1], atol=1e-5)

@@ -42,6 +42,29 @@ def test_contact_labels_on_a_hand_made_clip():
     assert contacts.contact_labels(_feet_clip(left, right2), FPS)[5:-5, 1].eq(1).all()
 
 
+def test_contact_labels_bridge_marker_noise_not_a_step(monkeypatch):
+    t = 120
+    left = torch.tensor([0.1, 0.0, 0.1], dtype=torch.float64).repeat(t, 1)
+    right = left.clone()
+    right[:, 0] = -0.2
+    # A planted left foot whose marker jumps 2 cm for one frame (central difference: 0.6 m/s
+    # on the two frames around it, > SPEED) stays in contact throughout.
+    left[60, 1] += 0.02
+    # The right foot lifts 0.2 m for 6 frames (100 ms, longer than GAP): contact breaks.
+    right[57:63, 2] = 0.3
+    c = contacts.contact_labels(_feet_clip(left, right), FPS)
+    assert c[:, 0].eq(1).all()
+    assert c[57:63, 1].eq(0).all() and c[:56, 1].eq(1).all() and c[64:, 1].eq(1).all()
+    monkeypatch.setattr(contacts, "GAP", 0.0)   # without the fill, the spike breaks the stance
+    assert contacts.contact_labels(_feet_clip(left, right), FPS)[59:62, 0].eq(0).any()
+    flags = torch.ones(24, 1)
+    flags[8:12] = 0          # 4 frames between contacts: filled (r = 2)
+    flags[14:19] = 0         # 5 frames: kept
+    flags[22:] = 0           # 2 frames open at the clip's end: kept
+    out = contacts.fill_gaps(flags, 2)
+    assert out[:14].eq(1).all() and out[14:19].eq(0).all() and out[19:22].eq(1).all() and out[22:].eq(0).all()
+
+
 def test_root_velocity_is_in_the_heading_frame():
     # Walking along +X at 1.2 m/s while facing +X: the character's forward is -Y in its own
     # frame (canonical rest faces -Y), so the heading frame reads (0, -1.2, 0).

@@ -51,10 +51,9 @@ def _per_window(model, clips, batch):
     if len(windows) == 0:
         raise ValueError("no evaluation windows: clips need at least 80 frames at 60 Hz")
     model.eval()
-    rows = {k: [] for k in ("rec", "pred", "horizons", "hold_horizons", "angle", "zero", "const", "hold", "joints",
-                            "clip")}
+    rows = {k: [] for k in ("rec", "pred", "hold", "angle", "zero", "const", "joints", "clip")}
     recon, truth = {}, {}
-    smoother, last_clip = OutputFilter(model.smooth), None
+    smoother, last_clip = OutputFilter(model.smooth, model.smooth_aligned), None
     for lo in range(0, len(windows), batch):
         ids = list(range(lo, min(lo + batch, len(windows))))
         x, rot, pos, prev = windows.batch(ids)
@@ -72,14 +71,11 @@ def _per_window(model, clips, batch):
         steps = torch.arange(1, pos.shape[1], dtype=pos.dtype)[None, :, None, None]
         const = cur + steps * (cur - prev[:, None])
         rows["rec"].append(e[:, 0].mean(-1))
-        rows["pred"].append(e[:, 1:].mean(-1))                 # [B, 30]
-        rows["horizons"].append(torch.stack([e[:, h].mean(-1) for h in HORIZONS], -1))
+        rows["pred"].append(e[:, 1:].mean(-1))                 # [B, 30]: every horizon
         rows["angle"].append(_angle(glob, true_glob).mean((-1, -2)))
         rows["zero"].append(_err(cur, pos[:, 1:]).mean((-1, -2)) * 1000.0)
         rows["const"].append(_err(const, pos[:, 1:]).mean((-1, -2)) * 1000.0)
-        held = _err(pred[:, :1], pos[:, 1:]).mean(-1) * 1000.0                # [B, 30]
-        rows["hold"].append(held.mean(-1))
-        rows["hold_horizons"].append(torch.stack([held[:, h - 1] for h in HORIZONS], -1))
+        rows["hold"].append(_err(pred[:, :1], pos[:, 1:]).mean(-1) * 1000.0)   # [B, 30]
         rows["joints"].append(e[:, 0])
         rows["clip"].append(torch.tensor([windows.index[w][0] for w in ids]))
         for i, wid in enumerate(ids):
@@ -90,19 +86,21 @@ def _per_window(model, clips, batch):
 
 def _summary(rows, recon, truth, mask):
     clips = set(rows["clip"][mask].tolist())
-    hor, held = rows["horizons"][mask].mean(0), rows["hold_horizons"][mask].mean(0)
+    hor, held = rows["pred"][mask].mean(0), rows["hold"][mask].mean(0)   # [30] per horizon
     return {
         "reconstruction_mm": float(rows["rec"][mask].mean()),
-        "prediction_mm": float(rows["pred"][mask].mean()),
-        "horizons_mm": {f"+{h}": float(v) for h, v in zip(HORIZONS, hor, strict=True)},
+        "prediction_mm": float(hor.mean()),
+        "horizons_mm": {f"+{h}": float(hor[h - 1]) for h in HORIZONS},
         "std_mm": float(rows["pred"][mask].std()),
         "angle_deg": float(rows["angle"][mask].mean()),
         "jitter": _jitter({c: recon[c] for c in clips}),
         "jitter_truth": _jitter({c: truth[c] for c in clips}),
         "zero_velocity_mm": float(rows["zero"][mask].mean()),
         "constant_velocity_mm": float(rows["const"][mask].mean()),
-        "hold_reconstruction_mm": float(rows["hold"][mask].mean()),
-        "hold_horizons_mm": {f"+{h}": float(v) for h, v in zip(HORIZONS, held, strict=True)},
+        "hold_reconstruction_mm": float(held.mean()),
+        "hold_horizons_mm": {f"+{h}": float(held[h - 1]) for h in HORIZONS},
+        # Horizons (1..30) where the forecast is no better than holding its own reconstruction.
+        "horizons_not_beating_hold": [k + 1 for k in range(hor.shape[0]) if hor[k] >= held[k]],
         "windows": int(mask.sum()),
     }
 

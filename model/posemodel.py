@@ -26,6 +26,7 @@ class PoseModel(nn.Module):
         self.synthesis = dict(imu.RECIPE)
         # Output post-steps (model/sensed.py, smoothing, model/hinge.py); checkpoint.load sets them.
         self.sensed, self.smooth, self.anchor, self.knee_hinge = "off", 1.0, 0.0, False
+        self.smooth_aligned = False
 
     def normalise(self, x):
         h = None

@@ -21,19 +21,28 @@ class OutputFilter:
     """Exponential average of successive outputs [1 + future, J, 6]: y = a x + (1 - a) y.
 
     6D vectors average well (Gram-Schmidt re-orthonormalises them), and being causal it adds
-    no look-ahead. alpha = 1 passes outputs through unchanged.
+    no look-ahead. alpha = 1 passes outputs through unchanged. ``aligned``: each frame is
+    averaged with the previous output's frame for the same instant (its forecast ``frames``
+    later; the last one held), not with the previous output's frame of the same index, which
+    is one frame older: the current frame then blends a new reconstruction with the last
+    forecast of now instead of lagging behind (docs/benchmarks.md, output filter).
     """
 
-    def __init__(self, alpha=1.0):
-        self.alpha = float(alpha)
+    def __init__(self, alpha=1.0, aligned=False):
+        self.alpha, self.aligned = float(alpha), bool(aligned)
         self.state = None
 
     def reset(self):
         self.state = None
 
-    def __call__(self, out):
+    def __call__(self, out, frames=1):
+        """out [1 + future, ...]; frames: how many frames passed since the last output."""
         if self.alpha >= 1.0 or self.state is None:
             self.state = out.clone()
-        else:
-            self.state.mul_(1.0 - self.alpha).add_(out, alpha=self.alpha)
+            return self.state.clone()
+        prev = self.state
+        if self.aligned and frames > 0:
+            n = min(int(frames), prev.shape[0] - 1)
+            prev = torch.cat((prev[n:], prev[-1:].expand(n, *prev.shape[1:])), 0)
+        self.state = prev.mul(1.0 - self.alpha).add_(out, alpha=self.alpha)
         return self.state.clone()

@@ -31,7 +31,8 @@ class StreamingPredictor:
         """Forget all frames (a new take or a lost connection)."""
         self.count = 0
         self.pos = 0
-        self.filter = OutputFilter(getattr(self.model, "smooth", 1.0))
+        self.elapsed = 0   # frames in since the last output (the aligned filter's shift)
+        self.filter = OutputFilter(getattr(self.model, "smooth", 1.0), getattr(self.model, "smooth_aligned", False))
 
     def _check(self, frame):
         if tuple(frame.shape) != tuple(self.buffer.shape[1:]):
@@ -46,6 +47,11 @@ class StreamingPredictor:
             self.buffer[self.pos + s].copy_(frame)
         self.pos = (self.pos + 1) % s
         self.count = min(self.count + 1, s)
+        self.elapsed += 1
+
+    def _filtered(self, out):
+        n, self.elapsed = self.elapsed, 0
+        return self.filter(out, n)
 
     def push(self, frame):
         """Add one [N, F] frame; None until S frames are in, then [1 + future, J, 6]."""
@@ -54,7 +60,7 @@ class StreamingPredictor:
             return None
         s = self.frames
         with torch.inference_mode():
-            return self.filter(self.model(self.buffer[self.pos:self.pos + s].unsqueeze(0))[0])
+            return self._filtered(self.model(self.buffer[self.pos:self.pos + s].unsqueeze(0))[0])
 
 
 class FastStreamingPredictor(StreamingPredictor):
@@ -105,4 +111,4 @@ class FastStreamingPredictor(StreamingPredictor):
                 out = self.fast.window(z.reshape(s, self.fast.sensors, -1), h, seq_qv, raw=raw)
             if self.fast.root_out is not None:
                 self.root_out = self.fast.root_out
-            return self.filter(out)
+            return self._filtered(out)

@@ -85,6 +85,23 @@ def test_output_filter_is_a_causal_exponential_average():
     assert math.isclose(float(OutputFilter(1.0)(torch.ones(1))[0]), 1.0)
 
 
+def test_aligned_filter_averages_each_instant_with_its_last_forecast():
+    # Outputs of a perfect forecaster of x(t) = t: the output at time t holds t, t + 1, t + 2.
+    def out(t):
+        return torch.arange(t, t + 3, dtype=torch.float64)[:, None] * torch.ones(1, 2)
+    plain, aligned = OutputFilter(0.5), OutputFilter(0.5, aligned=True)
+    for t in range(3):
+        p, a = plain(out(t)), aligned(out(t))
+    # By hand, a = 0.5: aligned [0 1 2] -> [1 2 2.5] (the tail held) -> [2 2.75 3.25];
+    # plain [0 1 2] -> [0.5 1.5 2.5] -> [1.25 2.25 3.25]: its current frame lags behind.
+    assert a[:, 0].tolist() == [2.0, 2.75, 3.25]
+    assert p[:, 0].tolist() == [1.25, 2.25, 3.25]
+    # Two frames passed (a backlog): the last output's frame 2 is its forecast of now.
+    f = OutputFilter(0.5, aligned=True)
+    f(out(0))
+    assert f(out(2), frames=2)[:, 0].tolist() == [2.0, 2.5, 3.0]
+
+
 def test_anchor_moves_the_first_forecast_frames_toward_the_current_one():
     out = torch.ones(2, 31, 22, 6)
     out[:, 0] = 0.0                                   # current frame 0, every forecast frame 1
@@ -123,15 +140,21 @@ def test_live_predictor_gives_eval_outputs_with_every_output_step(cmu_clip):
     model.sensed, model.smooth, model.anchor, model.knee_hinge = "current", 0.5, 6.0, True
     imu = cmu_clip["imu"][:, [cmu_clip["sites"].index(s) for s in model.sites]].float()
     live = FastStreamingPredictor(model)
-    offline = OutputFilter(model.smooth)
-    checked = 0
+    assert model.smooth_aligned
+    offline = OutputFilter(model.smooth, model.smooth_aligned)
+    checked, passed = 0, 1
     for t in range(imu.shape[0]):
+        if t == data.WINDOW + 10:   # a backlog tick: into the window, no output (the filter shifts 2)
+            live.append(imu[t])
+            passed = 2
+            continue
         got = live.push(imu[t])
         if t < data.WINDOW - 1:
             assert got is None
             continue
         with torch.no_grad():
-            want = offline(model(imu[t - data.WINDOW + 1:t + 1].unsqueeze(0))[0])
+            want = offline(model(imu[t - data.WINDOW + 1:t + 1].unsqueeze(0))[0], passed)
+        passed = 1
         assert torch.allclose(got, want, atol=2e-4), t
         checked += 1
         if checked == 40:

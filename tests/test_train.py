@@ -219,3 +219,21 @@ def test_root_branch_from_another_run(clips_dir, tmp_path):
     with torch.no_grad():
         assert torch.allclose(a.forward_root(x)[2], b.forward_root(x)[2], atol=1e-4)
         assert torch.allclose(a.forward_root(x)[1], b.forward_root(x)[1], atol=1e-5)
+
+
+def test_eval_lists_every_horizon_where_holding_its_reconstruction_wins(clips_dir):
+    from dualpose.addon.core import paths
+    from dualpose.model import evaluate
+    model, _ = checkpoint.load(paths.bundled("dualpose.pt"))
+    clips = [dataset.load_clip(f) for f in data.clip_files([clips_dir])]
+    r = evaluate.evaluate(model, clips, runs=1, groups=False)
+    for h, v in r["horizons_mm"].items():
+        assert (int(h[1:]) in r["horizons_not_beating_hold"]) == (v >= r["hold_horizons_mm"][h])
+    # An anchor that never lets go: every forecast frame is the current one (the aligned filter
+    # shifts frames that are all equal), so the forecast ties the hold at every horizon (to
+    # float rounding), where the network's own forecast differs from it.
+    model.anchor = 1e9
+    tied = evaluate.evaluate(model, clips, runs=1, groups=False)
+    assert abs(tied["prediction_mm"] - tied["hold_reconstruction_mm"]) < 1e-3
+    assert all(abs(v - tied["hold_horizons_mm"][h]) < 1e-3 for h, v in tied["horizons_mm"].items())
+    assert abs(r["prediction_mm"] - r["hold_reconstruction_mm"]) > 1.0

@@ -31,6 +31,9 @@ def add_parser(sub):
                    help="override the checkpoint's forecast anchor (0: off)")
     p.add_argument("--knee-hinge", choices=("on", "off"),
                    help="override the checkpoint's knee-hinge output step")
+    p.add_argument("--smooth-aligned", choices=("on", "off"),
+                   help="override the output filter's alignment (on: each frame averaged with the last "
+                        "output's forecast of the same instant)")
     p.add_argument("--root-plot", metavar="PATHS.svg",
                    help="also draw the first clip's estimated and true root paths from above (SVG)")
     p.set_defaults(run=run_eval)
@@ -100,6 +103,7 @@ def run_eval(args):
     model.smooth = args.smooth or model.smooth
     model.anchor = model.anchor if args.anchor is None else args.anchor
     model.knee_hinge = model.knee_hinge if args.knee_hinge is None else args.knee_hinge == "on"
+    model.smooth_aligned = model.smooth_aligned if args.smooth_aligned is None else args.smooth_aligned == "on"
     if args.bvh:
         clips = clips_from_bvh(args.bvh, model.sites, model.synthesis)
     else:

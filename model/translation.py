@@ -138,25 +138,35 @@ def fallback(local, feet=None):
     return c, torch.zeros(c.shape[:-1] + (3,), dtype=c.dtype)
 
 
-def root_outputs(model, windows):
+def root_outputs(model, windows, smoother=None):
     """(local [B, 31, J, 3, 3], contact [B, 31, 2], velocity [B, 31, 3], source) of a model on
-    raw windows; source is "heads" (the network's own) or "fallback" (pose-only checkpoint)."""
+    raw windows; source is "heads" (the network's own) or "fallback" (pose-only checkpoint).
+    smoother: a smoothing.OutputFilter the poses pass through in order (successive windows of one
+    take, as live filters them)."""
     from .rotations import matrix_from_sixd
     if getattr(model, "has_root", False):
         pose, contact, velocity = model.forward_root(windows)
-        return matrix_from_sixd(pose).double(), contact.double(), velocity.double(), "heads"
-    local = matrix_from_sixd(model(windows)).double()
-    contact, velocity = fallback(local)
-    return local, contact, velocity, "fallback"
+    else:
+        pose, contact, velocity = model(windows), None, None
+    if smoother is not None:
+        pose = torch.stack([smoother(p) for p in pose])
+    local = matrix_from_sixd(pose).double()
+    if contact is None:
+        contact, velocity = fallback(local)
+        return local, contact, velocity, "fallback"
+    return local, contact.double(), velocity.double(), "heads"
 
 
 def current_outputs(model, windows, batch=256):
-    """root_outputs' current frame (index 0) of many windows [W, S, N, F], in batches:
+    """root_outputs' current frame (index 0) of many successive windows [W, S, N, F] of one take,
+    in batches, their poses through the model's output filter as live runs it:
     (local [W, J, 3, 3], contact [W, 2], velocity [W, 3], source)."""
+    from .smoothing import OutputFilter
+    smoother = OutputFilter(getattr(model, "smooth", 1.0), getattr(model, "smooth_aligned", False))
     locs, cons, vels, source = [], [], [], None
     with torch.no_grad():
         for lo in range(0, windows.shape[0], batch):
-            local, contact, vel, source = root_outputs(model, windows[lo:lo + batch])
+            local, contact, vel, source = root_outputs(model, windows[lo:lo + batch], smoother)
             locs.append(local[:, 0])
             cons.append(contact[:, 0])
             vels.append(vel[:, 0])

@@ -268,7 +268,9 @@ def root_model_path(tmp_path_factory):
     for p in model.net.parameters():
         p.data.mul_(3.0)
     networks.forget_folds(model)
-    return checkpoint.save(tmp_path_factory.mktemp("mr") / "mr.pt", model)
+    path = checkpoint.save(tmp_path_factory.mktemp("mr") / "mr.pt", model)
+    checkpoint.set_output(path, "off", smooth=0.5, anchor=0.0, knee_hinge=False)   # the aligned filter on
+    return path
 
 
 def _evaluated_pelvis(obj, frames, bone="Hips"):
@@ -288,6 +290,7 @@ def test_bake_range_root_keys_follow_the_fused_path(cmu, which, request):
     the rig's rest bones. Both a model with heads and a pose-only one (the fallback)."""
     from dualpose.addon.blender import synth
     from dualpose.model import data, translation
+    from dualpose.model.smoothing import OutputFilter
     model, _ = checkpoint.load(request.getfixturevalue(which))
     clip = synth.synthesize(cmu, action=cmu.animation_data.action, recipe=model.synthesis)
     summary = bake.reconstruct_range(cmu, model)
@@ -295,8 +298,9 @@ def test_bake_range_root_keys_follow_the_fused_path(cmu, which, request):
     assert summary["root_keys"] == "bone"
     # The reference trajectory, straight from the model and the fusion.
     windows = clip["imu"].unfold(0, data.WINDOW, 1).permute(0, 3, 1, 2)
-    with torch.inference_mode():
-        local, contact, vel, source = translation.root_outputs(model, windows)
+    with torch.inference_mode():   # the take's windows in order, through the live output filter
+        smoother = OutputFilter(model.smooth, model.smooth_aligned)
+        local, contact, vel, source = translation.root_outputs(model, windows, smoother)
     path = translation.fuse(local[:, 0], contact[:, 0], vel[:, 0], foot=translation.foot_weight(source))
     bones = cmu.data.bones
     mw = cmu.matrix_world

@@ -10,6 +10,9 @@ DEFAULTS = {
     # (networks.RootBranch); True, a head on the trunk's features (checkpoints before the
     # branch); False: pose only, as Table 1.
     "root": False,
+    # The root branch's hidden width; None: "hidden" (every checkpoint before the key). A run
+    # that keeps another run's branch (train --root-from) takes that branch's width.
+    "root_hidden": None,
 }
 ROOT_MODES = (False, True, "imu")
 # Output step on the sensed segments (model/sensed.py): none, the current frame, carried over

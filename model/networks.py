@@ -324,14 +324,15 @@ class PoseNet(nn.Module):
     (and, with a config ``root``, the root-motion module beside it: ``forward_root``)."""
 
     def __init__(self, arch="dual", layers=3, sensors=6, frames=50, features=15, joints=22,
-                 future=30, hidden=256, ffn=2, tail=4, basis=10, root=False):
+                 future=30, hidden=256, ffn=2, tail=4, basis=10, root=False, root_hidden=None):
         super().__init__()
         block = {"dual": DualAttentionBlock, "seq": SequentialAttentionBlock}[arch]
         self.sensors, self.frames, self.features = sensors, frames, features
         self.pe = PositionalEncoding(frames, sensors, features)
         self.blocks = nn.ModuleList(block(frames, sensors, features, ffn) for _ in range(layers))
         self.head = PoseHead(sensors * features, joints, future, hidden, min(tail, frames), basis)
-        self.root_head = root_module(root, sensors * features, sensors * features, frames, future, hidden, tail)
+        self.root_head = root_module(root, sensors * features, sensors * features, frames, future,
+                                     root_hidden or hidden, tail)
         self.root_from_input = root == "imu"
 
     def trunk(self, x):  # [B, S, N, F] -> [B, S, N·F]
@@ -362,13 +363,13 @@ class BiRNN(nn.Module):
     """
 
     def __init__(self, sensors=6, frames=50, features=15, joints=22, future=30, hidden=256,
-                 tail=4, basis=10, rnn=512, root=False):
+                 tail=4, basis=10, rnn=512, root=False, root_hidden=None):
         super().__init__()
         self.sensors, self.frames, self.features = sensors, frames, features
         self.embed = nn.Linear(sensors * features, rnn)
         self.lstm = nn.LSTM(rnn, rnn, num_layers=2, bidirectional=True, batch_first=True)
         self.head = PoseHead(2 * rnn, joints, future, hidden, min(tail, frames), basis)
-        self.root_head = root_module(root, sensors * features, 2 * rnn, frames, future, hidden, tail)
+        self.root_head = root_module(root, sensors * features, 2 * rnn, frames, future, root_hidden or hidden, tail)
         self.root_from_input = root == "imu"
 
     def trunk(self, x):

@@ -29,6 +29,10 @@ def add_train_arguments(p):
     p.add_argument("--anchor", type=float_in(0.0), default=ANCHOR_FRAMES, metavar="FRAMES",
                    help="output step: the forecast leans on the current frame over its first FRAMES frames "
                         f"(default {ANCHOR_FRAMES:g}; 0: off)")
+    p.add_argument("--hidden", type=int_in(8), default=None,
+                   help="hidden width of the pose head and the root branch (default 256)")
+    p.add_argument("--ffn", type=int_in(1), default=None,
+                   help="feed-forward width of the attention blocks, as a multiple of theirs (default 2)")
     p.add_argument("--root-from", metavar="CKPT",
                    help="keep the IMU root branch of CKPT (a run with the same sensors) instead of this run's own; "
                         "its input normalisation is carried over exactly")

@@ -65,7 +65,7 @@ def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64,
           noise=True, rot_weight=ROT_WEIGHT, return_model=False, root=True, val_subjects=None,
           sensed="decay", smooth=SMOOTH, dropout=0.0, weight_decay=0.0, time_warp=(), body_scale=0.0,
           sensed_weight=SENSED_WEIGHT, anchor=ANCHOR_FRAMES, swa=0, knee_hinge=True, through_output=False,
-          root_from=None):
+          root_from=None, hidden=None, ffn=None):
     rank, world = _dist()
     if epochs < 1:
         raise DualPoseError(f"epochs={epochs}: train at least 1 epoch (an untrained model is never saved)")
@@ -93,9 +93,12 @@ def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64,
         raise DualPoseError("too little data: training and validation each need clips of at least "
                             f"{data.WINDOW + data.FUTURE} frames at 60 Hz")
     mean, std = feature_stats(train_set, sites, heading=heading)
-    branch = _root_branch_of(root_from, mean, std) if root_from else None   # checked before the work
     root = ("imu" if root is True else root) or False
-    config = networks.model_config(arch=arch, layers=layers, sensors=sensors, root=root)
+    width = {k: v for k, v in (("hidden", hidden), ("ffn", ffn)) if v is not None}
+    branch = _root_branch_of(root_from, mean, std) if root_from else None   # checked before the work
+    if branch:
+        width["root_hidden"] = branch[1]["hidden"]
+    config = networks.model_config(arch=arch, layers=layers, sensors=sensors, root=root, **width)
     model = PoseModel(config, sites, mean, std, heading=heading).to(device)
     networks.set_dropout(model, dropout)
     if through_output:   # the loss and the validation see the output steps that eval and live apply
@@ -278,6 +281,7 @@ def _root_branch_of(path, mean, std):
     meta = ckpt.get("meta", {})
     return weights, {"from": str(path), "commit": meta.get("commit"), "best_root_val": meta.get("best_root_val"),
                      "renormalised": renormalised,
+                     "hidden": ckpt["config"].get("root_hidden") or ckpt["config"]["hidden"],
                      "history": [{"epoch": h["epoch"], "val_root": h.get("val_root")} for h in meta.get("history", [])]}
 
 
@@ -331,7 +335,7 @@ def run(args, progress=None):
                  dropout=args.dropout, weight_decay=args.weight_decay, time_warp=tuple(args.time_warp),
                  body_scale=args.body_scale, sensed_weight=args.sensed_weight, anchor=args.anchor,
                  swa=args.swa, knee_hinge=not args.no_knee_hinge, through_output=args.through_output,
-                 root_from=args.root_from)
+                 root_from=args.root_from, hidden=args.hidden, ffn=args.ffn)
 
 
 def _line_progress(epoch, step, steps, train_loss, val_loss):

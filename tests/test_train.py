@@ -237,3 +237,20 @@ def test_eval_lists_every_horizon_where_holding_its_reconstruction_wins(clips_di
     assert abs(tied["prediction_mm"] - tied["hold_reconstruction_mm"]) < 1e-3
     assert all(abs(v - tied["hold_horizons_mm"][h]) < 1e-3 for h, v in tied["horizons_mm"].items())
     assert abs(r["prediction_mm"] - r["hold_reconstruction_mm"]) > 1.0
+
+
+@pytest.mark.slow
+def test_width_options_are_recorded_and_a_kept_branch_keeps_its_width(clips_dir, tmp_path):
+    kw = dict(arch="dual", layers=1, epochs=1, batch=32, epoch_windows=200)
+    narrow = str(tmp_path / "narrow.pt")
+    train.train([clips_dir], narrow, hidden=64, ffn=1, **kw)
+    model, ckpt = checkpoint.load(narrow)
+    assert ckpt["config"]["hidden"] == 64 and ckpt["config"]["ffn"] == 1
+    assert model.net.head.fc1.out_features == 64 and model.net.root_head.fc1.out_features == 64
+    assert model.net.blocks[0].ffn.up.out_features == 90   # 1 x the 6 x 15 features
+    # A wider pose head keeping the narrow run's branch: the branch keeps its 64.
+    wide = str(tmp_path / "wide.pt")
+    train.train([clips_dir], wide, hidden=128, root_from=narrow, **kw)
+    model, ckpt = checkpoint.load(wide)
+    assert ckpt["config"]["hidden"] == 128 and ckpt["config"]["root_hidden"] == 64
+    assert model.net.head.fc1.out_features == 128 and model.net.root_head.fc1.out_features == 64

@@ -223,4 +223,5 @@ def test_bench_infer_smoke(capsys):
     assert "matmul_peak_before_after: [" in capsys.readouterr().out
     archs = {(m["arch"], m["layers"], m.get("variant", "plain")) for m in out["models"]}
     assert ("dual", 3, "plain") in archs and ("birnn", 2, "plain") in archs and ("dual", 1, "fast-fp32") in archs
+    assert ("dual", 1, "bundled-fast-fp32") in archs   # the shipped network itself
     assert out["matmul_peak_gflops"] > 0 and all(0 < m["peak_pct"] for m in out["models"])

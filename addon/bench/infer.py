@@ -3,9 +3,10 @@
 Each row's ``peak_pct`` is its nominal FLOPs (networks.count_flops: the paper's Q, K, V
 products, attention and feed-forward, whatever a variant skips) per second as a percentage
 of a 1024x1024 fp32 matmul on the same threads, measured before and after the models in the
-same run (their mean). The ``fast`` rows are model/fastnet.py's inference forms of DA-1 (the
-bundled network: what live runs) and DA-3 (folded, pruned to what the head reads; ``int8``: the
-IMU branch's weights in int8).
+same run (their mean). The ``fast`` rows are model/fastnet.py's inference forms of DA-1 and
+DA-3 at the default width (folded, pruned to what the head reads; ``int8``: the IMU branch's
+weights in int8); the ``bundled`` row is the bundled checkpoint's own network in that form, root
+branch included and output steps off: what live runs per tick.
 """
 import time
 
@@ -27,23 +28,30 @@ def bench_infer(runs, threads=2):
     to the machine's matmul peak."""
     import torch
 
-    from ...model import bench, networks, skeleton
+    from ...model import bench, checkpoint, networks, skeleton
     from ...model.fastnet import FastPoseModel
     from ...model.posemodel import PoseModel
+    from ..core import paths
     before = _peak(threads)
     rows = []
     variants = [(a, n, None) for a, n in (("birnn", 2), ("seq", 1), ("seq", 3), ("seq", 6), ("dual", 1), ("dual", 3),
                                            ("dual", 6))]
     variants += [("dual", n, fast) for n in (1, 3) for fast in ("fp32", "int8")]
+    variants.append(("bundled", None, "fp32"))
     for arch, layers, fast in variants:
-        cfg = networks.model_config(arch=arch, layers=layers if arch != "birnn" else 1)
         torch.manual_seed(0)
-        model = PoseModel(cfg, skeleton.layout(6)).eval()
+        if arch == "bundled":
+            model, _ = checkpoint.load(paths.bundled("dualpose.pt"))
+            model.sensed, model.anchor, model.knee_hinge = "off", 0.0, False   # the network alone
+            arch, layers, variant = model.config["arch"], model.config["layers"], f"bundled-fast-{fast}"
+        else:
+            cfg = networks.model_config(arch=arch, layers=layers if arch != "birnn" else 1)
+            model, variant = PoseModel(cfg, skeleton.layout(6)).eval(), f"fast-{fast}" if fast else "plain"
         cost = networks.count_flops(model.net, 6)
         if fast:
             model = FastPoseModel(model, imu=fast)
         t = bench.benchmark_inference(model, 6, runs=runs, threads=threads)
-        rows.append({"arch": arch, "layers": layers, "variant": f"fast-{fast}" if fast else "plain",
+        rows.append({"arch": arch, "layers": layers, "variant": variant,
                      "median_ms": round(t["median_ms"], 3), "p90_ms": round(t["p90_ms"], 3),
                      "mflops": round(cost["flops"] / 1e6, 1), "params": cost["params"],
                      "gflops_per_s": round(cost["flops"] / t["median_ms"] / 1e6, 1)})

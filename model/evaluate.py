@@ -53,7 +53,7 @@ def _per_window(model, clips, batch):
     model.eval()
     rows = {k: [] for k in ("rec", "pred", "hold", "angle", "zero", "const", "joints", "clip")}
     recon, truth = {}, {}
-    smoother, last_clip = OutputFilter(model.smooth, model.smooth_aligned), None
+    smoother, last_clip = OutputFilter.of(model), None
     for lo in range(0, len(windows), batch):
         ids = list(range(lo, min(lo + batch, len(windows))))
         x, rot, pos, prev = windows.batch(ids)

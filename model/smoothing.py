@@ -32,6 +32,11 @@ class OutputFilter:
         self.alpha, self.aligned = float(alpha), bool(aligned)
         self.state = None
 
+    @classmethod
+    def of(cls, model):
+        """The filter a model's checkpoint records (alpha and alignment; none for a bare module)."""
+        return cls(getattr(model, "smooth", 1.0), getattr(model, "smooth_aligned", False))
+
     def reset(self):
         self.state = None
 

@@ -32,7 +32,7 @@ class StreamingPredictor:
         self.count = 0
         self.pos = 0
         self.elapsed = 0   # frames in since the last output (the aligned filter's shift)
-        self.filter = OutputFilter(getattr(self.model, "smooth", 1.0), getattr(self.model, "smooth_aligned", False))
+        self.filter = OutputFilter.of(self.model)
 
     def _check(self, frame):
         if tuple(frame.shape) != tuple(self.buffer.shape[1:]):

@@ -162,7 +162,7 @@ def current_outputs(model, windows, batch=256):
     in batches, their poses through the model's output filter as live runs it:
     (local [W, J, 3, 3], contact [W, 2], velocity [W, 3], source)."""
     from .smoothing import OutputFilter
-    smoother = OutputFilter(getattr(model, "smooth", 1.0), getattr(model, "smooth_aligned", False))
+    smoother = OutputFilter.of(model)
     locs, cons, vels, source = [], [], [], None
     with torch.no_grad():
         for lo in range(0, windows.shape[0], batch):

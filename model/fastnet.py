@@ -27,6 +27,7 @@ them per output channel and runs them through torch's dynamic int8 linear (activ
 quantized per call). Those are the 3.4 M of the net's 5.7 M weights read on every call; their
 speed and accuracy are measured in docs/benchmarks.md.
 """
+import copy
 import warnings
 
 import torch
@@ -131,6 +132,34 @@ class _Block:
         return fn.layer_norm(torch.addmm(self.down_b, u, self.down_w).add_(h), (d,), *self.ffn_norm)
 
 
+class _RootBranch:
+    """networks.RootBranch at batch 1, time-major ([frames, channels]): each strided temporal
+    convolution is one matmul over the frames' unfolded neighbourhoods (torch's conv1d takes a
+    slow path at these sizes); fc1's columns are permuted once to read the time-major rows."""
+
+    def __init__(self, branch):
+        self.embed = (branch.embed.weight.detach().T.contiguous(), branch.embed.bias.detach())
+        self.convs = []
+        for c in branch.conv:
+            out, inp, k = c.weight.shape
+            self.convs.append((c.weight.detach().reshape(out, inp * k).T.contiguous(), c.bias.detach(),
+                               k, c.stride[0], c.padding[0]))
+        w = branch.fc1.weight.detach()
+        steps = branch.steps[-1]
+        w = w.reshape(w.shape[0], -1, steps).transpose(1, 2).reshape(w.shape[0], -1)
+        self.fc1 = (w.T.contiguous(), branch.fc1.bias.detach())
+        self.fc2 = (branch.fc2.weight.detach().T.contiguous(), branch.fc2.bias.detach())
+        self.frames, self.out = branch.frames, branch.OUT
+
+    def __call__(self, z):   # [S, N, F] normalised window -> [1 + future, 5]
+        h = fn.gelu(torch.addmm(self.embed[1], z.reshape(z.shape[0], -1), self.embed[0]))
+        for w, b, k, stride, pad in self.convs:
+            cols = fn.pad(h, (0, 0, pad, pad)).unfold(0, k, stride)   # [T', C, k]: index c·k + j, as w
+            h = fn.gelu(torch.addmm(b, cols.reshape(cols.shape[0], -1), w))
+        h = fn.gelu(torch.addmm(self.fc1[1], h.reshape(1, -1), self.fc1[0]))
+        return torch.addmm(self.fc2[1], h, self.fc2[0]).view(self.frames, self.out)
+
+
 class FastPoseModel:
     """Callable like PoseModel (raw windows [B, S, N, F] in, [B, 1 + future, J, 6] out), batch
     rows one at a time; ``window(z, h)`` is the batch-1 core on a normalised window."""
@@ -153,8 +182,15 @@ class FastPoseModel:
             self.blocks = [_Block(b, k == len(net.blocks) - 1, self.tail).cast(imu)
                            for k, b in enumerate(net.blocks)]
             self.pe = net.pe.pe.reshape(self.frames, -1).contiguous()
-        self.head, self.root_head = head, getattr(net, "root_head", None)  # they read the last `tail` frames
+        # Own copies without gradients: they read the last `tail` frames, and a trace (traced())
+        # may only take weights that need no gradient as its constants.
+        root = getattr(net, "root_head", None)
         self.root_from_input = getattr(net, "root_from_input", False)   # RootBranch: the window itself
+        self.head = copy.deepcopy(head).requires_grad_(False)
+        if root is not None:
+            with torch.no_grad():
+                root = _RootBranch(root) if self.root_from_input else copy.deepcopy(root).requires_grad_(False)
+        self.root_head = root
         self.imu = imu
         self.root_out = None  # (contact [1 + future, 2], velocity [1 + future, 3]) with the root heads
 
@@ -177,9 +213,10 @@ class FastPoseModel:
     def macs(self):
         return self.model.net.macs()
 
-    def window(self, z, h=None, seq_qv=None, raw=None):
+    def outputs(self, z, h=None, seq_qv=None, raw=None):
         """z [S, N, F] normalised, h [3, 3] heading or None, raw [S, N, F] the window before
-        normalisation (the model's output step may read it) -> [1 + future, J, 6]."""
+        normalisation (the model's output step may read it) -> (pose [1 + future, J, 6],) plus,
+        with the root heads, contact probabilities [1 + future, 2] and velocity [1 + future, 3]."""
         s = self.frames
         zf = z.reshape(s, -1)
         xs = zf + self.pe
@@ -190,14 +227,23 @@ class FastPoseModel:
             x = blk(x, None)
         x = x[-self.tail:].unsqueeze(0)
         out = self.head(x)
-        if self.root_head is not None:  # as PoseModel.forward_root
-            r = self.root_head(z.unsqueeze(0) if self.root_from_input else x)[0]
-            self.root_out = (torch.sigmoid(r[:, :2]), r[:, 2:])
         hb = None if h is None else h.unsqueeze(0)
         finish = getattr(self.model, "_output", None)
         if finish is not None:
-            return finish(out, hb, None if raw is None else raw.unsqueeze(0))[0]
-        return self.model._unhead(out, hb)[0] if hb is not None else out[0]
+            pose = finish(out, hb, None if raw is None else raw.unsqueeze(0))[0]
+        else:
+            pose = self.model._unhead(out, hb)[0] if hb is not None else out[0]
+        if self.root_head is None:
+            return (pose,)
+        r = self.root_head(z) if self.root_from_input else self.root_head(x)[0]   # as PoseModel.forward_root
+        return pose, torch.sigmoid(r[:, :2]), r[:, 2:]
+
+    def window(self, z, h=None, seq_qv=None, raw=None):
+        """``outputs``' pose; the root heads' outputs go to ``root_out``."""
+        out = self.outputs(z, h, seq_qv, raw)
+        if len(out) == 3:
+            self.root_out = out[1:]
+        return out[0]
 
     def __call__(self, x):
         with torch.no_grad():  # not inference_mode: evaluate() post-processes the outputs in place
@@ -284,3 +330,22 @@ def _pose_normalise():
 
 
 _POSE_NORMALISE = _pose_normalise()
+
+
+def traced(fn, examples):
+    """fn traced once (torch.jit.trace) for the shapes of ``examples`` (a list of argument
+    tuples), or fn itself where the trace fails or differs from it on any example: (callable,
+    traced or not). At batch 1 most of a call is Python dispatching small ops; the trace runs
+    the same ops from one graph (docs/benchmarks.md). Every branch in these forms depends on
+    shapes and the checkpoint's settings, fixed for a predictor, never on values."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")   # trace is marked deprecated; shape tests warn as constants
+        try:
+            graph = torch.jit.trace(fn, examples[0], check_trace=False)
+            for args in examples + examples[:1]:   # the last call runs the optimised graph
+                for a, b in zip(fn(*args), graph(*args), strict=True):
+                    if not torch.allclose(a, b, atol=1e-5, rtol=1e-5):
+                        return fn, False
+        except (RuntimeError, TypeError):
+            return fn, False
+    return graph, True

@@ -84,26 +84,52 @@ class FootLock:
         local = local.to(torch.float64).clone()
         s = smoothstep((contact.to(torch.float64) - self.low) / (self.high - self.low))   # [2]
         on = s > 0
-        if not bool(on.any()):
-            self.planted = on
-            return local
-        h, k, a = LEGS
-        pelvis = local[0]
-        thigh = pelvis @ local[h]                                   # both legs at once: [2, 3, 3]
-        shank = thigh @ local[k]
-        foot = shank @ local[a]
-        hip = root.to(torch.float64) + _apply(pelvis, self.offsets[h])
-        ankle = hip + _apply(thigh, self.offsets[k]) + _apply(shank, self.offsets[a])
-        self.targets = torch.where((on & ~self.planted)[:, None], ankle, self.targets)   # newly planted
+        if bool(on.any()):
+            local, self.targets = _legs()(local, root.to(torch.float64), s, on, self.planted, self.targets,
+                                          self.offsets)
         self.planted = on
-        goal = ankle + s[:, None] * (self.targets - ankle)
-        new_thigh, new_shank = two_bone(hip, thigh, shank, self.offsets[k], self.offsets[a], goal)
-        thigh = torch.where(on[:, None, None], new_thigh, thigh)
-        shank = torch.where(on[:, None, None], new_shank, shank)
-        local[h] = pelvis.transpose(-1, -2) @ thigh
-        local[k] = thigh.transpose(-1, -2) @ shank
-        local[a] = shank.transpose(-1, -2) @ foot
         return local
+
+
+def lock_legs(local, root, s, on, planted, targets, offsets):
+    """FootLock.step's legs (pure): (local [J, 3, 3] with the legs of the feet in contact bent
+    onto their targets, the targets [2, 3] with newly planted feet's ankles taken)."""
+    h, k, a = LEGS
+    pelvis = local[0]
+    thigh = pelvis @ local[h]                                   # both legs at once: [2, 3, 3]
+    shank = thigh @ local[k]
+    foot = shank @ local[a]
+    hip = root + _apply(pelvis, offsets[h])
+    ankle = hip + _apply(thigh, offsets[k]) + _apply(shank, offsets[a])
+    targets = torch.where((on & ~planted)[:, None], ankle, targets)   # newly planted
+    goal = ankle + s[:, None] * (targets - ankle)
+    new_thigh, new_shank = two_bone(hip, thigh, shank, offsets[k], offsets[a], goal)
+    thigh = torch.where(on[:, None, None], new_thigh, thigh)
+    shank = torch.where(on[:, None, None], new_shank, shank)
+    local = local.clone()
+    local[h] = pelvis.transpose(-1, -2) @ thigh
+    local[k] = thigh.transpose(-1, -2) @ shank
+    local[a] = shank.transpose(-1, -2) @ foot
+    return local, targets
+
+
+_TRACED = []
+
+
+def _legs():
+    """lock_legs traced once per process (fastnet.traced; live runs it every tick), on a bent
+    rest pose with one foot newly planted and one held."""
+    if not _TRACED:
+        from .fastnet import traced
+        from .rotations import matrix_from_axis_angle
+        d = torch.float64
+        g = torch.Generator().manual_seed(0)
+        local = matrix_from_axis_angle(0.3 * torch.randn(len(skeleton.PARENTS), 3, generator=g, dtype=d))
+        example = (local, torch.tensor([0.1, 0.2, 0.9], dtype=d), torch.tensor([0.4, 1.0], dtype=d),
+                   torch.tensor([True, True]), torch.tensor([False, True]), torch.zeros(2, 3, dtype=d),
+                   torch.tensor(skeleton.OFFSETS, dtype=d))
+        _TRACED.append(traced(lock_legs, [example])[0])
+    return _TRACED[0]
 
 
 def needed(source):

@@ -67,14 +67,15 @@ class FastStreamingPredictor(StreamingPredictor):
     """StreamingPredictor's outputs (within float rounding) with the folded network
     (fastnet.FastPoseModel) and incremental input: each frame is normalised, split by
     heading and projected through the first block's sequential weights once, when it
-    arrives (fastnet.FrameCache); per tick only the window-wide work remains.
+    arrives (fastnet.FrameCache); per tick only the window-wide work remains, and that runs
+    as one traced graph (fastnet.traced; ``traced`` says whether it does).
 
-    Falls back to normalising the whole window per tick (still the folded network) when the
-    model's normalisation is not the heading one FrameCache reproduces.
+    Falls back to normalising the whole window per tick (still the folded network, not
+    traced) when the model's normalisation is not the heading one FrameCache reproduces.
     """
 
-    def __init__(self, model, frames=None, imu="fp32"):
-        from .fastnet import FastPoseModel, FrameCache
+    def __init__(self, model, frames=None, imu="fp32", trace=True):
+        from .fastnet import FastPoseModel, FrameCache, traced
         super().__init__(model, frames or model.frames)
         self.fast = FastPoseModel(model, imu=imu)
         self.future = self.fast.future
@@ -82,6 +83,28 @@ class FastStreamingPredictor(StreamingPredictor):
         self.cache = FrameCache(self.fast) if self.incremental else None
         width = self.cache.parts(torch.zeros(model.sensors, model.features)).shape[1] if self.cache else 0
         self.parts = torch.zeros(2 * self.frames, 3, width)
+        self.tick, self.traced = self._tick, False
+        if self.cache is not None and trace:
+            self.tick, self.traced = traced(self._tick, [self._example(seed) for seed in (0, 1)])
+
+    def _example(self, seed):
+        """(parts, raw) of a random window with proper rotations: what a tick reads."""
+        from .rotations import quat_to_matrix
+        g = torch.Generator().manual_seed(seed)
+        s, n, f = self.frames, self.fast.sensors, self.fast.features
+        raw = torch.randn(s, n, f, generator=g)
+        q = torch.nn.functional.normalize(torch.randn(s, n, 4, generator=g), dim=-1)
+        raw[..., :9] = quat_to_matrix(q.double()).float().reshape(s, n, 9)
+        with torch.inference_mode():
+            return torch.stack([self.cache.parts(fr) for fr in raw]), raw
+
+    def _tick(self, parts, raw):
+        """The window-wide work of one tick: parts [S, 3, ·] cached per frame, raw [S, N, F]."""
+        c = self.cache
+        coef, h = c.coefficients(raw[-1])
+        mixed = torch.matmul(coef, parts)        # [S, N·F + 3d]
+        z = mixed[:, :c.width].reshape(self.frames, self.fast.sensors, -1)
+        return self.fast.outputs(z, h, mixed[:, c.width:] + c.pe_proj, raw)
 
     def append(self, frame):
         pos = self.pos
@@ -101,14 +124,9 @@ class FastStreamingPredictor(StreamingPredictor):
             raw = self.buffer[lo:lo + s]
             if self.cache is None:
                 z, h = self.model.normalise(raw.unsqueeze(0))
-                out = self.fast.window(z[0], None if h is None else h[0], raw=raw)
+                out = self.fast.outputs(z[0], None if h is None else h[0], raw=raw)
             else:
-                c = self.cache
-                coef, h = c.coefficients(frame)
-                mixed = torch.matmul(coef, self.parts[lo:lo + s])        # [S, N·F + 3d]
-                z = mixed[:, :c.width]
-                seq_qv = mixed[:, c.width:] + c.pe_proj
-                out = self.fast.window(z.reshape(s, self.fast.sensors, -1), h, seq_qv, raw=raw)
-            if self.fast.root_out is not None:
-                self.root_out = self.fast.root_out
-            return self._filtered(out)
+                out = self.tick(self.parts[lo:lo + s], raw)
+            if len(out) == 3:
+                self.root_out = out[1:]
+            return self._filtered(out[0])

@@ -299,15 +299,37 @@ def test_fast_network_equals_the_plain_module_on_the_bundled_checkpoint():
         ref = model(torch.stack([x[:50], x[10:60]]))
     assert torch.allclose(FastPoseModel(model)(torch.stack([x[:50], x[10:60]])), ref, atol=1e-4)
     plain, fast = StreamingPredictor(model), FastStreamingPredictor(model)
-    assert fast.incremental
+    assert fast.incremental and fast.traced   # the tick runs as one traced graph
     compared = 0
     for t in range(x.shape[0]):
         a, b = plain.push(x[t]), fast.push(x[t])
         assert (a is None) == (b is None)
         if a is not None:
             assert torch.allclose(a, b, atol=1e-4), (t, (a - b).abs().max())
+            with torch.inference_mode():   # the root branch, folded and traced, as the module
+                _, contact, vel = model.forward_root(x[t - 49:t + 1].unsqueeze(0))
+            assert torch.allclose(fast.root_out[0], contact[0], atol=1e-5)
+            assert torch.allclose(fast.root_out[1], vel[0], atol=1e-4)
             compared += 1
     assert compared == 31
+
+
+def test_a_trace_that_would_freeze_a_value_dependent_branch_is_not_used():
+    """fastnet.traced checks the graph against the function on every example: a branch on a
+    value (frozen by the trace) differs on one of them, so the function itself is kept."""
+    from dualpose.model.fastnet import traced
+
+    def branchy(x):
+        return (x * 2,) if bool(x.sum() > 0) else (x + 1,)
+
+    def plain(x):
+        return (x * 2 + 1,)
+
+    up, down = (torch.ones(3),), (-torch.ones(3),)
+    fn, ok = traced(branchy, [up, down])
+    assert fn is branchy and not ok
+    fn, ok = traced(plain, [up, down])
+    assert ok and fn is not plain and torch.equal(fn(*down)[0], plain(*down)[0])
 
 
 def test_fast_network_falls_back_when_the_normalisation_is_not_the_heading_one():

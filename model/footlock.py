@@ -72,6 +72,7 @@ class FootLock:
     def __init__(self, low=LOW, high=HIGH):
         self.low, self.high = low, high
         self.offsets = torch.tensor(skeleton.OFFSETS, dtype=torch.float64)
+        self.legs = _legs()   # traced here, not on the first planted foot (a live tick)
         self.reset()
 
     def reset(self):
@@ -85,8 +86,8 @@ class FootLock:
         s = smoothstep((contact.to(torch.float64) - self.low) / (self.high - self.low))   # [2]
         on = s > 0
         if bool(on.any()):
-            local, self.targets = _legs()(local, root.to(torch.float64), s, on, self.planted, self.targets,
-                                          self.offsets)
+            local, self.targets = self.legs(local, root.to(torch.float64), s, on, self.planted, self.targets,
+                                            self.offsets)
         self.planted = on
         return local
 

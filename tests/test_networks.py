@@ -224,4 +224,5 @@ def test_bench_infer_smoke(capsys):
     archs = {(m["arch"], m["layers"], m.get("variant", "plain")) for m in out["models"]}
     assert ("dual", 3, "plain") in archs and ("birnn", 2, "plain") in archs and ("dual", 1, "fast-fp32") in archs
     assert ("dual", 1, "bundled-fast-fp32") in archs   # the shipped network itself
+    assert ("dual", 1, "bundled-live-tick") in archs   # and its live tick
     assert out["matmul_peak_gflops"] > 0 and all(0 < m["peak_pct"] for m in out["models"])

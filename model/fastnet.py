@@ -349,3 +349,14 @@ def traced(fn, examples):
         except (RuntimeError, TypeError):
             return fn, False
     return graph, True
+
+
+_ONCE = {}
+
+
+def traced_once(fn, example):
+    """``traced(fn, [example()])``, built on first use and kept for the process: the small pure
+    kernels live runs every tick (build it where the tracker is made, not on a live tick)."""
+    if fn not in _ONCE:
+        _ONCE[fn] = traced(fn, [example()])[0]
+    return _ONCE[fn]

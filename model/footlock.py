@@ -72,7 +72,8 @@ class FootLock:
     def __init__(self, low=LOW, high=HIGH):
         self.low, self.high = low, high
         self.offsets = torch.tensor(skeleton.OFFSETS, dtype=torch.float64)
-        self.legs = _legs()   # traced here, not on the first planted foot (a live tick)
+        from .fastnet import traced_once
+        self.legs = traced_once(lock_legs, _legs_example)   # live runs it every planted tick
         self.reset()
 
     def reset(self):
@@ -114,23 +115,15 @@ def lock_legs(local, root, s, on, planted, targets, offsets):
     return local, targets
 
 
-_TRACED = []
-
-
-def _legs():
-    """lock_legs traced once per process (fastnet.traced; live runs it every tick), on a bent
-    rest pose with one foot newly planted and one held."""
-    if not _TRACED:
-        from .fastnet import traced
-        from .rotations import matrix_from_axis_angle
-        d = torch.float64
-        g = torch.Generator().manual_seed(0)
-        local = matrix_from_axis_angle(0.3 * torch.randn(len(skeleton.PARENTS), 3, generator=g, dtype=d))
-        example = (local, torch.tensor([0.1, 0.2, 0.9], dtype=d), torch.tensor([0.4, 1.0], dtype=d),
-                   torch.tensor([True, True]), torch.tensor([False, True]), torch.zeros(2, 3, dtype=d),
-                   torch.tensor(skeleton.OFFSETS, dtype=d))
-        _TRACED.append(traced(lock_legs, [example])[0])
-    return _TRACED[0]
+def _legs_example():
+    """lock_legs' arguments on a bent pose with one foot newly planted and one held."""
+    from .rotations import matrix_from_axis_angle
+    d = torch.float64
+    g = torch.Generator().manual_seed(0)
+    local = matrix_from_axis_angle(0.3 * torch.randn(len(skeleton.PARENTS), 3, generator=g, dtype=d))
+    return (local, torch.tensor([0.1, 0.2, 0.9], dtype=d), torch.tensor([0.4, 1.0], dtype=d),
+            torch.tensor([True, True]), torch.tensor([False, True]), torch.zeros(2, 3, dtype=d),
+            torch.tensor(skeleton.OFFSETS, dtype=d))
 
 
 def needed(source):

@@ -60,6 +60,8 @@ class RootTracker:
     def __init__(self, origin=(0.0, 0.0), floor=0.0, fps=FPS, low=LOW, high=HIGH, foot=None):
         self.fps, self.low, self.high = float(fps), low, high
         self.foot = FOOT if foot is None else float(foot)
+        from .fastnet import traced_once
+        self._advance = traced_once(advance, _advance_example)   # live runs it every tick
         self.reset(origin, floor)
 
     def reset(self, origin=None, floor=None):
@@ -78,47 +80,60 @@ class RootTracker:
     def restore(self, state):
         self.position, self._feet, self._travel = (None if s is None else s.clone() for s in state)
 
-    def _turned(self, foot_step, vel_step, s, frames):
-        """vel_step turned about Z by TURN_SHARE of the angle from the velocity's recent planted
-        travel to the feet's (exponential averages over TURN seconds, planted frames weighted by s)."""
-        a = min(1.0, frames / (TURN * self.fps))
-        self._travel.mul_(1 - a).add_(s * a * torch.stack((foot_step[:2], vel_step[:2])))
-        f, v = self._travel
-        if f.norm() < 1e-6 or v.norm() < 1e-6:
-            return vel_step
-        angle = TURN_SHARE * torch.atan2(v[0] * f[1] - v[1] * f[0], torch.dot(v, f))
-        c, si = torch.cos(angle), torch.sin(angle)
-        return torch.stack((c * vel_step[0] - si * vel_step[1], si * vel_step[0] + c * vel_step[1], vel_step[2]))
-
     def step(self, feet, contact, velocity, root_rot, foot=None, frames=1):
         """feet [2, 2, 3] foot points relative to the pelvis (world axes), contact [2] in 0..1,
         velocity [3] m/s in the heading frame of root_rot [3, 3] (the pose's root orientation);
         foot: this step's foot weight (default: the tracker's); frames: how many frames passed
         since the last step (live, after a backlog whose older ticks were not fused)."""
-        feet = feet.to(torch.float64)
-        contact = contact.to(torch.float64).clamp(0.0, 1.0)
-        lowest = feet[..., 2].amin()
-        ground = self.floor - lowest                     # pelvis height with the lowest foot on the floor
+        d = torch.float64
+        feet = feet.to(d)
         if self.position is None:
-            self.position = torch.cat((self.origin, ground.reshape(1)))
+            self.position = torch.cat((self.origin, (self.floor - feet[..., 2].amin()).reshape(1)))
             self._feet = feet
             return self.position.clone()
-        # each foot's planted point: its lower one now
-        k = feet[..., 2].argmin(-1)                       # [2]
-        now = feet[torch.arange(2), k]
-        before = self._feet[torch.arange(2), k]
-        weight = contact.sum()
-        foot_step = ((before - now) * contact[:, None]).sum(0) / weight.clamp(min=1e-6)
-        vel_step = contacts.world_velocity(velocity.to(torch.float64), root_rot.to(torch.float64)) * frames / self.fps
-        s = smoothstep((contact.max() - self.low) / (self.high - self.low))
-        vel_step = self._turned(foot_step, vel_step, s, frames)
-        w = (self.foot if foot is None else foot) * s   # the foot term's share of the horizontal step
-        step = w * foot_step + (1 - w) * vel_step
-        p = self.position + step
-        z = s * ground + (1 - s) * p[2]
-        p[2] = torch.maximum(z, ground)
-        self.position, self._feet = p, feet
-        return p.clone()
+        scalars = torch.tensor([self.foot if foot is None else foot, min(1.0, frames / (TURN * self.fps)),
+                                frames / self.fps, self.floor, self.low, self.high], dtype=d)
+        self.position, self._travel = self._advance(self.position, self._feet, self._travel, feet, contact.to(d),
+                                                 velocity.to(d), root_rot.to(d), scalars)
+        self._feet = feet
+        return self.position.clone()
+
+
+def advance(position, before, travel, feet, contact, velocity, root_rot, scalars):
+    """RootTracker.step after its first frame (pure): (position [3], travel [2, 2]) from the last
+    ones, the foot points before and now [2, 2, 3], contact [2], velocity [3] (heading frame),
+    root_rot [3, 3] and scalars (foot weight, TURN average's share a, the step's seconds,
+    floor, LOW, HIGH). Branch-free, so it runs as one traced graph (fastnet.traced)."""
+    foot, a, dt, floor, low, high = scalars
+    contact = contact.clamp(0.0, 1.0)
+    ground = floor - feet[..., 2].amin()                # pelvis height with the lowest foot on the floor
+    k = feet[..., 2].argmin(-1, keepdim=True)           # each foot's planted point: its lower one now
+    now = feet.gather(1, k[..., None].expand(2, 1, 3))[:, 0]
+    was = before.gather(1, k[..., None].expand(2, 1, 3))[:, 0]
+    foot_step = ((was - now) * contact[:, None]).sum(0) / contact.sum().clamp(min=1e-6)
+    vel_step = contacts.world_velocity(velocity, root_rot) * dt
+    s = smoothstep((contact.max() - low) / (high - low))
+    # the velocity's direction turned TURN_SHARE of the way onto the planted feet's recent travel
+    travel = travel * (1 - a) + s * a * torch.stack((foot_step[:2], vel_step[:2]))
+    f, v = travel
+    known = (f.norm() >= 1e-6) & (v.norm() >= 1e-6)
+    angle = torch.where(known, TURN_SHARE * torch.atan2(v[0] * f[1] - v[1] * f[0], torch.dot(v, f)), 0.0)
+    c, si = torch.cos(angle), torch.sin(angle)
+    vel_step = torch.stack((c * vel_step[0] - si * vel_step[1], si * vel_step[0] + c * vel_step[1], vel_step[2]))
+    w = foot * s   # the foot term's share of the horizontal step
+    p = position + w * foot_step + (1 - w) * vel_step
+    z = torch.maximum(s * ground + (1 - s) * p[2], ground)
+    return torch.cat((p[:2], z.reshape(1))), travel
+
+
+def _advance_example():
+    """advance's arguments on a frame with one foot planted and travel already under way."""
+    d = torch.float64
+    g = torch.Generator().manual_seed(0)
+    feet = torch.randn(2, 2, 3, generator=g, dtype=d) * 0.2 - torch.tensor([0.0, 0.0, 0.8], dtype=d)
+    return (torch.tensor([0.1, 0.2, 0.9], dtype=d), feet + 0.01, torch.randn(2, 2, generator=g, dtype=d) * 0.01,
+            feet, torch.tensor([0.95, 0.2], dtype=d), torch.tensor([0.3, 1.1, 0.0], dtype=d),
+            torch.eye(3, dtype=d), torch.tensor([FOOT, 1 / 60, 1 / 60, 0.0, LOW, HIGH], dtype=d))
 
 
 def fuse(local, contact, velocity, origin=(0.0, 0.0), floor=0.0, fps=FPS, tracker=None, foot=None):

@@ -7,6 +7,7 @@ import torch
 from dualpose.model import config, contacts, dataset, rootmetrics, skeleton, translation
 from dualpose.model.errors import DualPoseError
 from dualpose.model.posemodel import PoseModel
+from dualpose.model.rotations import matrix_from_axis_angle
 
 FPS = 60.0
 
@@ -325,3 +326,26 @@ def test_foot_lock_rotations_equal_the_quaternion_path():
     axis = torch.nn.functional.normalize(torch.randn(5, 3, dtype=torch.float64), dim=-1)
     angle = torch.linspace(-3.0, 3.0, 5, dtype=torch.float64)
     assert torch.allclose(footlock._rotation(axis, angle), matrix_from_axis_angle(axis * angle[:, None]), atol=1e-12)
+
+
+def test_live_kernels_run_traced_and_equal_their_eager_form():
+    """The tracker's step and the foot lock's legs run as traced graphs (fastnet.traced_once);
+    over a random clip that plants, lifts and re-plants both feet the traced graphs give the
+    eager functions' values (no value-dependent branch was frozen by the trace)."""
+    from dualpose.model import footlock
+    tr, lock = translation.RootTracker(), footlock.FootLock()
+    assert isinstance(tr._advance, torch.jit.ScriptFunction) and isinstance(lock.legs, torch.jit.ScriptFunction)
+    eager_tr, eager_lock = translation.RootTracker(), footlock.FootLock()
+    eager_tr._advance, eager_lock.legs = translation.advance, footlock.lock_legs
+    g = torch.Generator().manual_seed(4)
+    t = torch.arange(240, dtype=torch.float64) / FPS
+    contact = torch.stack((torch.sin(2 * math.pi * t), -torch.sin(2 * math.pi * t)), -1).clamp(0, 1)
+    contact[100:130] = 0.0   # a flight phase: both feet lifted
+    for k in range(240):
+        local = matrix_from_axis_angle(0.2 * torch.randn(len(skeleton.PARENTS), 3, generator=g, dtype=torch.float64))
+        feet = translation.feet_relative(local)
+        vel = torch.randn(3, generator=g, dtype=torch.float64)
+        a = tr.step(feet, contact[k], vel, local[0], frames=1 + k % 3)
+        b = eager_tr.step(feet, contact[k], vel, local[0], frames=1 + k % 3)
+        assert torch.allclose(a, b, atol=1e-12), k
+        assert torch.allclose(lock.step(local, a, contact[k]), eager_lock.step(local, b, contact[k]), atol=1e-12), k

@@ -18,7 +18,7 @@ locks its feet on it (bake, bake --range, eval).
 import torch
 
 from . import skeleton, translation
-from .translation import HIGH, LOW, smoothstep
+from .translation import FOOT, HIGH, LOW, smoothstep
 
 LEGS = torch.tensor([[skeleton.INDEX[f"{side}_{j}"] for side in ("left", "right")]
                      for j in ("hip", "knee", "ankle")])   # [3, 2]: thigh, shank, foot joint per leg
@@ -71,6 +71,7 @@ class FootLock:
 
     def __init__(self, low=LOW, high=HIGH):
         self.low, self.high = low, high
+        self.bounds = torch.tensor([low, high], dtype=torch.float64)
         self.offsets = torch.tensor(skeleton.OFFSETS, dtype=torch.float64)
         from .fastnet import traced_once
         self.legs = traced_once(lock_legs, _legs_example)   # live runs it every planted tick
@@ -124,6 +125,53 @@ def _legs_example():
     return (local, torch.tensor([0.1, 0.2, 0.9], dtype=d), torch.tensor([0.4, 1.0], dtype=d),
             torch.tensor([True, True]), torch.tensor([False, True]), torch.zeros(2, 3, dtype=d),
             torch.tensor(skeleton.OFFSETS, dtype=d))
+
+
+def live_tick(local, contact, velocity, position, before, travel, planted, targets, scalars, bounds, offsets):
+    """One live tick with the network's heads (pure): the tracker's step (translation.advance) on
+    the pose's foot points, then FootLock.step's lock on its root, branch-free. local [J, 3, 3]
+    float32, contact [2], velocity [3]; the tracker's (position, feet, travel), the lock's
+    (planted, targets), the tracker's scalars, the lock's (low, high) bounds, the skeleton's
+    offsets -> (position, shown local [J, 3, 3] float32, feet, travel, planted, targets)."""
+    pose = local.double()
+    feet = translation.feet_relative(pose)
+    contact = contact.double()
+    position, travel = translation.advance(position, before, travel, feet, contact, velocity.double(), pose[0],
+                                           scalars)
+    s = smoothstep((contact - bounds[0]) / (bounds[1] - bounds[0]))
+    on = s > 0
+    locked, targets = lock_legs(pose, position, s, on, planted, targets, offsets)
+    shown = torch.where(on.any(), locked, pose)   # no foot down: the pose as it was
+    return position, shown.to(local.dtype), feet, travel, on, targets
+
+
+def _tick_example():
+    local, root, _, _, planted, targets, offsets = _legs_example()
+    d = torch.float64
+    g = torch.Generator().manual_seed(1)
+    return (local.float(), torch.tensor([0.95, 0.3]), torch.tensor([0.3, 1.1, 0.0]), root,
+            translation.feet_relative(local) + 0.01, torch.randn(2, 2, generator=g, dtype=d) * 0.01, planted,
+            targets, torch.tensor([FOOT, 1 / 60, 1 / 60, 0.0, LOW, HIGH], dtype=d), torch.tensor([LOW, HIGH], dtype=d),
+            offsets)
+
+
+class LiveRoot:
+    """Live root motion with the network's heads: ``step`` = tracker.step on the pose's feet, then
+    lock.step on its root (the same values), as one traced graph; the tracker and the lock keep
+    the state, so a tick on another path (a filled gap: the fallback) goes on from it."""
+
+    def __init__(self, tracker, lock):
+        from .fastnet import traced_once
+        self.tracker, self.lock = tracker, lock
+        self.tick = traced_once(live_tick, _tick_example)
+
+    def step(self, local, contact, velocity, foot, frames=1):
+        """-> (pelvis position [3], shown local [J, 3, 3]); the tracker must have its first frame."""
+        tr, lock = self.tracker, self.lock
+        tr.position, shown, tr.feet, tr.travel, lock.planted, lock.targets = self.tick(
+            local, contact, velocity, tr.position, tr.feet, tr.travel, lock.planted, lock.targets,
+            tr.scalars(foot, frames), lock.bounds, lock.offsets)
+        return tr.position.clone(), shown
 
 
 def needed(source):

@@ -71,14 +71,14 @@ class RootTracker:
         if floor is not None:
             self.floor = float(floor)
         self.position = None
-        self._feet = None
-        self._travel = torch.zeros(2, 2, dtype=torch.float64)   # running (feet, velocity) horizontal steps
+        self.feet = None   # the last step's foot points, relative to the pelvis
+        self.travel = torch.zeros(2, 2, dtype=torch.float64)   # running (feet, velocity) horizontal steps
 
     def state(self):
-        return tuple(None if s is None else s.clone() for s in (self.position, self._feet, self._travel))
+        return tuple(None if s is None else s.clone() for s in (self.position, self.feet, self.travel))
 
     def restore(self, state):
-        self.position, self._feet, self._travel = (None if s is None else s.clone() for s in state)
+        self.position, self.feet, self.travel = (None if s is None else s.clone() for s in state)
 
     def step(self, feet, contact, velocity, root_rot, foot=None, frames=1):
         """feet [2, 2, 3] foot points relative to the pelvis (world axes), contact [2] in 0..1,
@@ -89,14 +89,18 @@ class RootTracker:
         feet = feet.to(d)
         if self.position is None:
             self.position = torch.cat((self.origin, (self.floor - feet[..., 2].amin()).reshape(1)))
-            self._feet = feet
+            self.feet = feet
             return self.position.clone()
-        scalars = torch.tensor([self.foot if foot is None else foot, min(1.0, frames / (TURN * self.fps)),
-                                frames / self.fps, self.floor, self.low, self.high], dtype=d)
-        self.position, self._travel = self._advance(self.position, self._feet, self._travel, feet, contact.to(d),
-                                                 velocity.to(d), root_rot.to(d), scalars)
-        self._feet = feet
+        self.position, self.travel = self._advance(self.position, self.feet, self.travel, feet, contact.to(d),
+                                                   velocity.to(d), root_rot.to(d), self.scalars(foot, frames))
+        self.feet = feet
         return self.position.clone()
+
+
+    def scalars(self, foot=None, frames=1):
+        """advance's scalars for a step of ``frames`` frames with foot weight ``foot``."""
+        return torch.tensor([self.foot if foot is None else foot, min(1.0, frames / (TURN * self.fps)),
+                             frames / self.fps, self.floor, self.low, self.high], dtype=torch.float64)
 
 
 def advance(position, before, travel, feet, contact, velocity, root_rot, scalars):

@@ -349,3 +349,30 @@ def test_live_kernels_run_traced_and_equal_their_eager_form():
         b = eager_tr.step(feet, contact[k], vel, local[0], frames=1 + k % 3)
         assert torch.allclose(a, b, atol=1e-12), k
         assert torch.allclose(lock.step(local, a, contact[k]), eager_lock.step(local, b, contact[k]), atol=1e-12), k
+
+
+def test_the_fused_live_tick_equals_the_tracker_then_the_lock():
+    """footlock.LiveRoot (live's tick with the network's heads: one traced graph) gives what
+    RootTracker.step on the pose's feet followed by FootLock.step gives, frame by frame, through
+    stance, flight, re-planting and backlogs of 1-3 frames; its state carries on in the tracker."""
+    from dualpose.model import footlock
+    live = footlock.LiveRoot(translation.RootTracker(), footlock.FootLock())
+    tr, lock = translation.RootTracker(), footlock.FootLock()
+    g = torch.Generator().manual_seed(5)
+    t = torch.arange(200, dtype=torch.float64) / FPS
+    contact = torch.stack((torch.sin(2 * math.pi * t), -torch.sin(2 * math.pi * t)), -1).clamp(0, 1).float()
+    contact[80:110] = 0.0
+    for k in range(200):
+        local = matrix_from_axis_angle(0.2 * torch.randn(len(skeleton.PARENTS), 3, generator=g, dtype=torch.float64))
+        local = local.float()
+        vel = torch.randn(3, generator=g)
+        feet = translation.feet_relative(local.double())
+        want = tr.step(feet, contact[k], vel, local[0].double(), frames=1 + k % 3)
+        shown_want = lock.step(local.double(), want, contact[k]).float()
+        if k == 0:
+            live.tracker.step(feet, contact[k], vel, local[0].double())
+            continue
+        got, shown = live.step(local, contact[k], vel, translation.FOOT, frames=1 + k % 3)
+        assert torch.allclose(got, want, atol=1e-10), k
+        assert torch.allclose(shown, shown_want, atol=1e-6), k
+    assert torch.allclose(live.tracker.position, tr.position, atol=1e-10)

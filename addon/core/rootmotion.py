@@ -16,6 +16,7 @@ class RootMotion:
     def __init__(self, mode="world", origin=(0.0, 0.0)):
         self.tracker = translation.RootTracker(origin)
         self.lock = footlock.FootLock()
+        self.live = footlock.LiveRoot(self.tracker, self.lock)   # the heads' usual tick, traced
         self.mode = "world"
         self.set_mode(mode)
         self.source = None   # "heads" or "fallback", once a frame was fused
@@ -37,6 +38,9 @@ class RootMotion:
         if self.mode != "world":
             return None, local
         out = getattr(predictor, "root_out", None)
+        if out is not None and self.tracker.position is not None:
+            self.source = "heads"
+            return self.live.step(local, out[0][0], out[1][0], translation.foot_weight(self.source), frames)
         pose = local.double()
         feet = translation.feet_relative(pose)
         if out is not None:

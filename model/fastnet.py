@@ -346,7 +346,7 @@ def traced(fn, examples):
                 for a, b in zip(fn(*args), graph(*args), strict=True):
                     if not torch.allclose(a, b, atol=1e-5, rtol=1e-5):
                         return fn, False
-        except (RuntimeError, TypeError):
+        except Exception:   # an optimisation only: any failure (or a torch without jit) runs fn itself
             return fn, False
     return graph, True
 

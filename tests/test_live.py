@@ -421,8 +421,24 @@ def test_model_with_another_layout_is_an_error(tmp_path):
     path = checkpoint.save(tmp_path / "m.pt", PoseModel(cfg, SITES))
     predictor, what, _ = live.predictor_for(SITES, path)
     assert predictor.push(torch.zeros(6, 15)) is None and "model" in what
+    assert predictor.traced and "op by op" not in what
     with pytest.raises(DualPoseError, match="the model expects sensors"):
         live.predictor_for(SITES[::-1], path)
+
+
+def test_an_untraced_predictor_says_so(tmp_path, monkeypatch):
+    """Where the traced graph is not used (it did not match the eager code), live still runs, op
+    by op, and its description says so: the user is told why it is slower."""
+    from dualpose.model import checkpoint, fastnet
+    from dualpose.model.networks import model_config
+    from dualpose.model.posemodel import PoseModel
+    path = checkpoint.save(tmp_path / "m.pt", PoseModel(model_config(layers=1, hidden=16, basis=4), SITES))
+    monkeypatch.setattr(fastnet, "traced", lambda fn, examples: (fn, False))
+    predictor, what, _ = live.predictor_for(SITES, path)
+    assert not predictor.traced and "run op by op" in what
+    for _ in range(50):
+        out = predictor.push(torch.zeros(6, 15))
+    assert out is not None and torch.isfinite(out).all()
 
 
 def test_no_valid_frame_says_why():

@@ -36,7 +36,10 @@ def predictor_for(sites, model_path=None, device="cpu", direct=False, fast=True)
         predictor = StreamingPredictor(model, model.frames)
     predictor.future = ckpt["config"].get("future", 30)
     bundled = "" if model_path else "the bundled "
-    return predictor, f"{bundled}model {path} ({ckpt['config'].get('arch')}, {len(ckpt['sites'])} sensors)", path
+    what = f"{bundled}model {path} ({ckpt['config'].get('arch')}, {len(ckpt['sites'])} sensors)"
+    if isinstance(predictor, FastStreamingPredictor) and not predictor.traced:   # slower: say so
+        what += ", run op by op (its traced graph did not match it)"
+    return predictor, what, path
 
 
 def stored_calibration(obj, sites):

@@ -38,7 +38,9 @@ def predictor_for(sites, model_path=None, device="cpu", direct=False, fast=True)
     bundled = "" if model_path else "the bundled "
     what = f"{bundled}model {path} ({ckpt['config'].get('arch')}, {len(ckpt['sites'])} sensors)"
     if isinstance(predictor, FastStreamingPredictor) and not predictor.traced:   # slower: say so
-        what += ", run op by op (its traced graph did not match it)"
+        why = ("its traced graph did not match it" if predictor.incremental
+               else "its input normalisation is not the one the per-frame cache reproduces")
+        what += f", run op by op ({why})"
     return predictor, what, path
 
 

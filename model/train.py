@@ -65,7 +65,7 @@ def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64,
           noise=True, rot_weight=ROT_WEIGHT, return_model=False, root=True, val_subjects=None,
           sensed="decay", smooth=SMOOTH, dropout=0.0, weight_decay=0.0, time_warp=(), body_scale=0.0,
           sensed_weight=SENSED_WEIGHT, anchor=ANCHOR_FRAMES, swa=0, knee_hinge=True, through_output=False,
-          root_from=None, hidden=None, ffn=None):
+          root_from=None, hidden=None, ffn=None, lr=1e-3):
     rank, world = _dist()
     if epochs < 1:
         raise DualPoseError(f"epochs={epochs}: train at least 1 epoch (an untrained model is never saved)")
@@ -103,7 +103,7 @@ def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64,
     networks.set_dropout(model, dropout)
     if through_output:   # the loss and the validation see the output steps that eval and live apply
         model.sensed, model.anchor, model.knee_hinge = sensed, anchor, knee_hinge
-    opt = torch.optim.AdamW(model.parameters(), lr=1e-3, weight_decay=weight_decay)  # 0: Adam
+    opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=weight_decay)  # 0: Adam
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda e: 0.98 ** e)
     start, best, history = 0, math.inf, []
     # The IMU root branch shares no weight with the pose network, so each keeps its own best
@@ -142,6 +142,7 @@ def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64,
                          "time_warp": list(time_warp), "body_scale": body_scale},
         "sensed_weight": sensed_weight, "through_output": through_output,
         "regularisation": {"dropout": dropout, "weight_decay": weight_decay, "swa_from_epoch": swa},
+        "lr": lr,
     }
     joints = sensed_joints(sites)
     bad, t0 = 0, time.perf_counter()
@@ -332,7 +333,7 @@ def run(args, progress=None):
                  heading="root" if args.inputs == "root" else not args.no_heading,
                  noise=not args.no_noise, rot_weight=args.rot_weight, val_subjects=args.val_subjects,
                  root=not getattr(args, "no_root", False), sensed=args.sensed, smooth=args.smooth,
-                 dropout=args.dropout, weight_decay=args.weight_decay, time_warp=tuple(args.time_warp),
+                 dropout=args.dropout, weight_decay=args.weight_decay, lr=args.lr, time_warp=tuple(args.time_warp),
                  body_scale=args.body_scale, sensed_weight=args.sensed_weight, anchor=args.anchor,
                  swa=args.swa, knee_hinge=not args.no_knee_hinge, through_output=args.through_output,
                  root_from=args.root_from, hidden=args.hidden, ffn=args.ffn)

@@ -89,6 +89,7 @@ def _set_value(text, frame, column, value):
     (("replay", "--take", "x.take", "--rate", "0"), ["--rate", "range"]),
     (("train", "--data", "d", "--out", "o.pt", "--epochs", "0"), ["--epochs", "range"]),
     (("train", "--data", "d", "--out", "o.pt", "--rot-weight", "nan"), ["--rot-weight", "finite"]),
+    (("train", "--data", "d", "--out", "o.pt", "--lr", "0"), ["--lr", "range"]),
     (("live", "--port", "/dev/null", "--seconds", "-1"), ["--seconds"]),
     (("eval", "--bvh", "x.bvh", "--runs", "0"), ["--runs"]),
 ])
@@ -367,8 +368,9 @@ def test_checkpoint_records_the_split_it_used(tmp_path, two_subjects):
     from dualpose.model import train
     out = tmp_path / "m.pt"
     train.train([str(two_subjects)], str(out), layers=1, epochs=1, batch=8, epoch_windows=64,
-                mirrored=False, noise=False, val_subjects=["cmu2"])
+                mirrored=False, noise=False, val_subjects=["cmu2"], lr=3e-4)
     meta = checkpoint.read(out)["meta"]
+    assert meta["lr"] == 3e-4   # the recipe's learning rate is recorded
     assert [pathlib.Path(p).name for p in meta["clips_val"]] == ["cmu_cgspeed_mb__02_01.pt"]
     assert [pathlib.Path(p).name for p in meta["clips_train"]] == ["cmu_daz_przestr__09_03.pt"]
 

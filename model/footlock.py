@@ -70,11 +70,10 @@ class FootLock:
     """Online foot lock. ``step`` returns the shown frame's local rotations with locked legs."""
 
     def __init__(self, low=LOW, high=HIGH):
-        self.low, self.high = low, high
         self.bounds = torch.tensor([low, high], dtype=torch.float64)
         self.offsets = torch.tensor(skeleton.OFFSETS, dtype=torch.float64)
         from .fastnet import traced_once
-        self.legs = traced_once(lock_legs, _legs_example)   # live runs it every planted tick
+        self.legs = traced_once(lock_legs, _legs_example)   # live and bake run it every frame
         self.reset()
 
     def reset(self):
@@ -84,19 +83,19 @@ class FootLock:
     def step(self, local, root, contact):
         """local [J, 3, 3] (joint 0: the root's global rotation), root [3] the pelvis world
         position, contact [2] probabilities -> local [J, 3, 3] (a new float64 tensor)."""
-        local = local.to(torch.float64).clone()
-        s = smoothstep((contact.to(torch.float64) - self.low) / (self.high - self.low))   # [2]
-        on = s > 0
-        if bool(on.any()):
-            local, self.targets = self.legs(local, root.to(torch.float64), s, on, self.planted, self.targets,
-                                            self.offsets)
-        self.planted = on
+        d = torch.float64
+        local, self.planted, self.targets = self.legs(local.to(d), root.to(d), contact.to(d), self.planted,
+                                                      self.targets, self.offsets, self.bounds)
         return local
 
 
-def lock_legs(local, root, s, on, planted, targets, offsets):
-    """FootLock.step's legs (pure): (local [J, 3, 3] with the legs of the feet in contact bent
-    onto their targets, the targets [2, 3] with newly planted feet's ankles taken)."""
+def lock_legs(local, root, contact, planted, targets, offsets, bounds):
+    """FootLock.step (pure, branch-free): local [J, 3, 3] float64, root [3], contact [2], the
+    lock's planted [2] and targets [2, 3], the skeleton's offsets, (low, high) bounds -> (local
+    with the legs of the feet in contact bent onto their targets, planted now, the targets with
+    newly planted feet's ankles taken). With no foot down the pose is returned as it was."""
+    s = smoothstep((contact - bounds[0]) / (bounds[1] - bounds[0]))   # [2]
+    on = s > 0
     h, k, a = LEGS
     pelvis = local[0]
     thigh = pelvis @ local[h]                                   # both legs at once: [2, 3, 3]
@@ -109,11 +108,11 @@ def lock_legs(local, root, s, on, planted, targets, offsets):
     new_thigh, new_shank = two_bone(hip, thigh, shank, offsets[k], offsets[a], goal)
     thigh = torch.where(on[:, None, None], new_thigh, thigh)
     shank = torch.where(on[:, None, None], new_shank, shank)
-    local = local.clone()
-    local[h] = pelvis.transpose(-1, -2) @ thigh
-    local[k] = thigh.transpose(-1, -2) @ shank
-    local[a] = shank.transpose(-1, -2) @ foot
-    return local, targets
+    locked = local.clone()
+    locked[h] = pelvis.transpose(-1, -2) @ thigh
+    locked[k] = thigh.transpose(-1, -2) @ shank
+    locked[a] = shank.transpose(-1, -2) @ foot
+    return torch.where(on.any(), locked, local), on, targets
 
 
 def _legs_example():
@@ -122,14 +121,14 @@ def _legs_example():
     d = torch.float64
     g = torch.Generator().manual_seed(0)
     local = matrix_from_axis_angle(0.3 * torch.randn(len(skeleton.PARENTS), 3, generator=g, dtype=d))
-    return (local, torch.tensor([0.1, 0.2, 0.9], dtype=d), torch.tensor([0.4, 1.0], dtype=d),
-            torch.tensor([True, True]), torch.tensor([False, True]), torch.zeros(2, 3, dtype=d),
-            torch.tensor(skeleton.OFFSETS, dtype=d))
+    return (local, torch.tensor([0.1, 0.2, 0.9], dtype=d), torch.tensor([0.7, 1.0], dtype=d),
+            torch.tensor([False, True]), torch.zeros(2, 3, dtype=d), torch.tensor(skeleton.OFFSETS, dtype=d),
+            torch.tensor([LOW, HIGH], dtype=d))
 
 
 def live_tick(local, contact, velocity, position, before, travel, planted, targets, scalars, bounds, offsets):
     """One live tick with the network's heads (pure): the tracker's step (translation.advance) on
-    the pose's foot points, then FootLock.step's lock on its root, branch-free. local [J, 3, 3]
+    the pose's foot points, then FootLock.step's lock (lock_legs) on its root. local [J, 3, 3]
     float32, contact [2], velocity [3]; the tracker's (position, feet, travel), the lock's
     (planted, targets), the tracker's scalars, the lock's (low, high) bounds, the skeleton's
     offsets -> (position, shown local [J, 3, 3] float32, feet, travel, planted, targets)."""
@@ -138,21 +137,17 @@ def live_tick(local, contact, velocity, position, before, travel, planted, targe
     contact = contact.double()
     position, travel = translation.advance(position, before, travel, feet, contact, velocity.double(), pose[0],
                                            scalars)
-    s = smoothstep((contact - bounds[0]) / (bounds[1] - bounds[0]))
-    on = s > 0
-    locked, targets = lock_legs(pose, position, s, on, planted, targets, offsets)
-    shown = torch.where(on.any(), locked, pose)   # no foot down: the pose as it was
-    return position, shown.to(local.dtype), feet, travel, on, targets
+    shown, planted, targets = lock_legs(pose, position, contact, planted, targets, offsets, bounds)
+    return position, shown.to(local.dtype), feet, travel, planted, targets
 
 
 def _tick_example():
-    local, root, _, _, planted, targets, offsets = _legs_example()
+    local, root, _, planted, targets, offsets, bounds = _legs_example()
     d = torch.float64
     g = torch.Generator().manual_seed(1)
     return (local.float(), torch.tensor([0.95, 0.3]), torch.tensor([0.3, 1.1, 0.0]), root,
             translation.feet_relative(local) + 0.01, torch.randn(2, 2, generator=g, dtype=d) * 0.01, planted,
-            targets, torch.tensor([FOOT, 1 / 60, 1 / 60, 0.0, LOW, HIGH], dtype=d), torch.tensor([LOW, HIGH], dtype=d),
-            offsets)
+            targets, torch.tensor([FOOT, 1 / 60, 1 / 60, 0.0, LOW, HIGH], dtype=d), bounds, offsets)
 
 
 class LiveRoot:

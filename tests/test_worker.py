@@ -99,6 +99,30 @@ def test_a_backlog_runs_the_network_once_on_the_newest_tick():
     assert len(s.stats.inference) == 1
 
 
+def test_the_worker_prepares_the_rig_pose_and_the_timer_only_writes_it():
+    # The bones' basis rotations are computed on the worker (prepare: pure torch) and published
+    # with the pose; the main thread's apply writes them, and poses the rig exactly as it would
+    # have computing them itself.
+    from dualpose.addon.blender.keying import Applier
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    applier = Applier(avatar.build_avatar(mesh=False))
+    s = session.LiveSession(Counting(), SITES)
+    lp = loop.LiveLoop(s, {}, "witmotion", applier=applier)
+    w = InferenceWorker(s, queue.Queue(), clock=lambda: 0.0, prepare=lp._prepare)
+    done = threading.Thread(target=w.process, args=(tick_items(0), 1 / 60))
+    done.start()
+    done.join(WAIT)
+    pose = w.take()
+    assert pose.prepared[1] is None  # no ghost
+    assert pose.prepared[0] == applier.fast_basis(pose.local).tolist()
+    lp._apply(pose)
+    written = [tuple(pb.rotation_quaternion) for pb in applier.posed]
+    applier.reset()
+    applier.apply(pose.local)
+    assert [tuple(pb.rotation_quaternion) for pb in applier.posed] == written
+    assert any(abs(q[0]) < 1 - 1e-6 for q in written)  # the 1-degree turns moved the bones
+
+
 class Walking(Counting):
     """The rest pose, both feet in the air and the root moving at 1 m/s along -y (heading frame)."""
 

@@ -92,9 +92,15 @@ class Applier:
         targets = {b: arm[:, j] for b, j in self.targets}
         return drive.basis_rotations(self.rest, self.parents, targets)
 
-    def apply(self, local):
-        """Pose the armature from local [J, 3, 3]; the root keeps its rest location."""
-        for pb, m in zip(self.posed, self.fast_basis(local).tolist(), strict=True):
+    def prepare(self, local):
+        """The basis rotations ``apply`` writes, as nested lists: pure torch, no bpy, so the live
+        worker computes them and the main thread only writes them."""
+        return self.fast_basis(local).tolist()
+
+    def apply(self, local, prepared=None):
+        """Pose the armature from local [J, 3, 3], or from what ``prepare(local)`` gave; the root
+        keeps its rest location."""
+        for pb, m in zip(self.posed, self.prepare(local) if prepared is None else prepared, strict=True):
             set_rotation(pb, Matrix(m))
         self.pose_bones[self.root].location = (0.0, 0.0, 0.0)
 

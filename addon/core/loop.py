@@ -98,7 +98,8 @@ class LiveLoop:
             self._threads_before = torch.get_num_threads()
             torch.set_num_threads(self.threads)
         if self.use_worker:
-            self.worker = InferenceWorker(self.session, self.queue, on_items=self._watch, threads=self.threads).start()
+            self.worker = InferenceWorker(self.session, self.queue, on_items=self._watch, threads=self.threads,
+                                          prepare=self._prepare).start()
         # A reader parsing or the take writer encoding holds the GIL for up to the switch
         # interval (5 ms by default) before the main thread gets it back: keep that short.
         self._switch_before = sys.getswitchinterval()
@@ -196,14 +197,20 @@ class LiveLoop:
         self.main_ms.append(time.perf_counter() - t0)
         return pose
 
+    def _prepare(self, pose):
+        """On the worker: the appliers' pure-torch share of posing, so the timer only writes."""
+        pose.prepared = (None if self.applier is None else self.applier.prepare(pose.local),
+                         None if self.ghost is None or pose.ghost is None else self.ghost.prepare(pose.ghost[-1]))
+
     def _apply(self, pose, flush=True):
+        prepared = pose.prepared or (None, None)
         if self.applier is not None:
-            self.applier.apply(pose.local)
+            self.applier.apply(pose.local, prepared[0])
             driver = getattr(self.applier, "root_driver", None)   # root translation (issue 12)
             if driver is not None and getattr(pose, "root", None) is not None:
                 driver.apply_live(pose.root)
         if self.ghost is not None and pose.ghost is not None:
-            self.ghost.apply(pose.ghost[-1])
+            self.ghost.apply(pose.ghost[-1], prepared[1])
         self.session.applied(time.monotonic(), pose, flush=flush)
         if self.on_pose is not None:
             self.on_pose(pose)

@@ -32,6 +32,7 @@ class Pose:
     ghost: torch.Tensor = None  # [future, J, 3, 3] predicted frames, when asked for
     pending: list = field(default_factory=list)  # completion times of the ticks this pose answers
     root: torch.Tensor = None  # [3] fused pelvis position (canonical m, floor z = 0); None: in place
+    prepared: tuple = None  # (pose, ghost): the appliers' share computed off the main thread (loop.py)
 
 
 def ms_percentiles(seconds):

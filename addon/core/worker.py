@@ -2,8 +2,9 @@
 
 The reader threads fill a queue; the worker drains it, runs ``LiveSession.step`` (ticks,
 frames, the predictor: torch releases the GIL while it computes) and publishes the newest
-finished Pose in a one-place slot. The main thread (a bpy timer in Blender) only ``take()``s
-that pose and applies it, so it never waits for inference and never queues behind it:
+finished Pose in a one-place slot, with what posing the rig needs computed (``prepare``: the
+bones' basis rotations, pure torch). The main thread (a bpy timer in Blender) only ``take()``s
+that pose and writes it, so it never waits for inference and never queues behind it:
 
 - the slot holds one pose; a pose replaced before the main thread took it is *superseded*:
   dropped and counted (``late``), never shown late;
@@ -21,8 +22,10 @@ import time
 
 
 class InferenceWorker:
-    def __init__(self, session, inbox, clock=time.monotonic, poll=0.002, on_items=None, threads=None):
+    def __init__(self, session, inbox, clock=time.monotonic, poll=0.002, on_items=None, threads=None,
+                 prepare=None):
         self.session = session
+        self.prepare = prepare  # called on the worker with each pose before it is published (no bpy)
         self.threads = threads  # torch intra-op threads on this thread (None: leave as is)
         self.inbox = inbox
         self.clock = clock
@@ -47,6 +50,8 @@ class InferenceWorker:
             if recorder is not None:
                 recorder.maybe_flush(self.clock() if now is None else now)
         if pose is not None:
+            if self.prepare is not None:
+                self.prepare(pose)
             self._publish(pose)
         return pose
 

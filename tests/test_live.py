@@ -356,7 +356,7 @@ def _fill(writer, n):
         for s in range(2):
             writer.raw(s, k / 60, raw(gyro=None if s else (0.1, 0.2, 0.3), seq=k))
         writer.frame(k, k / 60, torch.full((2, 15), float(k)), [True, k % 2 == 0],
-                     None if k < 3 else torch.tensor([1.0, 0.0, 0.0, 0.0]).expand(22, 4))
+                     None if k < 3 else rot(z=10 * k).float().expand(22, 3, 3))
 
 
 def test_take_round_trip_weights_only(tmp_path):
@@ -373,6 +373,12 @@ def test_take_round_trip_weights_only(tmp_path):
     assert loaded["gap"][1].tolist() == [False, True] and loaded["posed"].tolist() == [False] * 3 + [True] * 7
     assert loaded["events"][0]["kind"] == "lost" and len(loaded["calibration"]) == 1
     assert torch.equal(t["imu"], loaded["imu"])
+    # The shown rotations are stored as quaternions (the writer thread converts them): k·10°
+    # about z is (cos 5k°, 0, 0, sin 5k°); frames before the first pose hold the identity.
+    half = torch.deg2rad(5.0 * torch.arange(3, 10, dtype=torch.float64))
+    want = torch.stack((half.cos(), 0 * half, 0 * half, half.sin()), -1).float()
+    assert torch.allclose(loaded["pose"][3:], want[:, None].expand(7, 22, 4), atol=1e-6)
+    assert torch.equal(loaded["pose"][:3], torch.tensor([1.0, 0.0, 0.0, 0.0]).expand(3, 22, 4))
 
 
 def test_take_survives_a_crash(tmp_path):

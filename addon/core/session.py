@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import torch
 
-from ...model.rotations import matrix_from_sixd, matrix_to_quat
+from ...model.rotations import matrix_from_sixd
 from . import frames
 from .calibration import Calibration, CalibrationError
 from .protocols import PortEvent
@@ -276,7 +276,7 @@ class LiveSession:
         root, local = self.root_motion.step(local, self.predictor, frames=1 + self._skipped)
         self._skipped = 0
         if self.recorder is not None:
-            self.recorder.frame(tick.index, tick.time, frame, tick.fresh, matrix_to_quat(local), root=root)
+            self.recorder.frame(tick.index, tick.time, frame, tick.fresh, local, root=root)
         return Pose(tick.index, tick.time, tick.complete, local, ghost, root=root)
 
     def _fill(self, tick, frame):
@@ -297,7 +297,7 @@ class LiveSession:
         self._pending.append(tick.complete)
         root, local = self.root_motion.step(local)
         if self.recorder is not None:
-            self.recorder.frame(tick.index, tick.time, frame, tick.fresh, matrix_to_quat(local), filled=True,
+            self.recorder.frame(tick.index, tick.time, frame, tick.fresh, local, filled=True,
                                 root=root)
         return Pose(tick.index, tick.time, tick.complete, local, None, root=root)
 

@@ -24,6 +24,8 @@ import threading
 
 import torch
 
+from ...model.rotations import matrix_to_quat
+
 FORMAT_VERSION = 1
 _CODES = {torch.float32: ("f4", "f"), torch.float64: ("f8", "d"), torch.int64: ("i8", "q"),
           torch.bool: ("b1", "b")}
@@ -74,11 +76,12 @@ class TakeWriter:
     def raw(self, sensor, arrival, s):
         self._raw.append((sensor, arrival, s))
 
-    def frame(self, index, time, imu, fresh, pose_quat, filled=False, root=None):
-        """imu [N, 15] tensor, fresh per sensor, pose_quat [J, 4] (or None before the model's first output);
-        filled: the pose is a predicted frame standing in for a sensor gap; root [3]: the shown
-        pelvis position (canonical m, rootmotion "world"), None in place."""
-        self._frames.append((index, time, imu, fresh, pose_quat, filled, root))
+    def frame(self, index, time, imu, fresh, pose, filled=False, root=None):
+        """imu [N, 15] tensor, fresh per sensor, pose [J, 3, 3] the shown local rotations (or None
+        before the model's first output; the writer thread turns them into quaternions, off the
+        tick's path); filled: the pose is a predicted frame standing in for a sensor gap; root
+        [3]: the shown pelvis position (canonical m, rootmotion "world"), None in place."""
+        self._frames.append((index, time, imu, fresh, pose, filled, root))
 
     def calibration(self, time, state):
         self._other.append({"k": "cal", "time": time,
@@ -152,7 +155,9 @@ class TakeWriter:
                    "t_us": _enc([-1 if r[2].t_us is None else r[2].t_us for r in raws], torch.int64, (m,))}
         if frames:
             t = len(frames)
-            j = next((f[4].shape[0] for f in frames if f[4] is not None), 22)
+            posed = [f[4] for f in frames if f[4] is not None]
+            j = posed[0].shape[0] if posed else 22
+            quats = iter(matrix_to_quat(torch.stack(posed)).float()) if posed else iter(())
             yield {"k": "frames",
                    "index": _enc([f[0] for f in frames], torch.int64, (t,)),
                    "time": _enc([f[1] for f in frames], torch.float64, (t,)),
@@ -161,7 +166,7 @@ class TakeWriter:
                    "gap": _enc([not x for f in frames for x in f[3]], torch.bool, (t, self.n)),
                    "posed": _enc([f[4] is not None for f in frames], torch.bool, (t,)),
                    "filled": _enc([f[5] for f in frames], torch.bool, (t,)),
-                   "pose": _enc([c for f in frames for c in (f[4].reshape(-1).tolist() if f[4] is not None
+                   "pose": _enc([c for f in frames for c in (next(quats).reshape(-1).tolist() if f[4] is not None
                                                              else [1.0, 0.0, 0.0, 0.0] * j)],
                                 torch.float32, (t, j, 4)),
                    "root": _enc([float(c) for f in frames for c in (f[6] if f[6] is not None else _NO_ROOT)],

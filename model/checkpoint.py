@@ -21,7 +21,7 @@ def save(path, model, meta=None, optimizer=None, epoch=None, state=None):
         "sites": list(model.sites),
         "heading": model.use_heading,
         "output": {"sensed": model.sensed, "smooth": model.smooth, "anchor": model.anchor,
-                   "knee_hinge": model.knee_hinge},
+                   "knee_hinge": model.knee_hinge, "spread": model.spread},
         "skeleton": {"joints": list(skeleton.JOINTS), "parents": list(skeleton.PARENTS),
                      "offsets": [list(o) for o in skeleton.OFFSETS]},
         "state_dict": {k: v.detach().cpu() for k, v in (state or model.state_dict()).items()},
@@ -90,17 +90,18 @@ def read(path):
     return ckpt
 
 
-def set_output(path, sensed="decay", smooth=SMOOTH, anchor=ANCHOR_FRAMES, knee_hinge=True, smooth_aligned=True):
-    """Record a checkpoint's output steps (model/sensed.py mode, smoothing.OutputFilter alpha and
-    alignment, smoothing.anchor frames, model/hinge.py on or off): inference-time choices, so
-    training runs without them and they are set on the best file."""
+def set_output(path, sensed="decay", smooth=SMOOTH, anchor=ANCHOR_FRAMES, knee_hinge=True, smooth_aligned=True,
+               spread=True):
+    """Record a checkpoint's output steps (model/sensed.py mode and spread, smoothing.OutputFilter
+    alpha and alignment, smoothing.anchor frames, model/hinge.py on or off): inference-time
+    choices, so training runs without them and they are set on the best file."""
     from . import sensed as sensed_steps
     if sensed not in sensed_steps.MODES or not 0.0 < float(smooth) <= 1.0 or not float(anchor) >= 0.0:
         raise DualPoseError(f"output steps: sensed must be one of {sensed_steps.MODES}, smooth in (0, 1] "
                             "and anchor >= 0 frames")
     ckpt = read(path)
     ckpt["output"] = {"sensed": sensed, "smooth": float(smooth), "anchor": float(anchor),
-                      "knee_hinge": bool(knee_hinge), "smooth_aligned": bool(smooth_aligned)}
+                      "knee_hinge": bool(knee_hinge), "smooth_aligned": bool(smooth_aligned), "spread": bool(spread)}
     from . import files
     return files.save_torch(ckpt, pathlib.Path(path))
 
@@ -128,6 +129,7 @@ def load(path, sites=None, device="cpu"):
     model.anchor = float(output.get("anchor", 0.0))   # checkpoints from before the anchor: none
     model.knee_hinge = bool(output.get("knee_hinge", False))   # nor the hinge
     model.smooth_aligned = bool(output.get("smooth_aligned", False))   # nor the aligned filter
+    model.spread = bool(output.get("spread", False))   # nor the spread correction
     from .networks import forget_folds
     forget_folds(model)
     return model.to(device).eval(), ckpt

@@ -39,6 +39,9 @@ def add_train_arguments(p):
     p.add_argument("--through-output", action="store_true",
                    help="train and validate through the output steps (sensed, anchor, knee hinge) that eval and "
                         "live apply, so the network learns what they leave to it")
+    p.add_argument("--no-spread", action="store_true",
+                   help="output step off: the head's and forearms' measured corrections are not shared with the "
+                        "spine and upper arms (model/sensed.py SPREAD)")
     p.add_argument("--no-knee-hinge", action="store_true",
                    help="output step off: the knees are not made hinges under the sensed shanks (model/hinge.py)")
     p.add_argument("--inputs", choices=("heading", "root"), default="heading",

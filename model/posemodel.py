@@ -26,6 +26,7 @@ class PoseModel(nn.Module):
         self.synthesis = dict(imu.RECIPE)
         # Output post-steps (model/sensed.py, smoothing, model/hinge.py); checkpoint.load sets them.
         self.sensed, self.smooth, self.anchor, self.knee_hinge = "off", 1.0, 0.0, False
+        self.spread = False   # sensed.SPREAD: the head's and forearms' corrections shared up their chains
         self.smooth_aligned = False
 
     def normalise(self, x):
@@ -53,7 +54,8 @@ class PoseModel(nn.Module):
     def _output(self, out, h, x):
         """World-frame root, the sensed segments set to what the sensors measure, the forecast
         anchored to the current frame (smoothing.anchor), then the knees made hinges (model/hinge.py)."""
-        out = smoothing.anchor(sensed.impose_sixd(self._unhead(out, h), x, self.sites, self.sensed), self.anchor)
+        out = sensed.impose_sixd(self._unhead(out, h), x, self.sites, self.sensed, self.spread)
+        out = smoothing.anchor(out, self.anchor)
         return hinge.knees_sixd(out) if self.knee_hinge else out
 
     def forward_root(self, x):

@@ -68,6 +68,22 @@ def axis_angle_from_matrix(m):
     return v * scale
 
 
+def fractions(m, t):
+    """m [..., 3, 3] rotations, t [..., K] fractions -> m^t [..., K, 3, 3]: the same axis, t times
+    the angle (Rodrigues on the axis from m's skew part; m within a few degrees of a half turn,
+    whose axis that part cannot give, comes out as the identity)."""
+    v = torch.stack((m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] - m[..., 0, 1]), -1)
+    s = v.norm(dim=-1, keepdim=True)                                       # 2 sin(angle)
+    cos = (m.diagonal(dim1=-2, dim2=-1).sum(-1, keepdim=True) - 1) / 2
+    angle = torch.atan2(s / 2, cos) * t                                     # [..., K]
+    axis = torch.where(s > 1e-6, v / s.clamp(min=1e-12), torch.zeros_like(v))
+    zero = torch.zeros_like(axis[..., 0])
+    k = torch.stack((zero, -axis[..., 2], axis[..., 1], axis[..., 2], zero, -axis[..., 0],
+                     -axis[..., 1], axis[..., 0], zero), -1).reshape(*axis.shape[:-1], 1, 3, 3)
+    sin, vers = angle.sin()[..., None, None], (1 - angle.cos())[..., None, None]
+    return torch.eye(3, dtype=m.dtype) + sin * k + vers * (k @ k)
+
+
 def matrix_from_axis_angle(r):
     angle = r.norm(dim=-1, keepdim=True)
     half = angle / 2

@@ -6,16 +6,25 @@ sensor onto it). The network's output has those segments off by 10-30 degrees, s
 deterministic post-step sets them: the sensed joint's local rotation is re-solved against
 its (possibly corrected) parent, and every other joint keeps its predicted local rotation,
 so hands follow their forearm. Future frames get the same local correction ("carry").
+
+With ``spread``, the joints above the head and each forearm take a share of its correction
+first (SPREAD): a network that has the forearm wrong mostly has the upper arm wrong the same
+way, so putting the whole correction into the elbow bends it where the arm is not.
 """
 
 import torch
 
 from . import skeleton
 from .config import SENSED_MODES
-from .rotations import axis_angle_from_matrix, matrix_from_axis_angle, matrix_from_sixd, sixd_from_matrix
+from .rotations import fractions, matrix_from_sixd, sixd_from_matrix
 
 MODES = SENSED_MODES
 DECAY_FRAMES = 10.0   # "decay": the correction fades as exp(-t / DECAY_FRAMES) over the forecast
+# spread: stages of {sensed joint: ((joint above it, the cumulative share of the sensed joint's
+# world-frame correction that turns it), ...)}, parents first; a stage's chains are solved together
+# (the arms after the spine they hang from). Chosen on the validation subjects (docs/benchmarks.md).
+SPREAD = ({"head": (("spine1", 0.1), ("spine2", 0.2), ("spine3", 0.3), ("neck", 0.65))},
+          {"left_elbow": (("left_shoulder", 0.5),), "right_elbow": (("right_shoulder", 0.5),)})
 
 
 def sensed_joints(sites):
@@ -34,20 +43,72 @@ def _ancestors(joints):
     return sorted(need | set(joints))
 
 
-def _fix_current(cur, measured, joints):
-    """cur [B, J, 3, 3] locals -> the sensed joints' new locals [B, N, 3, 3]: each measured
-    global re-solved against its parent's global, corrected ancestors included."""
+def _fix_current(rows, measured, joints):
+    """rows: per-joint locals [B, 3, 3] -> the sensed joints' new locals [B, N, 3, 3]: each
+    measured global re-solved against its parent's global, corrected ancestors included."""
     by_joint = {j: k for k, j in enumerate(joints)}
     glob, fixed = {}, [None] * len(joints)
     for j in _ancestors(joints):
         parent = skeleton.PARENTS[j]
         if j in by_joint:
-            g = measured[:, by_joint[j]].to(cur.dtype)
+            g = measured[:, by_joint[j]]
             fixed[by_joint[j]] = g if parent < 0 else glob[parent].transpose(-1, -2) @ g
         else:
-            g = cur[:, j] if parent < 0 else glob[parent] @ cur[:, j]
+            g = rows[j] if parent < 0 else glob[parent] @ rows[j]
         glob[j] = g
     return torch.stack(fixed, 1)
+
+
+def _globals(rows, joints, known):
+    """{j: world rotation} of ``joints`` and their ancestors from per-joint locals (joint 0
+    global), taking those in ``known`` as given."""
+    glob = {}
+    for j in _ancestors(joints):
+        p = skeleton.PARENTS[j]
+        glob[j] = known[j] if j in known else rows[j] if p < 0 else glob[p] @ rows[j]
+    return glob
+
+
+def _spread(rows, measured, joints):
+    """Per-joint locals -> the joints whose locals changed (``rows`` updated, no tensor written in
+    place: training backpropagates through it): each SPREAD chain turned by its share of the
+    world-frame correction its sensed joint needs, and that joint as measured."""
+    known = {}
+    by_joint = {j: k for k, j in enumerate(joints)}
+    if 0 in by_joint:
+        rows[0] = known[0] = measured[:, by_joint[0]]   # a sensed root, as _fix_current sets it
+    for stage in SPREAD:
+        chains = {skeleton.INDEX[n]: [(skeleton.INDEX[a], share) for a, share in c] for n, c in stage.items()
+                  if skeleton.INDEX[n] in by_joint}
+        if not chains:
+            continue
+        ends = sorted(chains)
+        glob = _globals(rows, ends, known)
+        target = measured[:, [by_joint[j] for j in ends]]
+        correction = target @ torch.stack([glob[j] for j in ends], 1).transpose(-1, -2)   # world frame
+        shares = torch.tensor([[share for _, share in chains[j]] for j in ends], dtype=target.dtype)
+        turns = fractions(correction, shares)   # [B, chains, links, 3, 3]
+        for c, j in enumerate(ends):
+            turned = {a: turns[:, c, k] @ glob[a] for k, (a, _) in enumerate(chains[j])}
+            turned[j] = target[:, c]
+            for k in sorted(turned):
+                p = skeleton.PARENTS[k]
+                rows[k] = turned.get(p, glob[p]).transpose(-1, -2) @ turned[k]
+            known.update(turned)
+    return sorted(known)
+
+
+def _correct(cur, measured, joints, spread):
+    """cur [B, J, 3, 3] -> (corrected locals [B, J, 3, 3], the joints whose local changed)."""
+    measured = measured.to(cur.dtype)
+    rows = list(cur.unbind(1))
+    changed = _spread(rows, measured, joints) if spread else []
+    rest = [j for j in joints if j not in changed]   # not yet as measured
+    if rest:
+        fixed = _fix_current(rows, measured[:, [joints.index(j) for j in rest]], rest)
+        for j, m in zip(rest, fixed.unbind(1), strict=True):
+            rows[j] = m
+    return torch.stack(rows, 1), sorted(set(changed) | set(joints))
 
 
 def _carry(fixed, cur, future, decay):
@@ -57,24 +118,25 @@ def _carry(fixed, cur, future, decay):
     if not decay:
         return delta[:, None] @ future
     t = torch.arange(1, future.shape[1] + 1, dtype=future.dtype)
-    w = torch.exp(-t / decay)[None, :, None, None]
-    return matrix_from_axis_angle(axis_angle_from_matrix(delta)[:, None] * w) @ future
+    w = torch.exp(-t / decay)[:, None].expand(-1, delta.shape[1]).T   # [N, T]: the angle's share per frame
+    return fractions(delta, w).transpose(1, 2) @ future
 
 
-def impose(local, measured, joints, carry=True, decay=None):
+def impose(local, measured, joints, carry=True, decay=None, spread=False):
     """local [B, T, J, 3, 3] (joint 0 global), measured [B, N, 3, 3] world rotations of the
     sensed segments at frame 0, joints [N] their indices -> corrected local rotations."""
     out = local.clone()
-    fixed = _fix_current(local[:, 0], measured, joints)
-    out[:, 0, joints] = fixed
+    fixed, changed = _correct(local[:, 0], measured, joints, spread)
+    out[:, 0] = fixed
     if carry and local.shape[1] > 1:
-        out[:, 1:, joints] = _carry(fixed, local[:, 0, joints], local[:, 1:, joints], decay)
+        out[:, 1:, changed] = _carry(fixed[:, changed], local[:, 0, changed], local[:, 1:, changed], decay)
     return out
 
 
-def impose_sixd(out6, window, sites, mode="carry"):
+def impose_sixd(out6, window, sites, mode="carry", spread=False):
     """The same on a PoseModel output [B, T, J, 6], measurements from the raw window
-    [B, S, N, 15] (its last frame). Only the sensed joints' outputs change."""
+    [B, S, N, 15] (its last frame). Only the sensed joints' outputs change (and, with
+    ``spread``, the joints above them that SPREAD names)."""
     if mode == "off":
         return out6
     from .dataset import ROT
@@ -82,11 +144,11 @@ def impose_sixd(out6, window, sites, mode="carry"):
     joints = sensed_joints(sites)
     measured = window[:, -1, :, ROT].reshape(b, n, 3, 3)
     cur = matrix_from_sixd(out6[:, 0])
-    fixed = _fix_current(cur, measured, joints)
+    fixed, changed = _correct(cur, measured, joints, spread)
     out = out6.clone()
-    out[:, 0, joints] = sixd_from_matrix(fixed).to(out6.dtype)
+    out[:, 0, changed] = sixd_from_matrix(fixed[:, changed]).to(out6.dtype)
     if mode in ("carry", "decay") and out6.shape[1] > 1:
-        future = matrix_from_sixd(out6[:, 1:, joints])
-        moved = _carry(fixed, cur[:, joints], future, DECAY_FRAMES if mode == "decay" else None)
-        out[:, 1:, joints] = sixd_from_matrix(moved).to(out6.dtype)
+        future = matrix_from_sixd(out6[:, 1:, changed])
+        moved = _carry(fixed[:, changed], cur[:, changed], future, DECAY_FRAMES if mode == "decay" else None)
+        out[:, 1:, changed] = sixd_from_matrix(moved).to(out6.dtype)
     return out

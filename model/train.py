@@ -65,7 +65,7 @@ def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64,
           noise=True, rot_weight=ROT_WEIGHT, return_model=False, root=True, val_subjects=None,
           sensed="decay", smooth=SMOOTH, dropout=0.0, weight_decay=0.0, time_warp=(), body_scale=0.0,
           sensed_weight=SENSED_WEIGHT, anchor=ANCHOR_FRAMES, swa=0, knee_hinge=True, through_output=False,
-          root_from=None, hidden=None, ffn=None, lr=1e-3):
+          root_from=None, hidden=None, ffn=None, lr=1e-3, spread=True):
     rank, world = _dist()
     if epochs < 1:
         raise DualPoseError(f"epochs={epochs}: train at least 1 epoch (an untrained model is never saved)")
@@ -102,7 +102,7 @@ def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64,
     model = PoseModel(config, sites, mean, std, heading=heading).to(device)
     networks.set_dropout(model, dropout)
     if through_output:   # the loss and the validation see the output steps that eval and live apply
-        model.sensed, model.anchor, model.knee_hinge = sensed, anchor, knee_hinge
+        model.sensed, model.anchor, model.knee_hinge, model.spread = sensed, anchor, knee_hinge, spread
     opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=weight_decay)  # 0: Adam
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda e: 0.98 ** e)
     start, best, history = 0, math.inf, []
@@ -228,7 +228,7 @@ def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64,
     if rank == 0 and branch:
         _put_root_branch(out, *branch)
     if rank == 0:
-        checkpoint.set_output(out, sensed, smooth, anchor, knee_hinge)
+        checkpoint.set_output(out, sensed, smooth, anchor, knee_hinge, spread=spread)
     summary = {"out": out, "best_val": best, "history": history, "train_windows": len(train_set),
                "val_windows": len(val_set), "seconds": round(time.perf_counter() - t0, 1), "world": world,
                "skipped": skipped, "short_clips_padded": meta["short_clips_padded"]}
@@ -336,7 +336,7 @@ def run(args, progress=None):
                  dropout=args.dropout, weight_decay=args.weight_decay, lr=args.lr, time_warp=tuple(args.time_warp),
                  body_scale=args.body_scale, sensed_weight=args.sensed_weight, anchor=args.anchor,
                  swa=args.swa, knee_hinge=not args.no_knee_hinge, through_output=args.through_output,
-                 root_from=args.root_from, hidden=args.hidden, ffn=args.ffn)
+                 root_from=args.root_from, hidden=args.hidden, ffn=args.ffn, spread=not args.no_spread)
 
 
 def _line_progress(epoch, step, steps, train_loss, val_loss):

@@ -39,15 +39,17 @@ def test_output_steps_are_recorded_and_older_files_read_as_off(tmp_path):
     assert checkpoint.load(path)[0].anchor == 0.0
     checkpoint.set_output(path, "decay", 0.3, 6.0)
     loaded = checkpoint.load(path)[0]
-    assert (loaded.sensed, loaded.smooth, loaded.anchor, loaded.knee_hinge) == ("decay", 0.3, 6.0, True)
+    steps = (loaded.sensed, loaded.smooth, loaded.anchor, loaded.knee_hinge, loaded.spread)
+    assert steps == ("decay", 0.3, 6.0, True, True)
     with torch.no_grad():   # the anchor changes the forecast, never the current frame
         x, plain = window(), model(window())
         out = loaded(x)
     assert torch.allclose(out[:, 0], checkpoint.load(path)[0](x)[:, 0].detach()) and not torch.allclose(out, plain)
     raw = torch.load(path, weights_only=True)
-    del raw["output"]["anchor"], raw["output"]["knee_hinge"]   # a checkpoint from before both
+    del raw["output"]["anchor"], raw["output"]["knee_hinge"], raw["output"]["spread"]   # from before all three
     torch.save(raw, path)
-    assert checkpoint.load(path)[0].anchor == 0.0 and not checkpoint.load(path)[0].knee_hinge
+    old = checkpoint.load(path)[0]
+    assert old.anchor == 0.0 and not old.knee_hinge and not old.spread
     with pytest.raises(DualPoseError, match="anchor"):
         checkpoint.set_output(path, "decay", 0.3, -1.0)
 

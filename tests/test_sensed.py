@@ -26,6 +26,33 @@ def test_sensed_segments_take_the_measured_rotation_and_the_rest_keep_their_loca
     assert torch.equal(fixed[:, 1:], pred[:, 1:])                   # no carry: the future is untouched
 
 
+def test_spread_shares_the_head_and_forearm_corrections_up_their_chains():
+    # T-pose predicted, the head measured turned 40 degrees about z, the left forearm 30: by hand,
+    # spine1/spine2/spine3/neck turn by 0.1/0.2/0.3/0.65 of the head's 40 (locals 4, 4, 4, 14,
+    # 14 degrees); the collars ride on spine3 (12), which leaves the left forearm 18 to go and the
+    # right one (measured level) -12, half of each in the upper arm (locals 9, 9 and -6, -6); every
+    # sensed segment ends as measured.
+    pred = torch.eye(3, dtype=torch.float64).expand(1, 2, 22, 3, 3).clone()
+    joints = sensed.sensed_joints(SITES)
+    measured = torch.eye(3, dtype=torch.float64).expand(1, len(joints), 3, 3).clone()
+    measured[0, SITES.index("head")] = _about(2, math.radians(40))
+    measured[0, SITES.index("left_wrist")] = _about(2, math.radians(30))
+    fixed = sensed.impose(pred, measured, joints, carry=False, spread=True)[0, 0]
+    want = {"spine1": 4, "spine2": 4, "spine3": 4, "neck": 14, "head": 14, "left_shoulder": 9, "left_elbow": 9,
+            "right_shoulder": -6, "right_elbow": -6}
+    for name, deg in want.items():
+        assert torch.allclose(fixed[skeleton.INDEX[name]], _about(2, math.radians(deg)), atol=1e-9), name
+    rest = [j for j in range(22) if skeleton.JOINTS[j] not in want]
+    assert torch.allclose(fixed[rest], pred[0, 0, rest], atol=1e-12)
+    glob = retarget.to_global(fixed[None])[0]
+    assert torch.allclose(glob[joints], measured[0], atol=1e-9)
+    assert torch.allclose(glob[skeleton.INDEX["left_collar"]], _about(2, math.radians(12)), atol=1e-9)
+    # Off, the whole correction stays in the sensed joints' own locals (the head 40, the elbow 30).
+    plain = sensed.impose(pred, measured, joints, carry=False)[0, 0]
+    assert torch.allclose(plain[skeleton.INDEX["head"]], _about(2, math.radians(40)), atol=1e-9)
+    assert torch.allclose(plain[skeleton.INDEX["left_elbow"]], _about(2, math.radians(30)), atol=1e-9)
+
+
 def _about(axis, angle):
     r = torch.zeros(3, dtype=torch.float64)
     r[axis] = angle

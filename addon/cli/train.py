@@ -31,6 +31,8 @@ def add_parser(sub):
                    help="override the checkpoint's forecast anchor (0: off)")
     p.add_argument("--knee-hinge", choices=("on", "off"),
                    help="override the checkpoint's knee-hinge output step")
+    p.add_argument("--spread", choices=("on", "off"),
+                   help="override the checkpoint's spread of the sensed corrections up the spine and arms")
     p.add_argument("--smooth-aligned", choices=("on", "off"),
                    help="override the output filter's alignment (on: each frame averaged with the last "
                         "output's forecast of the same instant)")
@@ -103,6 +105,7 @@ def run_eval(args):
     model.smooth = args.smooth or model.smooth
     model.anchor = model.anchor if args.anchor is None else args.anchor
     model.knee_hinge = model.knee_hinge if args.knee_hinge is None else args.knee_hinge == "on"
+    model.spread = model.spread if args.spread is None else args.spread == "on"
     model.smooth_aligned = model.smooth_aligned if args.smooth_aligned is None else args.smooth_aligned == "on"
     if args.bvh:
         clips = clips_from_bvh(args.bvh, model.sites, model.synthesis)

@@ -26,6 +26,23 @@ def test_sensed_segments_take_the_measured_rotation_and_the_rest_keep_their_loca
     assert torch.equal(fixed[:, 1:], pred[:, 1:])                   # no carry: the future is untouched
 
 
+def test_fractions_scale_the_angle_about_the_same_axis():
+    from dualpose.model.rotations import axis_angle_from_matrix, fractions
+    # By hand: Rz(60)^0.5 = Rz(30), ^1 = itself, ^0 = I.
+    got = fractions(_about(2, math.radians(60)), torch.tensor([0.5, 1.0, 0.0], dtype=torch.float64))
+    for m, deg in zip(got, (30, 60, 0), strict=True):
+        assert torch.allclose(m, _about(2, math.radians(deg)), atol=1e-12)
+    # Against the quaternion route for random rotations below a half turn.
+    g = torch.Generator().manual_seed(3)
+    r = torch.randn(64, 3, generator=g, dtype=torch.float64)
+    r = r / r.norm(dim=-1, keepdim=True) * torch.rand(64, 1, generator=g, dtype=torch.float64) * 3.0
+    t = torch.rand(64, 5, generator=g, dtype=torch.float64)
+    ref = matrix_from_axis_angle(axis_angle_from_matrix(matrix_from_axis_angle(r))[:, None] * t[..., None])
+    assert torch.allclose(fractions(matrix_from_axis_angle(r), t), ref, atol=1e-9)
+    assert torch.equal(fractions(torch.eye(3, dtype=torch.float64), torch.ones(1, dtype=torch.float64))[0],
+                       torch.eye(3, dtype=torch.float64))
+
+
 def test_spread_shares_the_head_and_forearm_corrections_up_their_chains():
     # T-pose predicted, the head measured turned 40 degrees about z, the left forearm 30: by hand,
     # spine1/spine2/spine3/neck turn by 0.1/0.2/0.3/0.65 of the head's 40 (locals 4, 4, 4, 14,

@@ -36,6 +36,14 @@ def knees(local):
     return out
 
 
+_LEGS = [hip for hip, _ in KNEES] + [knee for _, knee in KNEES]
+
+
 def knees_sixd(x):
-    """``knees`` on 6D rotations [..., J, 6]."""
-    return sixd_from_matrix(knees(matrix_from_sixd(x)))
+    """``knees`` on 6D rotations [..., J, 6]; only the hips' and knees' values change."""
+    legs = matrix_from_sixd(x[..., _LEGS, :])                  # [..., 4, 3, 3]: the hips, then the knees
+    k = legs[..., 2:, :, :]
+    h = about_x(k)
+    out = x.clone()
+    out[..., _LEGS, :] = sixd_from_matrix(torch.cat((legs[..., :2, :, :] @ k @ h.transpose(-1, -2), h), -3)).to(x.dtype)
+    return out

@@ -216,3 +216,14 @@ def test_decaying_correction_fades_over_the_forecast():
     for t in (1, 10, 30):
         angle = axis_angle_from_matrix(fixed[0, t, j] @ pred[0, t, j].T).norm()
         assert torch.isclose(angle, full * math.exp(-t / 10.0), atol=1e-6), t
+
+
+def test_knee_hinge_on_sixd_changes_only_the_hips_and_knees():
+    local = _random_local(2, 3, 6)
+    x = sixd_from_matrix(local)
+    out = hinge.knees_sixd(x)
+    legs = [j for pair in hinge.KNEES for j in pair]
+    others = [j for j in range(22) if j not in legs]
+    assert torch.equal(out[..., others, :], x[..., others, :])
+    from dualpose.model.rotations import matrix_from_sixd
+    assert torch.allclose(matrix_from_sixd(out), hinge.knees(local), atol=1e-9)

@@ -112,8 +112,8 @@ def _correct(cur, measured, joints, spread):
 
 
 def _carry(fixed, cur, future, decay):
-    """The current frame's local corrections applied to the sensed joints' future locals
-    [B, T, N, 3, 3]; with ``decay``, a fraction exp(-t / decay) of each correction's angle."""
+    """The current frame's local corrections applied to the corrected joints' future locals
+    [B, T, K, 3, 3]; with ``decay``, a fraction exp(-t / decay) of each correction's angle."""
     delta = fixed @ cur.transpose(-1, -2)                               # [B, N, 3, 3]
     if not decay:
         return delta[:, None] @ future

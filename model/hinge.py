@@ -24,15 +24,19 @@ def about_x(m):
     return torch.stack((one, zero, zero, zero, c, -s, zero, s, c), -1).reshape(m.shape)
 
 
+def _hinge(hip, knee):
+    """(thigh, knee) locals -> the thigh turned so the knee is the nearest rotation about x, the
+    shank's global rotation unchanged (the thigh takes the difference)."""
+    h = about_x(knee)
+    return hip @ knee @ h.transpose(-1, -2), h
+
+
 def knees(local):
     """Local rotations [..., J, 3, 3] with each knee a hinge and each shank's global rotation
     unchanged (the thigh takes the difference)."""
     out = local.clone()
     for hip, knee in KNEES:
-        k = local[..., knee, :, :]
-        h = about_x(k)
-        out[..., hip, :, :] = local[..., hip, :, :] @ k @ h.transpose(-1, -2)
-        out[..., knee, :, :] = h
+        out[..., hip, :, :], out[..., knee, :, :] = _hinge(local[..., hip, :, :], local[..., knee, :, :])
     return out
 
 
@@ -42,8 +46,6 @@ _LEGS = [hip for hip, _ in KNEES] + [knee for _, knee in KNEES]
 def knees_sixd(x):
     """``knees`` on 6D rotations [..., J, 6]; only the hips' and knees' values change."""
     legs = matrix_from_sixd(x[..., _LEGS, :])                  # [..., 4, 3, 3]: the hips, then the knees
-    k = legs[..., 2:, :, :]
-    h = about_x(k)
     out = x.clone()
-    out[..., _LEGS, :] = sixd_from_matrix(torch.cat((legs[..., :2, :, :] @ k @ h.transpose(-1, -2), h), -3)).to(x.dtype)
+    out[..., _LEGS, :] = sixd_from_matrix(torch.cat(_hinge(legs[..., :2, :, :], legs[..., 2:, :, :]), -3)).to(x.dtype)
     return out

@@ -46,17 +46,10 @@ def _ancestors(joints):
 def _fix_current(rows, measured, joints):
     """rows: per-joint locals [B, 3, 3] -> the sensed joints' new locals [B, N, 3, 3]: each
     measured global re-solved against its parent's global, corrected ancestors included."""
-    by_joint = {j: k for k, j in enumerate(joints)}
-    glob, fixed = {}, [None] * len(joints)
-    for j in _ancestors(joints):
-        parent = skeleton.PARENTS[j]
-        if j in by_joint:
-            g = measured[:, by_joint[j]]
-            fixed[by_joint[j]] = g if parent < 0 else glob[parent].transpose(-1, -2) @ g
-        else:
-            g = rows[j] if parent < 0 else glob[parent] @ rows[j]
-        glob[j] = g
-    return torch.stack(fixed, 1)
+    known = {j: measured[:, k] for k, j in enumerate(joints)}
+    glob = _globals(rows, joints, known)
+    return torch.stack([known[j] if skeleton.PARENTS[j] < 0 else glob[skeleton.PARENTS[j]].transpose(-1, -2)
+                        @ known[j] for j in joints], 1)
 
 
 def _globals(rows, joints, known):

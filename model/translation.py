@@ -96,7 +96,6 @@ class RootTracker:
         self.feet = feet
         return self.position.clone()
 
-
     def scalars(self, foot=None, frames=1):
         """advance's scalars for a step of ``frames`` frames with foot weight ``foot``."""
         return torch.tensor([self.foot if foot is None else foot, min(1.0, frames / (TURN * self.fps)),

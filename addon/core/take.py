@@ -155,9 +155,11 @@ class TakeWriter:
                    "t_us": _enc([-1 if r[2].t_us is None else r[2].t_us for r in raws], torch.int64, (m,))}
         if frames:
             t = len(frames)
-            posed = [f[4] for f in frames if f[4] is not None]
-            j = posed[0].shape[0] if posed else 22
-            quats = iter(matrix_to_quat(torch.stack(posed)).float()) if posed else iter(())
+            posed = [i for i, f in enumerate(frames) if f[4] is not None]
+            j = frames[posed[0]][4].shape[0] if posed else 22
+            pose = torch.tensor([1.0, 0.0, 0.0, 0.0]).repeat(t, j, 1)   # identity where nothing was shown
+            if posed:
+                pose[posed] = matrix_to_quat(torch.stack([frames[i][4] for i in posed])).float()
             yield {"k": "frames",
                    "index": _enc([f[0] for f in frames], torch.int64, (t,)),
                    "time": _enc([f[1] for f in frames], torch.float64, (t,)),
@@ -166,9 +168,7 @@ class TakeWriter:
                    "gap": _enc([not x for f in frames for x in f[3]], torch.bool, (t, self.n)),
                    "posed": _enc([f[4] is not None for f in frames], torch.bool, (t,)),
                    "filled": _enc([f[5] for f in frames], torch.bool, (t,)),
-                   "pose": _enc([c for f in frames for c in (next(quats).reshape(-1).tolist() if f[4] is not None
-                                                             else [1.0, 0.0, 0.0, 0.0] * j)],
-                                torch.float32, (t, j, 4)),
+                   "pose": _enc(pose.reshape(-1).tolist(), torch.float32, (t, j, 4)),
                    "root": _enc([float(c) for f in frames for c in (f[6] if f[6] is not None else _NO_ROOT)],
                                 torch.float64, (t, 3))}
         yield from other

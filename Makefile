@@ -24,9 +24,10 @@ test-fast: $(DUALPOSE) lint
 lint: $(DUALPOSE)
 	$(VENV)/bin/ruff check .
 
-# Install and data tests again on Blender 5.0.
+# Blender 5.0 too: every test but the slow ones (wall-clock runs, training), and the slow bakes.
 test5: $(VENV5)/.stamp
-	$(VENV5)/bin/python -m pytest -q tests/test_install.py tests/test_bake.py
+	$(VENV5)/bin/python -m pytest -q -m "not slow"
+	$(VENV5)/bin/python -m pytest -q -m slow tests/test_bake.py
 
 bench: $(DUALPOSE)
 	$(DUALPOSE) bench all

@@ -126,12 +126,15 @@ def _render(png, avatar_obj, truth_obj, frame, paths):
     centre = Vector(((allp[:, :2].amin(0) + allp[:, :2].amax(0)) / 2).tolist() + [0.0])
     bpy.ops.mesh.primitive_plane_add(size=40, location=centre)
     bpy.context.active_object.color = (0.35, 0.35, 0.35, 1)
-    for text, obj in (("prediction", avatar_obj), ("ground truth", truth_obj)):
+    for text, path in (("prediction", paths[0]), ("ground truth", paths[1])):
         curve = bpy.data.curves.new(text, "FONT")
-        curve.body, curve.align_x, curve.size, curve.extrude = text, "CENTER", 0.3, 0.02
+        # On the floor just past the start of its own path, reading away from it (the text's
+        # +X is the world's +Y, the screen's right): no figure stands in front of it there.
+        start, end = Vector(path[0].tolist()), Vector(path[-1].tolist())
+        away = 1.0 if start.y >= end.y else -1.0
+        curve.body, curve.align_x, curve.size, curve.extrude = text, "LEFT" if away > 0 else "RIGHT", 0.3, 0.02
         label = bpy.data.objects.new(f"Label {text}", curve)
-        pelvis = _pelvis(obj)
-        label.location = Vector((pelvis.x + 0.3, pelvis.y, 2.2))
+        label.location = Vector((start.x, start.y + 0.3 * away, 0.05))
         label.rotation_euler = (math.radians(62), 0, math.pi / 2)   # facing the camera
         label.color = (0.95, 0.95, 0.95, 1)
         scene.collection.objects.link(label)

@@ -1,5 +1,6 @@
 """The README's main job, end to end, in a subprocess: ptys, live drive, record, bake, render."""
 import json
+import os
 import pathlib
 import subprocess
 import sys
@@ -45,3 +46,12 @@ def test_demo_end_to_end(tmp_path, scene):
     px = list(img.pixels[:])
     values = {round(v, 2) for v in px[0::4][::97]}
     assert img.size[0] == 1280 and len(values) > 20   # not blank
+
+
+def test_render_noise_filter_passes_everything_else(capfd):
+    from dualpose.addon.blender import demo
+    with demo._without_egl_noise():
+        os.write(2, f"{demo.EGL_NOISE}: Arguments are inconsistent\n".encode())
+        os.write(2, b"Error: a real problem\n")
+    err = capfd.readouterr().err
+    assert "a real problem" in err and demo.EGL_NOISE not in err

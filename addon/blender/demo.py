@@ -3,9 +3,13 @@ ptys drives the default avatar live through the bundled model; it is recorded,
 30 predicted frames are baked at the end, and a render compares the prediction
 with the ground truth side by side.
 """
+import contextlib
 import json
 import math
+import os
 import pathlib
+import sys
+import tempfile
 import time
 
 import bpy
@@ -145,7 +149,31 @@ def _render(png, avatar_obj, truth_obj, frame, paths):
     cam.rotation_euler = (math.radians(62), 0, math.pi / 2)   # from +X, looking down across the paths
     scene.camera = cam
     scene.render.filepath = str(png)
-    bpy.ops.render.render(write_still=True)
+    with _without_egl_noise():
+        bpy.ops.render.render(write_still=True)
+
+
+# Headless bpy probes an EGL configuration the machine lacks before the render that works; it
+# prints this to the process's stderr (C code, so sys.stderr cannot catch it).
+EGL_NOISE = "EGL Error (0x3009): EGL_BAD_MATCH"
+
+
+@contextlib.contextmanager
+def _without_egl_noise():
+    """The render's own stderr, less that known harmless line, passed on after it."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    with tempfile.TemporaryFile("w+b") as tmp:
+        os.dup2(tmp.fileno(), 2)
+        try:
+            yield
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            tmp.seek(0)
+            rest = [line for line in tmp.read().decode(errors="replace").splitlines(keepends=True)
+                    if not line.startswith(EGL_NOISE)]
+            sys.stderr.write("".join(rest))
 
 
 def run(out_dir, bvh=None, model_path=None, progress=print):

@@ -781,7 +781,7 @@ def test_cli_replay_drives_live(mocap, tmp_path):
     # Wall clock: nothing lost on the data path; superseded poses (late) only within a loaded machine's margin.
     assert summary["calibrated"] and summary["frames_dropped"] == summary["late"] <= 0.5 * summary["frames_applied"]
     # How much arrives within the 6.5 s depends on how fast the replay starts; a loaded machine starts it late.
-    # So: more than the 2 s calibration hold arrived, and most of what came after it was shown.
+    # So: more than the 2 s calibration hold arrived, and at least half of what came after it was shown.
     received = min(summary["frames_received"].values())
     assert received > 180 and summary["frames_applied"] >= 0.5 * (received - 120)
     assert take.load(tmp_path / "cli.take")["imu"].shape[1:] == (6, 15) and out.is_file()

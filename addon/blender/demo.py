@@ -174,6 +174,7 @@ def _without_egl_noise():
             rest = [line for line in tmp.read().decode(errors="replace").splitlines(keepends=True)
                     if not line.startswith(EGL_NOISE)]
             sys.stderr.write("".join(rest))
+            sys.stderr.flush()
 
 
 def run(out_dir, bvh=None, model_path=None, progress=print):

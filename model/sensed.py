@@ -111,7 +111,7 @@ def _carry(fixed, cur, future, decay):
     if not decay:
         return delta[:, None] @ future
     t = torch.arange(1, future.shape[1] + 1, dtype=future.dtype)
-    w = torch.exp(-t / decay)[:, None].expand(-1, delta.shape[1]).T   # [N, T]: the angle's share per frame
+    w = torch.exp(-t / decay).expand(delta.shape[1], -1)   # [N, T]: the angle's share per frame
     return fractions(delta, w).transpose(1, 2) @ future
 
 

@@ -41,10 +41,17 @@ def test_output_steps_are_recorded_and_older_files_read_as_off(tmp_path):
     loaded = checkpoint.load(path)[0]
     steps = (loaded.sensed, loaded.smooth, loaded.anchor, loaded.knee_hinge, loaded.spread)
     assert steps == ("decay", 0.3, 6.0, True, True)
-    with torch.no_grad():   # the anchor changes the forecast, never the current frame
-        x, plain = window(), model(window())
-        out = loaded(x)
-    assert torch.allclose(out[:, 0], checkpoint.load(path)[0](x)[:, 0].detach()) and not torch.allclose(out, plain)
+    # The anchor changes the forecast, never the current frame: the same steps with the anchor
+    # off are the reference.
+    checkpoint.set_output(path, "decay", 0.3, 0.0)
+    unanchored = checkpoint.load(path)[0]
+    assert unanchored.anchor == 0.0
+    checkpoint.set_output(path, "decay", 0.3, 6.0)
+    with torch.no_grad():
+        x = window()
+        out, ref = loaded(x), unanchored(x)
+    assert torch.equal(out[:, 0], ref[:, 0])
+    assert (out[:, 1:] - ref[:, 1:]).abs().amax() > 1e-3
     raw = torch.load(path, weights_only=True)
     del raw["output"]["anchor"], raw["output"]["knee_hinge"], raw["output"]["spread"]   # from before all three
     torch.save(raw, path)

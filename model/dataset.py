@@ -28,7 +28,11 @@ def join(rot, acc, gyro):
 
 
 def licence_tag(path):
-    return "CC-BY-NC" if "bandai" in str(path).lower() else "CMU"
+    """The terms a clip's motion comes under: Bandai's set is non-commercial, HDM05 share-alike."""
+    path = str(path).lower()
+    if "bandai" in path:
+        return "CC-BY-NC"
+    return "CC-BY-SA" if "hdm05" in path or pathlib.Path(path).name.startswith("hdm_") else "CMU"
 
 
 def clip_name(source):

@@ -1,21 +1,41 @@
-"""Importing mocap files into the scene, in metres."""
+"""Importing mocap files (BVH, and ASF/AMC through BVH) into the scene, in metres."""
 import math
 import pathlib
+import tempfile
 
 import bpy
 
 from ...model.errors import DualPoseError
-
-CMU_UNIT = 0.056444   # cgspeed BVH: 1 unit = 1/0.45 inch
+from ..core import asfamc, units
 
 
 def bvh_unit(path):
-    """Metres per BVH unit: cgspeed CMU rigs use ASF units, the rest are cm."""
+    """(unit name, metres per unit) of a BVH file, from its rest skeleton's size
+    (core/units.py): cgspeed's CMU units, cm, m (Blender's own exporter), mm or inches."""
+    path = pathlib.Path(path)
     with open(path, errors="replace") as f:
-        head = f.read(4096)
-    if "LHipJoint" in head or "lhipjoint" in head:
-        return CMU_UNIT
-    return 0.01
+        hierarchy = f.read().split("MOTION", 1)[0]
+    parents, offsets = bvh_skeleton(hierarchy)
+    return units.choose(units.span(parents, offsets), path.name,
+                        cgspeed="LHipJoint" in hierarchy or "lhipjoint" in hierarchy)
+
+
+def bvh_skeleton(hierarchy):
+    """(parents, offsets) of every joint and End Site of a BVH HIERARCHY section."""
+    parents, offsets, stack = [], [], []   # stack: the joint index of each open block
+    tokens = hierarchy.split()
+    for i, tok in enumerate(tokens):
+        if tok == "{":
+            stack.append(len(offsets))
+        elif tok == "}" and stack:
+            stack.pop()
+        elif tok == "OFFSET":
+            try:
+                offsets.append(tuple(float(v) for v in tokens[i + 1:i + 4]))
+            except ValueError:
+                raise DualPoseError(f"broken HIERARCHY: OFFSET {' '.join(tokens[i + 1:i + 4])}") from None
+            parents.append(stack[-2] if len(stack) > 1 else -1)
+    return parents, offsets
 
 
 def check_bvh(path):
@@ -99,12 +119,15 @@ def _is_number(text):
         return False
 
 
-def import_bvh(path, scene=None):
-    """Import a BVH scaled to metres; returns (armature, source fps)."""
+def import_bvh(path, scene=None, unit=None):
+    """Import a BVH scaled to metres; returns (armature, source fps). The unit (its name and
+    metres per unit) is found from the skeleton unless given, and kept on the armature as
+    ``obj["dualpose_unit"]`` for the clip's source."""
     path, fps = check_bvh(path)
+    unit = unit or bvh_unit(path)
     before = set(bpy.data.objects)
     try:
-        bpy.ops.import_anim.bvh(filepath=str(path), global_scale=bvh_unit(path), rotate_mode="NATIVE",
+        bpy.ops.import_anim.bvh(filepath=str(path), global_scale=unit[1], rotate_mode="NATIVE",
                                 update_scene_fps=False, update_scene_duration=False)
     except RuntimeError as exc:
         raise DualPoseError(f"{path.name}: Blender's BVH importer failed: {str(exc).strip().splitlines()[-1]}") \
@@ -112,4 +135,31 @@ def import_bvh(path, scene=None):
     new = [o for o in bpy.data.objects if o not in before and o.type == "ARMATURE"]
     if not new:
         raise DualPoseError(f"{path.name}: the BVH import made no armature")
+    new[0]["dualpose_unit"] = unit[0]
     return new[0], fps
+
+
+def import_amc(path, asf=None, fps=asfamc.FPS):
+    """Import an AMC motion with its ASF skeleton (``asf``, or the one beside it) through the BVH
+    path: the armature, bone names and every later step are the BVH import's. Returns
+    (armature, fps)."""
+    path = pathlib.Path(path)
+    if not path.is_file():
+        raise DualPoseError(f"file not found: {path}" + (" (a folder: give the .amc files in it)"
+                                                         if path.is_dir() else ""))
+    asf = pathlib.Path(asf) if asf else asfamc.skeleton_for(path)
+    if not asf.is_file():
+        raise DualPoseError(f"skeleton not found: {asf}")
+    skeleton = asfamc.Skeleton(asf)
+    motion, frames = asfamc.read_motion(path, skeleton)
+    unit = ("cmu" if abs(skeleton.metres - units.CMU) < 1e-9 else f"asf {skeleton.metres:.6g} m", skeleton.metres)
+    with tempfile.TemporaryDirectory(prefix="dualpose-amc-") as tmp:
+        bvh = pathlib.Path(tmp) / f"{path.stem}.bvh"   # the armature and action take the clip's name
+        bvh.write_text(asfamc.to_bvh(skeleton, motion, frames, fps))
+        obj, _ = import_bvh(bvh, unit=unit)
+    return obj, float(fps)
+
+
+def import_mocap(path, asf=None):
+    """A BVH, or an AMC with its ASF skeleton: (armature, fps)."""
+    return import_amc(path, asf) if asfamc.is_amc(path) else import_bvh(path)

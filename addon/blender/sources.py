@@ -19,23 +19,23 @@ def empty_scene(fps=None):
     return scene
 
 
-def armature_from_bvh(path, layout=None):
-    """(armature, source fps) in a fresh scene running at the clip's rate; ``layout`` places
-    that many virtual IMUs."""
+def armature_from_bvh(path, layout=None, asf=None):
+    """(armature, source fps) in a fresh scene running at the clip's rate, from a BVH or an AMC
+    (with ``asf``, or the skeleton beside it); ``layout`` places that many virtual IMUs."""
     from . import mocap, sensors
     empty_scene()
-    obj, fps = mocap.import_bvh(path)
+    obj, fps = mocap.import_mocap(path, asf)
     obj.users_scene[0].render.fps, obj.users_scene[0].render.fps_base = int(round(fps)), 1.0
     if layout:
         sensors.place(obj, layout)
     return obj, fps
 
 
-def clip_from_bvh(path, layout=6, progress=None, recipe=None):
-    """A synthesized clip (docs/dataset.md) from a BVH file, with its source and licence."""
+def clip_from_bvh(path, layout=6, progress=None, recipe=None, asf=None):
+    """A synthesized clip (docs/dataset.md) from a BVH (or AMC) file, with its source and licence."""
     from ...model import dataset
     from . import synth
-    obj, fps = armature_from_bvh(path, layout)
+    obj, fps = armature_from_bvh(path, layout, asf)
     return synth.synthesize(obj, fps=fps, progress=progress, recipe=recipe,
                             source={"file": str(path), "licence": dataset.licence_tag(path)})
 

@@ -40,6 +40,8 @@ def synthesize(obj, action=None, fps=None, method="auto", progress=None, source=
     clip.update(sites=sites, source=dict(source or {}, rig=obj.name, action=action.name, fps=float(fps),
                                          method=method, frames=len(frames),
                                          synthesis=dict(recipe or imu.RECIPE)))
+    if "dualpose_unit" in obj:   # the file unit an import chose (blender/mocap.py)
+        clip["source"]["unit"] = obj["dualpose_unit"]
     clip["sample_seconds"] = sample_s
     return clip
 

@@ -197,8 +197,15 @@ def test_config_and_costs():
     net = build_model(config)
     assert len(net.blocks) == 6
     cost = count_flops(net, 6)
-    assert cost["flops"] == 2 * cost["macs"] > 0
-    assert cost["params"] == sum(p.numel() for p in net.parameters())
+    # By hand, from the paper's shapes: S = 50 frames, d = N·F = 90, FFN x2, head on the last 4
+    # frames (hidden 256) to 1 + 10 basis rows x 22 joints x 6.
+    s, d, out = 50, 6 * 15, (1 + 10) * 22 * 6
+    block = 3 * d * d + 2 * d + (d * 2 * d + 2 * d) + (2 * d * d + d) + 2 * d   # QKV, LN, up, down, LN
+    head = (4 * d * 256 + 256) + (256 * out + out)
+    assert cost["params"] == 6 * block + head == 809560
+    block_macs = 3 * s * d * d + 2 * s * s * d + 2 * s * d * 2 * d   # QKV, QKᵀ and AV, FFN
+    head_macs = 4 * d * 256 + 256 * out + 31 * 11 * 22 * 6           # fc1, fc2, the basis expansion
+    assert cost["macs"] == 6 * block_macs + head_macs and cost["flops"] == 2 * cost["macs"]
     with pytest.raises(ValueError):
         model_config(arch="lstm")
     with pytest.raises(ValueError):
@@ -210,8 +217,8 @@ def test_config_and_costs():
 def test_benchmark_reports_times():
     net = build_model(model_config(arch="seq", layers=1, frames=10))
     result = benchmark_inference(net, 6, runs=5, threads=1)
-    assert set(result) == {"median_ms", "p90_ms", "threads"}
-    assert result["median_ms"] > 0 and result["threads"] == 1
+    assert set(result) == {"median_ms", "p90_ms", "threads"} and result["threads"] == 1
+    assert 0 < result["median_ms"] <= result["p90_ms"]   # holds on any machine, however loaded
 
 
 def test_bench_infer_smoke(capsys):
@@ -225,4 +232,20 @@ def test_bench_infer_smoke(capsys):
     assert ("dual", 3, "plain") in archs and ("birnn", 2, "plain") in archs and ("dual", 1, "fast-fp32") in archs
     assert ("dual", 1, "bundled-fast-fp32") in archs   # the shipped network itself
     assert ("dual", 1, "bundled-live-tick") in archs   # and its live tick
-    assert out["matmul_peak_gflops"] > 0 and all(0 < m["peak_pct"] for m in out["models"])
+    # Relations that hold on any machine, not figures: each row's percentiles are ordered and its
+    # rates follow from its FLOPs and time; a fold or a live tick keeps its network's nominal cost;
+    # a block's cost is the same in every layer.
+    peak = sum(out["matmul_peak_before_after"]) / 2
+    assert out["matmul_peak_gflops"] == pytest.approx(peak, abs=0.051) and peak > 0
+    for m in out["models"]:
+        assert 0 < m["median_ms"] <= m["p90_ms"], m
+        assert m["gflops_per_s"] == pytest.approx(m["mflops"] / m["median_ms"], rel=0.01, abs=0.051), m
+        assert m["peak_pct"] == pytest.approx(100 * m["gflops_per_s"] / peak, rel=5e-3, abs=0.1), m
+    rows = {(m["arch"], m["layers"], m["variant"]): m for m in out["models"]}
+    for layers in (1, 3):
+        plain = rows[("dual", layers, "plain")]
+        for variant in ("fast-fp32", "fast-int8", "live-tick"):
+            assert (rows[("dual", layers, variant)]["mflops"], rows[("dual", layers, variant)]["params"]) == \
+                (plain["mflops"], plain["params"]), variant
+    mf = {n: rows[("dual", n, "plain")]["mflops"] for n in (1, 3, 6)}
+    assert mf[6] - mf[3] == pytest.approx(1.5 * (mf[3] - mf[1]), abs=0.2) and mf[3] > mf[1]

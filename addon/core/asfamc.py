@@ -159,7 +159,8 @@ def local_rotations(skeleton, motion, frames):
             if d in ("rx", "ry", "rz"):
                 angles[:, "xyz".index(d[1])] = motion[name][:, k]
                 order += d[1].upper()
-        m = rotations.euler_to_matrix(angles.deg2rad(), order) if order else torch.eye(3, dtype=torch.float64).expand(frames, 3, 3)
+        m = (rotations.euler_to_matrix(angles.deg2rad(), order) if order
+             else torch.eye(3, dtype=torch.float64).expand(frames, 3, 3))
         out[name] = c @ m @ c.T
     return out
 

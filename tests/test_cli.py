@@ -4,6 +4,8 @@ import pathlib
 import subprocess
 import sys
 
+import pytest
+
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 DUALPOSE = pathlib.Path(sys.executable).parent / "dualpose"
 
@@ -70,3 +72,81 @@ def test_without_torch_the_extension_registers_and_commands_name_the_fix(tmp_pat
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert "EXIT 1" in proc.stdout, proc.stdout + proc.stderr[-2000:]
     assert "needs PyTorch" in proc.stderr and "Install PyTorch" in proc.stderr
+
+
+# --- start-up: the arguments parse before Blender or torch loads (issue 23, item 8) -------------
+
+BLOCK_HEAVY = (
+    "import sys, time\n"
+    "T0 = time.perf_counter()\n"
+    "import importlib.util\n"
+    "class Block:\n"   # found (as on disk) but never executed: finding is fine, loading is not
+    "    def find_spec(self, name, path=None, target=None):\n"
+    "        if name.split('.')[0] in ('bpy', 'torch', 'bpy_extras', 'mathutils', 'numpy'):\n"
+    "            return importlib.util.spec_from_loader(name, self)\n"
+    "    def create_module(self, spec):\n"
+    "        raise ImportError('loaded ' + spec.name)\n"
+    "sys.meta_path.insert(0, Block())\n"
+    "sys.argv = [sys.argv[0]] + sys.argv[1:]\n"
+    "import runpy\n"
+    "runpy.run_path({launcher!r}, run_name='__main__')\n"
+)
+
+
+def _light(*args):
+    """The venv's dualpose program with bpy and torch unimportable: what runs must not need them."""
+    code = BLOCK_HEAVY.format(launcher=str(DUALPOSE))
+    return subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True, timeout=60)
+
+
+@pytest.mark.parametrize("argv, rc", [
+    (("--help",), 0), (("bake", "--help"), 0), (("info", "--no-such-flag"), 2), (("no-such-command",), 2),
+    (("bake", "--bvh", "x.bvh", "--out", "o.blend"), 2), (("live",), 2), (("info", "--json"), 0),
+])
+def test_help_usage_errors_and_info_load_neither_bpy_nor_torch(argv, rc):
+    proc = _light(*argv)
+    assert proc.returncode == rc, proc.stderr[-2000:]
+    assert "loaded " not in proc.stderr and "Traceback" not in proc.stderr, proc.stderr[-2000:]
+
+
+def test_help_and_info_answer_fast():
+    """The budget: --help and usage errors <= 0.5 s, info <= 2 s (a loaded machine gets 2x)."""
+    import time
+    for argv, budget in ((("--help",), 0.5), (("bake", "--bvh", "x", "--out", "o.blend"), 0.5),
+                         (("info", "--json"), 2.0)):
+        best = float("inf")
+        for _ in range(3):   # the best of three: the host's other work is not ours
+            t0 = time.perf_counter()
+            run(*argv)
+            best = min(best, time.perf_counter() - t0)
+        assert best <= 2 * budget, (argv, best)
+
+
+def test_info_devices_match_torch():
+    """info's devices, found without importing torch, are the ones torch itself reports."""
+    proc = run("info", "--json")
+    info = json.loads(proc.stdout.strip().splitlines()[-1])
+    code = ("import torch, json; d = ['cpu'] + (['cuda'] if torch.cuda.is_available() else [])"
+            " + (['mps'] if torch.backends.mps.is_available() else []); print(json.dumps(d))")
+    truth = json.loads(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                                      timeout=300).stdout)
+    assert info["devices"] == truth
+
+
+# --- usage errors exit 2 before any work (issue 23, item 7) -------------------------------------
+
+@pytest.mark.parametrize("argv, words", [
+    (("bake", "--bvh", "x.bvh", "--out", "o.blend"), ["--frame", "--range"]),
+    (("bake", "--bvh", "x.bvh", "--take", "t.take", "--out", "o.blend"), ["--take needs --range"]),
+    (("live",), ["no port given"]),
+    (("replay", "--bvh", "x.bvh", "--protocol", "witmotion", "--ports", "1"), ["--ports 6"]),
+    (("live", "--port", "a", "--ids", "x"), ["--ids"]),
+])
+def test_usage_rules_exit_2_at_once(argv, words):
+    import time
+    t0 = time.perf_counter()
+    proc = _light(*argv)   # no Blender, no torch: the rule is checked before any work
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and len(lines) == 1, proc.stderr[-2000:]
+    assert all(w in lines[0] for w in words), lines[0]
+    assert time.perf_counter() - t0 < 5

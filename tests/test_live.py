@@ -788,7 +788,7 @@ def test_cli_replay_drives_live(mocap, tmp_path):
     bad = subprocess.run([str(DUALPOSE), "live", "--port", "/dev/ttyUSB0", "--port", "/dev/ttyUSB0",
                           "--sites", "pelvis,head", "--protocol", "witmotion"], capture_output=True, text=True,
                          timeout=120)
-    assert bad.returncode == 1 and "bound to both pelvis and head" in bad.stderr
+    assert bad.returncode == 2 and "bound to both pelvis and head" in bad.stderr   # usage, before any work
 
 
 # --- gap filling -------------------------------------------------------------------------------------

@@ -8,7 +8,7 @@ from array import array
 
 from bpy_extras import anim_utils
 
-BAKE_MODES = ("new-action", "insert", "replace")  # how a bake meets the keys already there
+from ..core.options import BAKE_MODES  # noqa: F401 (re-exported for bake)
 
 
 def action_of(obj):

@@ -3,6 +3,9 @@ by `blender -b --command dualpose`.
 
 Exit codes: 0 success, 1 runtime error (one line on stderr), 2 usage error.
 With --json the summary is the last line of stdout.
+
+The command modules import neither bpy nor torch at the top: the venv's entry parses the
+arguments (and answers --help and usage errors) before Blender or torch loads.
 """
 import argparse
 import json
@@ -10,20 +13,17 @@ import os
 import sys
 
 from . import bake, bench, demo, info, live, package, replay, synth, table, train
-from .common import strict_json
+from .common import UsageError, strict_json
 
 PROG = "dualpose"
-# One module per subcommand; each has add_parser(sub) and sets `run`.
+# One module per subcommand; each has add_parser(sub) and sets `run` (and may set `check`:
+# the usage rules argparse cannot say, such as one flag needing another).
 COMMANDS = (info, package, synth, train, table, live, replay, bake, demo, bench)
 
 
 class _Parser(argparse.ArgumentParser):
     def error(self, message):   # one line: the problem, and where the usage is
-        raise _UsageError(f"{self.prog}: error: {message} (see {self.prog} --help)")
-
-
-class _UsageError(Exception):
-    pass
+        raise UsageError(message, self.prog)
 
 
 def build_parser():
@@ -34,24 +34,35 @@ def build_parser():
     return parser
 
 
-def main(argv=None):
-    argv = list(sys.argv[1:] if argv is None else argv)
+def parse(argv):
+    """The parsed arguments, or an exit code: 0 after --help, 2 after a usage error (printed)."""
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
-    except _UsageError as exc:
-        print(exc, file=sys.stderr)
+        if args.command is None:
+            parser.print_help(sys.stderr)
+            return 2
+        check = getattr(args, "check", None)
+        if check is not None:
+            check(args)
+    except UsageError as exc:
+        print(exc.line(), file=sys.stderr)
         return 2
     except SystemExit as exc:  # --help
         return int(exc.code or 0)
-    if args.command is None:
-        parser.print_help(sys.stderr)
-        return 2
+    return args
+
+
+def run(args):
+    """Run parsed arguments; the exit code (0, or 1 after one line on stderr)."""
     try:
         summary = args.run(args)
     except KeyboardInterrupt:
         print(f"{PROG} {args.command}: interrupted", file=sys.stderr)
         return 1
+    except UsageError as exc:   # a usage rule only the run could check
+        print(exc.line(), file=sys.stderr)
+        return 2
     except Exception as exc:  # one clear line, the traceback only on request
         if os.environ.get("DUALPOSE_DEBUG"):
             raise
@@ -60,3 +71,8 @@ def main(argv=None):
     if getattr(args, "json", False):   # strict JSON: NaN and infinities are written as null
         print(json.dumps(strict_json(summary), default=str, allow_nan=False))
     return 0
+
+
+def main(argv=None):
+    args = parse(list(sys.argv[1:] if argv is None else argv))
+    return args if isinstance(args, int) else run(args)

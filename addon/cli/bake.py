@@ -1,9 +1,8 @@
 """`dualpose bake`: predicted future frames written as keyframes, saved to a .blend."""
 
 from ...model.argtypes import int_in
-from ...model.errors import DualPoseError
-from ..blender.animdata import BAKE_MODES
-from .common import add_json_flag, existing_file, saved_blend, writable_output
+from ..core.options import BAKE_MODES
+from .common import UsageError, add_json_flag, existing_file, saved_blend, writable_output
 
 
 def add_parser(sub):
@@ -23,7 +22,18 @@ def add_parser(sub):
     p.add_argument("--interpolation", choices=("CONSTANT", "LINEAR", "BEZIER"), default="LINEAR")
     p.add_argument("--out", required=True, metavar="OUT.blend", help="where to save the result")
     add_json_flag(p)
-    p.set_defaults(run=run)
+    p.set_defaults(run=run, check=check)
+
+
+def check(args):
+    """Usage rules argparse cannot say, checked before Blender or the model loads."""
+    if args.take and not args.range:
+        raise UsageError("--take needs --range (bake range from the take's IMU)", "dualpose bake")
+    if not args.range and args.frame is None:
+        raise UsageError("give --frame F (bake after F) or --range (reconstruct every frame)", "dualpose bake")
+    if args.range and args.frame is not None:
+        raise UsageError("--frame and --range exclude each other: bake after one frame, or the whole range",
+                         "dualpose bake")
 
 
 def run(args):
@@ -32,10 +42,6 @@ def run(args):
     for given in (args.bvh, args.blend, args.model):   # a take may be only its recovery journal
         if given:
             existing_file(given)
-    if args.take and not args.range:
-        raise DualPoseError("--take needs --range (bake range from the take's IMU)")
-    if args.range is False and args.frame is None:
-        raise DualPoseError("give --frame F (bake after F) or --range (reconstruct every frame)")
     model = sources.load_model(args.model)
     if args.bvh:
         obj, _ = sources.armature_from_bvh(args.bvh)
@@ -45,8 +51,6 @@ def run(args):
         sensors.place(obj, len(model.sites))
     if args.range:
         summary = bake.reconstruct_range(obj, model, args.take, args.mode, args.interpolation)
-    elif args.frame is None:
-        raise DualPoseError("give --frame F (bake after F) or --range (reconstruct every frame)")
     else:
         summary = bake.bake(obj, model, args.frame, args.frames, args.mode, args.interpolation)
     saved_blend(args.out)

@@ -5,6 +5,17 @@ import pathlib
 from ...model.errors import DualPoseError
 
 
+class UsageError(Exception):
+    """A usage error (exit 2): raised by a command's `check`, before any work."""
+
+    def __init__(self, message, prog="dualpose"):
+        super().__init__(message)
+        self.prog = prog
+
+    def line(self):
+        return f"{self.prog}: error: {self} (see {self.prog} --help)"
+
+
 def add_json_flag(parser):
     parser.add_argument("--json", action="store_true", help="print a JSON summary as the last line")
 

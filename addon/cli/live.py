@@ -12,7 +12,7 @@ from ...model import skeleton
 from ...model.argtypes import float_in, int_in, positive_float
 from ...model.errors import DualPoseError
 from ..core import protocols
-from .common import add_json_flag, saved_blend, writable_output
+from .common import UsageError, add_json_flag, saved_blend, writable_output
 
 
 def add_parser(sub):
@@ -48,7 +48,26 @@ def add_parser(sub):
                    help="world: the avatar travels (foot contact + root velocity); in_place: on the spot")
     p.add_argument("--list-ports", action="store_true", help="list serial ports and exit")
     add_json_flag(p)
-    p.set_defaults(run=run)
+    p.set_defaults(run=run, check=check)
+
+
+def check(args):
+    """Sites, ids and port bindings checked as usage, before Blender, torch or a port opens."""
+    from ..core import portmap
+    if args.list_ports:
+        return
+    if args.direct and args.model:
+        raise UsageError("--direct runs no network: drop --model, or drop --direct", "dualpose live")
+    args.sites = [s.strip() for s in args.sites.split(",")] if args.sites else list(skeleton.layout(6))
+    try:
+        args.ids = [int(i) for i in args.ids.split(",")] if args.ids else None
+    except ValueError:
+        raise UsageError(f"--ids {args.ids}: give whole numbers separated by commas, e.g. 0,1,2,3,4,5",
+                         "dualpose live") from None
+    try:
+        args.bound = portmap.bind(args.sites, args.port, args.protocol, args.ids)
+    except DualPoseError as exc:
+        raise UsageError(str(exc), "dualpose live") from None
 
 
 def list_ports(args):
@@ -83,18 +102,11 @@ def run(args):
     torch_env.require_torch()
     from ..blender import live
     from ..blender.keying import record_action
-    from ..core import portmap
-    sites = [s.strip() for s in args.sites.split(",")] if args.sites else list(skeleton.layout(6))
-    ids = [int(i) for i in args.ids.split(",")] if args.ids else None
-    bound = portmap.bind(sites, args.port, args.protocol, ids)  # bad bindings fail before any work
-    if not 0 <= args.ahead <= 30:
-        raise DualPoseError(f"--ahead {args.ahead}: choose 0 to 30 frames")
+    sites, bound = args.sites, args.bound   # bound by check(), before any work
     for out in (args.record, args.take):   # a bad output path fails now, not after the performance
         if out:
             writable_output(out)
     obj = _armature(args)
-    if args.direct and args.model:
-        raise DualPoseError("--direct runs no network: drop --model, or drop --direct")
     predictor, what, name = live.predictor_for(sites, args.model, direct=args.direct)
     calibration = live.stored_calibration(obj, sites) if args.calibrate == "none" else None
     take_path = args.take

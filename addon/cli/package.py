@@ -3,8 +3,6 @@ import pathlib
 import subprocess
 import sys
 
-import bpy
-
 from ...model.errors import DualPoseError
 from ..core import paths
 from .common import add_json_flag
@@ -21,6 +19,7 @@ def add_parser(sub):
 
 
 def blender_ext():
+    import bpy
     tool = pathlib.Path(bpy.utils.system_resource("SCRIPTS")) / "addons_core/bl_pkg/cli/blender_ext.py"
     if not tool.is_file():
         raise DualPoseError(f"Blender's extension tool is missing at {tool}; reinstall bpy / Blender")

@@ -16,7 +16,7 @@ import time
 from ...model.argtypes import float_in, positive_float
 from ...model.errors import DualPoseError
 from ..core import protocols
-from .common import add_json_flag, existing_file
+from .common import UsageError, add_json_flag, existing_file
 
 
 def add_parser(sub):
@@ -43,7 +43,16 @@ def add_parser(sub):
     p.add_argument("--link", metavar="PREFIX",
                    help="keep symlinks PREFIX0, PREFIX1... pointing at the current ptys (stable across an unplug)")
     add_json_flag(p)
-    p.set_defaults(run=run)
+    p.set_defaults(run=run, check=check)
+
+
+def check(args):
+    """The port count a protocol needs, checked before Blender or torch loads."""
+    proto = protocols.get(args.protocol)
+    args.ports = args.ports or (6 if proto.per_port else 1)
+    if proto.per_port and args.ports != 6:
+        raise UsageError(f"{args.protocol} carries no sensor id: use --ports 6 (one port per sensor)",
+                         "dualpose replay")
 
 
 @contextlib.contextmanager
@@ -139,9 +148,7 @@ def run(args):
     torch_env.require_torch()
     from ..core.devices.emulator import Emulator
     proto = protocols.get(args.protocol)
-    ports = args.ports or (6 if proto.per_port else 1)
-    if proto.per_port and ports != 6:
-        raise DualPoseError(f"{args.protocol} carries no sensor id: use --ports 6 (one port per sensor)")
+    ports = args.ports   # checked by check()
     if args.bvh:
         sites, frames = bvh_frames(args.bvh, args.hold_pose or "tpose", args.mount, proto.gyro)
     else:

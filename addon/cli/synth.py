@@ -2,8 +2,6 @@
 import pathlib
 import time
 
-import bpy
-
 from ...model.errors import DualPoseError
 from ..core import torch_env
 from ..core.progress import Progress
@@ -40,6 +38,8 @@ def _clips_from_bvh(args):
 
 
 def _clips_from_blend(args):
+    import bpy
+
     from ...model import dataset
     from ..blender import animdata, sensors, sources
     obj = sources.armature_from_blend(args.blend, args.armature)

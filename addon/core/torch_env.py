@@ -1,6 +1,8 @@
 """Finding PyTorch: the installed one, or one installed into the user folder."""
 import importlib.metadata
 import importlib.util
+import pathlib
+import platform
 import subprocess
 import sys
 
@@ -54,9 +56,58 @@ def available_devices():
     return devices
 
 
-def chosen_device(preferred=None):
+def _torch_build():
+    """torch/version.py's fields, read as text: what the installed torch was built for."""
+    import ast
+    spec = importlib.util.find_spec("torch")
+    if spec is None or not spec.submodule_search_locations:
+        return {}
+    fields = {}
+    try:
+        text = (pathlib.Path(list(spec.submodule_search_locations)[0]) / "version.py").read_text()
+        for node in ast.parse(text).body:
+            if isinstance(node, (ast.Assign, ast.AnnAssign)) and isinstance(node.value, ast.Constant):
+                target = node.targets[0] if isinstance(node, ast.Assign) else node.target
+                if isinstance(target, ast.Name):
+                    fields[target.id] = node.value.value
+    except (OSError, SyntaxError):
+        return {}
+    return fields
+
+
+def _cuda_gpus():
+    """How many GPUs the CUDA driver sees (0 without one): the driver's own count, as torch asks it."""
+    import ctypes
+    try:
+        cuda = ctypes.CDLL("libcuda.so.1" if sys.platform.startswith("linux") else "nvcuda.dll")
+    except OSError:
+        return 0
+    count = ctypes.c_int(0)
+    if cuda.cuInit(0) != 0 or cuda.cuDeviceGetCount(ctypes.byref(count)) != 0:
+        return 0
+    return count.value
+
+
+def probe_devices():
+    """The devices torch can use here, found without importing torch (seconds on a slow disk):
+    its build (CUDA or ROCm, from torch/version.py) and the driver's GPU count; MPS on Apple
+    silicon. `info` uses it; the real run asks torch itself (available_devices)."""
+    if "torch" in sys.modules:   # already paid for: ask torch
+        return available_devices()
+    devices = ["cpu"]
+    build = _torch_build()
+    if not build:
+        return devices
+    if build.get("cuda") and _cuda_gpus() > 0 or build.get("hip") and pathlib.Path("/dev/kfd").exists():
+        devices.append("cuda")   # ROCm's torch calls its GPUs cuda too
+    if sys.platform == "darwin" and platform.machine() == "arm64":
+        devices.append("mps")
+    return devices
+
+
+def chosen_device(preferred=None, devices=None):
     """The preferred device if usable here, else cuda when present, else cpu."""
-    devices = available_devices()
+    devices = available_devices() if devices is None else devices
     if preferred in devices:
         return preferred
     return "cuda" if "cuda" in devices else "cpu"

@@ -2,6 +2,8 @@
 
 Submodules load inside register(), so the bpy-free `addon.core` imports without Blender.
 """
+import sys
+
 _cli_handle = None
 _unregister_classes = None
 
@@ -43,13 +45,17 @@ def unregister():
     global _cli_handle, _unregister_classes
     import bpy
 
-    from .core import loop
-    from .ui import props
     if _cli_handle is not None:
         bpy.utils.unregister_cli_command(_cli_handle)
         _cli_handle = None
-    loop.stop_current()  # no reader thread or timer outlives the add-on
-    props.unregister()
+    # Undo only what ran: a live loop exists only if its module loaded, and importing it here
+    # would load torch at Blender's shutdown (atexit registration then fails).
+    loop = sys.modules.get(f"{__package__}.core.loop")
+    if loop is not None:
+        loop.stop_current()  # no reader thread or timer outlives the add-on
+    props = sys.modules.get(f"{__package__}.ui.props")
+    if props is not None:
+        props.unregister()
     if _unregister_classes is not None:
         _unregister_classes()
         _unregister_classes = None

@@ -69,3 +69,30 @@ def test_install_enable_disable(scene, zip_path):
 def _user_repo_index():
     repos = bpy.context.preferences.extensions.repos
     return next(i for i, r in enumerate(repos) if r.module == "user_default")
+
+
+QUIT_SCRIPT = """
+import sys
+import bpy
+result = bpy.ops.extensions.package_install_files(filepath=sys.argv[1], repo="user_default",
+                                                   enable_on_install=True)
+assert result == {"FINISHED"} and "bl_ext.user_default.dualpose" in bpy.context.preferences.addons
+print("ENABLED", flush=True)
+# Quit as Blender does: its exit disables every add-on, calling our unregister().
+"""
+
+
+def test_quitting_blender_after_enabling_is_clean(zip_path, tmp_path):
+    """Found: quitting imported torch in unregister() and raised `can't register atexit after
+    shutdown`. A fresh Blender (its own user folders) installs, enables and quits."""
+    import os
+    import subprocess
+    import sys
+    env = dict(os.environ, HOME=str(tmp_path))
+    for key in ("CONFIG", "SCRIPTS", "DATAFILES", "EXTENSIONS", "RESOURCES"):
+        env[f"BLENDER_USER_{key}"] = str(tmp_path / key.lower())
+    proc = subprocess.run([sys.executable, "-c", QUIT_SCRIPT, str(zip_path)], capture_output=True, text=True,
+                          timeout=300, env=env)
+    assert "ENABLED" in proc.stdout, proc.stderr[-3000:]
+    assert proc.returncode == 0 and "Traceback" not in proc.stderr and "atexit" not in proc.stderr, \
+        proc.stderr[-3000:]

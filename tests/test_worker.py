@@ -114,8 +114,18 @@ def test_the_worker_prepares_the_rig_pose_and_the_timer_only_writes_it():
     done.join(WAIT)
     pose = w.take()
     assert pose.prepared[1] is None  # no ghost
-    assert pose.prepared[0] == applier.fast_basis(pose.local).tolist()
     lp._apply(pose)
+    # Blender's own evaluation of what the timer wrote is the network's pose put through FK
+    # (the reference: canonical global rotations, not the fold that prepared the bases).
+    from dualpose.addon.blender import rig
+    from dualpose.model import retarget
+    bpy.context.view_layer.update()
+    b, world, eye = applier.binding, rig.world_matrix(applier.obj), torch.eye(4, dtype=torch.float64)
+    mats = torch.stack([world @ rig.to_tensor(applier.obj.pose.bones[n].matrix) if n else eye for n in b.bones])
+    got = b.retarget.global_rotations(mats[None, :, :3, :3])[0]
+    want = retarget.to_global(pose.local.double())
+    mapped = [j for j, n in enumerate(b.bones) if n]
+    assert (got[mapped] - want[mapped]).abs().max() < 1e-5
     written = [tuple(pb.rotation_quaternion) for pb in applier.posed]
     applier.reset()
     applier.apply(pose.local)
@@ -168,14 +178,22 @@ def _loop(pred, tmp_path=None):
     return loop.LiveLoop(s, {}, "witmotion", worker=True, threads=0)
 
 
-def test_headless_run_ends_after_the_take_it_waits_for():
+def test_headless_run_ends_after_the_take_it_waits_for(monkeypatch):
     import time
+    import types
+    now = [1000.0]
+
+    def monotonic():   # the loop's clock, explicit: 1 ms per reading, whatever the machine's load
+        now[0] += 0.001
+        return now[0]
+    monkeypatch.setattr(loop, "time", types.SimpleNamespace(monotonic=monotonic, perf_counter=time.perf_counter,
+                                                            sleep=time.sleep))
     ended = threading.Event()
     ended.set()   # the replayed take already ended: pump DRAIN_S more, not the 60 s asked for
     lp = _loop(Counting())
-    t0 = time.monotonic()
+    t0 = monotonic()
     lp.run_headless(60.0, until=ended)
-    assert loop.DRAIN_S <= time.monotonic() - t0 < 10.0 and not lp.running
+    assert loop.DRAIN_S <= now[0] - t0 < loop.DRAIN_S + 0.05 and not lp.running
 
 
 def test_stop_while_an_inference_is_in_flight_then_start_again(tmp_path):

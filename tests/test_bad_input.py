@@ -6,7 +6,6 @@ import json
 import math
 import os
 import pathlib
-import struct
 import subprocess
 import sys
 
@@ -383,8 +382,17 @@ def test_strict_json():
 
 
 def test_binary_float_struct_sanity():
-    # 3e38 is finite in float32 and survives the wire: the range check, not isfinite, must catch it.
-    assert math.isfinite(struct.unpack("<f", struct.pack("<f", 3e38))[0])
+    # 3e38 is finite in float32 and survives the wire: the range check, not isfinite, must catch
+    # it. Where it falls: 64 g = 64 x 9.80665 = 627.6256 m/s^2 of specific force, through hub-bin.
+    proto = protocols.get("hub-bin")
+
+    def through_the_wire(acc):
+        (sample,) = proto.parser().feed(hub.encode_binary(_hub(acc=acc)))
+        return proto.convert(sample)[1]
+    for az, kept in ((3e38, False), (628.0, False), (627.0, True), (9.8, True)):
+        raw = through_the_wire((0.0, 0.0, az))
+        assert math.isfinite(raw.acc[2]) and abs(raw.acc[2] - az) <= 1e-6 * az   # the wire kept it
+        assert frames.finite_sample(raw) is kept, az
     assert files.disk_error("x.pt", OSError(28, "No space left on device")).args[0].startswith("cannot write x.pt")
 
 

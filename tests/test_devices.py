@@ -99,7 +99,24 @@ def test_witmotion_golden_frames():
 
 
 def test_witmotion_yaw_zero_command():
-    assert witmotion.YAW_ZERO_COMMAND == b"\xff\xaa\x01\x04\x00"
+    """What the command does, on the emulator as on a WT901: the heading it had becomes zero, roll
+    and pitch stay. Sent before the stream starts, so every sample is after it (no timing)."""
+    c, s = math.cos(math.radians(15)), math.sin(math.radians(15))
+    c5, s5 = math.cos(math.radians(5)), math.sin(math.radians(5))
+    q = (c * c5, c * s5, s * s5, s * c5)   # Rz(30 deg) Rx(10 deg), w first
+    for command, yaw in ((b"", 30.0), (b"\x00\x00" + witmotion.YAW_ZERO_COMMAND, 0.0)):
+        emu = Emulator([[(q, (0.0, 0.0, 9.80665), (0.0, 0.0, 0.0))]] * 10, "witmotion",
+                       per_sensor_ports=True, rate=200.0)
+        (path,) = emu.open()
+        try:
+            with serial.Serial(path, 115200, timeout=0.02) as port:
+                port.write(command)
+                port.flush()
+                emu.start()
+                got = read_port_started(path, witmotion.WitMotionParser(), emu, limit=30.0)
+        finally:
+            emu.stop()
+        assert got and all(close(g.angle, (10.0, 0.0, yaw), 0.02) for g in got), [g.angle for g in got[:3]]
 
 
 def test_witmotion_angle_only_device():
@@ -292,12 +309,20 @@ def test_open_permission_message(monkeypatch):
     assert "dialout" in str(e.value) and "sudo usermod -aG dialout $USER" in str(e.value)
 
 
-def test_open_loop_url_and_list_ports():
+def test_open_loop_url_and_list_ports(monkeypatch):
     with ports.open_port("loop://", 115200) as s:
         s.write(b"abc")
         assert s.read(3) == b"abc"
-    for p in ports.list_ports():
-        assert isinstance(p.device, str) and isinstance(p.vid_pid, str)
+    # pyserial's own port records (this machine may have none): a CH340 adapter, a port whose
+    # driver reports no USB ids and no description, listed by device name.
+    from serial.tools.list_ports_common import ListPortInfo
+    ch340, bare = ListPortInfo("/dev/ttyUSB1", skip_link_detection=True), ListPortInfo("/dev/ttyS0",
+                                                                                       skip_link_detection=True)
+    ch340.vid, ch340.pid, ch340.serial_number, ch340.description = 0x1A86, 0x7523, "A1", "USB Serial"
+    bare.description = None
+    monkeypatch.setattr(ports._list_ports, "comports", lambda: [ch340, bare])
+    assert ports.list_ports() == [ports.PortInfo("/dev/ttyS0", "", "", ""),
+                                  ports.PortInfo("/dev/ttyUSB1", "USB Serial", "1A86:7523", "A1")]
 
 
 # --- emulator over a real pty ----------------------------------------------------------------
@@ -412,7 +437,10 @@ def test_emulator_faults(protocol):
         assert sum(seqs.update(g.seq) for g in got) == len(statuses[ok[0]:ok[-1]]) - len(ok) + 1
 
 
+@pytest.mark.slow
 def test_emulator_unplug_and_replug():
+    """On ptys in real time (slow tier): how many samples a reader sees before the unplug depends
+    on the machine's load, so only what the schedule fixes is asserted, and the waits are long."""
     frames = take(80, 1)
     replugged = []
     emu = Emulator(frames, "hub-binary", per_sensor_ports=True, rate=200.0, unplug_after=0.1,
@@ -424,15 +452,18 @@ def test_emulator_unplug_and_replug():
         with serial.Serial(old, 115200, timeout=0.02) as port:
             emu.start()
             with pytest.raises(serial.SerialException):
-                end = time.monotonic() + 5
+                end = time.monotonic() + 60
                 while time.monotonic() < end:
                     got += parser.feed(port.read(4096))
-        assert 10 <= len(got) <= 25
-        deadline = time.monotonic() + 5
+        # 200 Hz, unplugged at 0.1 s: frames 0..19 are sent; a reader gets a prefix of them.
+        log = [(i, st) for _, i, st in emu.sent[0]]
+        before = [i for i, st in log[:[st for _, st in log].index("unplugged")] if st == "ok"]
+        assert before == list(range(20)) and [g.seq for g in got] == before[:len(got)]
+        deadline = time.monotonic() + 60
         while not replugged and time.monotonic() < deadline:
             time.sleep(0.01)
         assert replugged and emu.paths == replugged[0]  # the kernel may reuse the number
-        later = read_port_started(replugged[0][0], hub.HubBinaryParser(), emu)
+        later = read_port_started(replugged[0][0], hub.HubBinaryParser(), emu, limit=60.0)
         assert later and later[-1].seq == 79
         assert "unplugged" in {st for _, _, st in emu.sent[0]}
     finally:

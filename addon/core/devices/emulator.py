@@ -24,10 +24,15 @@ Faults, each a probability per sensor sample unless said otherwise:
   made, ``paths`` is updated and ``on_replug(new_paths)`` is called from the thread; frames
   due meanwhile are lost. Happens once.
 
+Commands from the host: on a WitMotion port, the yaw-zero command (``witmotion.YAW_ZERO_COMMAND``)
+makes the sensor's current heading zero from its next sample on, as a WT901 does: every later
+orientation is turned about world Z by minus the yaw it had then.
+
 ``hold_seconds`` repeats the first frame that long before the take (for a T-pose
 calibration); ``loop`` repeats the take until ``stop()``. ``sent[port]`` logs
 ``(sensor, frame_index, status)`` with status "ok", "dropped", "bad" or "unplugged".
 """
+import math
 import os
 import random
 import threading
@@ -39,6 +44,7 @@ from . import bno08x_rvc, hub, witmotion
 PROTOCOLS = ("hub-binary", "hub-csv", "witmotion", "rvc")
 G = witmotion.G
 _DEG = 57.29577951308232
+_CALSW, _CALSW_YAW_ZERO = 0x01, 0x0004   # WitMotion's calibration register and its "Z angle to 0"
 
 
 def _norm(entry):
@@ -87,6 +93,8 @@ class Emulator:
         self._stop = threading.Event()
         self._ptys = []
         self._seq = [0] * self.n_sensors
+        self._heading = [None] * self.n_sensors   # per sensor: the yaw-zero turn (w-first quaternion)
+        self._heard = [b""] * n_ports              # host -> device bytes not yet understood
         self._thread = None
 
     # --- life cycle ---
@@ -161,6 +169,9 @@ class Emulator:
             t_us = int(k * 1e6 / self.rate)
             for port in range(self.n_ports):
                 sensors = [port] if self.per_sensor else range(self.n_sensors)
+                if self.protocol == "witmotion" and self._yaw_zero_heard(port):
+                    for s in sensors:
+                        self._heading[s] = _yaw_turn(frame[s][0], self._heading[s])
                 data = b"".join(self._encode(s, frame[s], index, t_us, port) for s in sensors)
                 self._write(port, data)
         self.finished.set()
@@ -184,6 +195,8 @@ class Emulator:
         ok = rng.random() >= self.bad_checksum_rate
         self.sent[port].append((s, index, "ok" if ok else "bad"))
         q, acc, gyro = entry
+        if self._heading[s] is not None:
+            q = _qmul(self._heading[s], q)
         if self.protocol in ("hub-binary", "hub-csv"):
             sample = hub.HubSample(s, seq & 0xFFFF, t_us & 0xFFFFFFFF, q, acc, gyro)
             enc = hub.encode_binary if self.protocol == "hub-binary" else hub.encode_csv
@@ -195,6 +208,21 @@ class Emulator:
         gyro_dps = tuple(g * _DEG for g in gyro) if gyro is not None else (0.0, 0.0, 0.0)
         temp = 0x5555 / 100.0 if self.stray_sync else 25.0
         return out + witmotion.encode_sample(q, acc_g, gyro_dps, temperature_c=temp, checksum_ok=ok)
+
+    def _yaw_zero_heard(self, port):
+        """True once the host has written the yaw-zero command to ``port`` since the last call."""
+        try:
+            self._heard[port] += os.read(self._ptys[port][0], 256)
+        except (BlockingIOError, OSError, IndexError):
+            return False
+        # As the device reads them (WT901 manual), not from our own constant: a register write is
+        # FF AA, register, value (int16 LE); register 0x01 (CALSW) set to 4 zeroes the Z angle.
+        found, heard = False, self._heard[port]
+        while (i := heard.find(b"\xff\xaa")) >= 0 and len(heard) >= i + 5:
+            found = found or (heard[i + 2] == _CALSW and heard[i + 3] | heard[i + 4] << 8 == _CALSW_YAW_ZERO)
+            heard = heard[i + 5:]
+        self._heard[port] = heard[-4:] if heard.find(b"\xff\xaa") < 0 else heard
+        return found
 
     def _write(self, port, data):
         if not data or port >= len(self._ptys):
@@ -213,3 +241,19 @@ class Emulator:
                 except OSError:  # buffer full (nobody reading) or port closed
                     self.overflow_bytes += len(piece)
                     break
+
+
+def _qmul(a, b):
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return (aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw)
+
+
+def _yaw_turn(q, before=None):
+    """The turn about world Z that takes the heading of ``q`` (as already turned by ``before``) to zero."""
+    if before is not None:
+        q = _qmul(before, q)
+    yaw = math.radians(witmotion.quat_to_euler_zyx(q)[2])
+    turn = (math.cos(-yaw / 2), 0.0, 0.0, math.sin(-yaw / 2))
+    return turn if before is None else _qmul(turn, before)

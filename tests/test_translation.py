@@ -315,8 +315,8 @@ def test_fusion_turns_the_velocity_halfway_onto_the_feet_direction():
     def off_feet(v):   # degrees from the feet's travel (+Y)
         return math.degrees(math.atan2(float(v[0]), float(v[1])))
     assert abs(float(step[:2].norm() - heading[:2].norm())) < 1e-9            # speed kept
-    assert abs(abs(off_feet(heading)) - 30.0) < 1e-4 and translation.TURN_SHARE == 0.5
-    assert abs(off_feet(step) - (1 - translation.TURN_SHARE) * off_feet(heading)) < 1.0   # halfway
+    assert abs(abs(off_feet(heading)) - 30.0) < 1e-4
+    assert abs(off_feet(step) - 0.5 * off_feet(heading)) < 1.0   # halfway: 15 degrees off each, by hand
 
 
 def test_foot_lock_rotations_equal_the_quaternion_path():

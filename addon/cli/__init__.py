@@ -13,7 +13,7 @@ import os
 import sys
 
 from . import bake, bench, demo, info, live, package, replay, synth, table, train
-from .common import UsageError, strict_json
+from .common import UsageError, check_outputs, strict_json
 
 PROG = "dualpose"
 # One module per subcommand; each has add_parser(sub) and sets `run` (and may set `check`:
@@ -45,6 +45,7 @@ def parse(argv):
         check = getattr(args, "check", None)
         if check is not None:
             check(args)
+        check_outputs(args)   # no command writes over one of its inputs
     except UsageError as exc:
         print(exc.line(), file=sys.stderr)
         return 2

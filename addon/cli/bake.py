@@ -53,7 +53,7 @@ def run(args):
         summary = bake.reconstruct_range(obj, model, args.take, args.mode, args.interpolation)
     else:
         summary = bake.bake(obj, model, args.frame, args.frames, args.mode, args.interpolation)
-    saved_blend(args.out)
+    saved_blend(args.out, keep_previous=True)   # onto its own --blend: the previous file as .blend1
     summary["blend"] = str(args.out)
     if not args.json:
         print(f"baked {summary['frames_baked']} frames ({summary['first_frame']}..{summary['last_frame']}) "

@@ -53,9 +53,11 @@ def writable_output(path):
     return p
 
 
-def saved_blend(path):
+def saved_blend(path, keep_previous=False):
     """Save the open scene as ``path`` through a temporary file renamed when complete: a full disk
-    or a failed save never leaves a half-written .blend or replaces the one there."""
+    or a failed save never leaves a half-written .blend or replaces the one there. With
+    keep_previous, a file already there is kept as ``path``1 (``x.blend1``), as Blender's own save
+    does."""
     import bpy
 
     from ...model import files
@@ -64,5 +66,73 @@ def saved_blend(path):
         bpy.ops.wm.save_as_mainfile(filepath=str(tmp), copy=True, compress=False)
         if not tmp.exists():
             raise DualPoseError(f"Blender could not save {p}: check the free space on its disk")
+        if keep_previous and p.is_file():
+            _keep_previous(p)
     return p
 
+
+def _keep_previous(p):
+    """x.blend -> x.blend1 (a hard link, so x.blend stays in place until the new one replaces it)."""
+    import os
+    import shutil
+    previous = p.with_name(p.name + "1")
+    tmp = p.with_name(f".{p.name}1.{os.getpid()}.tmp")
+    try:
+        os.link(p, tmp)
+    except OSError:   # a file system without hard links: a copy
+        shutil.copy2(p, tmp)
+    os.replace(tmp, previous)
+
+
+
+# Which options name inputs and which outputs, per command (the options' `dest`): an output that
+# is an input is refused before any work (`eval --json D/clip.pt` replaced a clip with a report).
+# bake --out may be its own --blend: the previous file is kept as .blend1 (bake.py).
+IO = {
+    "synth": (("bvh", "blend"), ("out", "plot")),
+    "train": (("data", "root_from"), ("out",)),
+    "eval": (("model", "data", "bvh"), ("json", "root_plot")),
+    "table": (("data",), ("out", "png")),
+    "live": (("model",), ("record", "take")),   # an existing --record/--take needs --force (live.py)
+    "replay": (("take", "bvh"), ()),
+    "bake": (("bvh", "model", "take"), ("out",)),
+    "demo": (("bvh", "model"), ("out",)),
+    "build": ((), ("out",)),
+}
+_SVG = ("plot", "png", "root_plot")   # a chart named x.png is written as x.svg
+
+
+def _given(value):
+    values = value if isinstance(value, (list, tuple)) else [value]
+    return [pathlib.Path(v) for v in values if isinstance(v, (str, pathlib.Path)) and str(v) not in ("", "-")]
+
+
+def _same(a, b):
+    try:
+        return a.resolve() == b.resolve() or (a.exists() and b.exists() and a.samefile(b))
+    except OSError:
+        return False
+
+
+def _inside(path, folder):
+    try:
+        return folder.is_dir() and path.resolve().is_relative_to(folder.resolve())
+    except OSError:
+        return False
+
+
+def check_outputs(args):
+    """Raise UsageError when an output option names one of the command's inputs: the same file
+    (through any link), a file inside an input folder, or an input folder itself."""
+    inputs, outputs = IO.get(args.command, ((), ()))
+    given_inputs = [(dest, p) for dest in inputs for p in _given(getattr(args, dest, None))]
+    for dest in outputs:
+        for out in _given(getattr(args, dest, None)):
+            candidates = [out] + ([out.with_suffix(".svg")] if dest in _SVG else [])
+            for inp_dest, inp in given_inputs:
+                for o in candidates:
+                    clash = _same(o, inp) or (o.is_file() and _inside(o, inp))
+                    if clash:
+                        raise UsageError(f"--{dest.replace('_', '-')} {out} would replace the input "
+                                         f"--{inp_dest.replace('_', '-')} {inp}: write the output elsewhere",
+                                         f"dualpose {args.command}")

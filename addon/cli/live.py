@@ -43,6 +43,8 @@ def add_parser(sub):
     p.add_argument("--wait", type=float_in(0.0), default=0.0, help="wait up to this long for the ports to appear")
     p.add_argument("--record", metavar="OUT.blend", help="bake the shown poses into an action, save the .blend")
     p.add_argument("--take", metavar="OUT.take", help="record the raw take (written as it happens)")
+    p.add_argument("--force", action="store_true",
+                   help="replace an existing --record (kept as .blend1) or --take")
     p.add_argument("--ahead", type=int_in(0, 30), default=0, help="show the prediction K frames ahead (0-30)")
     p.add_argument("--root-motion", choices=("world", "in_place"), default="world",
                    help="world: the avatar travels (foot contact + root velocity); in_place: on the spot")
@@ -68,6 +70,15 @@ def check(args):
         args.bound = portmap.bind(args.sites, args.port, args.protocol, args.ids)
     except DualPoseError as exc:
         raise UsageError(str(exc), "dualpose live") from None
+    if not args.force:   # a recording never silently replaces a file (a take's journal included)
+        for flag, out in (("--record", args.record), ("--take", args.take)):
+            if not out:
+                continue
+            # a take's journal is TAKE.jsonl (core/take.py, which loads torch: not imported here)
+            there = [p for p in (out, out + ".jsonl")[:2 if flag == "--take" else 1] if os.path.lexists(p)]
+            if there:
+                raise UsageError(f"{flag} {out}: {there[0]} already exists; give a new name, or add --force "
+                                 "to replace it", "dualpose live")
 
 
 def list_ports(args):
@@ -131,7 +142,7 @@ def run(args):
             live.store_calibration(obj, sites, loop.session.calibration)
         if args.record:
             record_action(obj, loop.take)
-            saved_blend(os.path.abspath(args.record))
+            saved_blend(os.path.abspath(args.record), keep_previous=True)
     except Exception as exc:   # the performance is in the take: keep it and say where
         kept = f"; the take is kept at {take_path} (bake it with `dualpose bake --range --take`)" \
             if take_path and os.path.exists(take_path) else ""

@@ -227,3 +227,20 @@ def test_knee_hinge_on_sixd_changes_only_the_hips_and_knees():
     assert torch.equal(out[..., others, :], x[..., others, :])
     from dualpose.model.rotations import matrix_from_sixd
     assert torch.allclose(matrix_from_sixd(out), hinge.knees(local), atol=1e-9)
+    # By hand: a knee bent 40 degrees about x and twisted 10 about z, under a thigh turned 20
+    # about z. The twist is dropped: the nearest rotation about x to Rx(a) Rz(b) is Rx(a) (its
+    # y-z block gives atan2(sin a (1 + cos b), cos a (1 + cos b)) = a), and the thigh takes the
+    # difference so the shank's global rotation, Rz(20) Rx(40) Rz(10), is unchanged.
+    def rx(deg):
+        c, s = math.cos(math.radians(deg)), math.sin(math.radians(deg))
+        return torch.tensor([[1.0, 0, 0], [0, c, -s], [0, s, c]], dtype=torch.float64)
+
+    def rz(deg):
+        c, s = math.cos(math.radians(deg)), math.sin(math.radians(deg))
+        return torch.tensor([[c, -s, 0], [s, c, 0], [0, 0, 1.0]], dtype=torch.float64)
+    pose = torch.eye(3, dtype=torch.float64).repeat(22, 1, 1)
+    (hip, knee), _ = hinge.KNEES
+    pose[hip], pose[knee] = rz(20), rx(40) @ rz(10)
+    got = matrix_from_sixd(hinge.knees_sixd(sixd_from_matrix(pose)))
+    assert torch.allclose(got[knee], rx(40), atol=1e-9)
+    assert torch.allclose(got[hip], rz(20) @ rx(40) @ rz(10) @ rx(-40), atol=1e-9)

@@ -237,7 +237,13 @@ def test_bundled_model_matches_the_current_synthesis(scene, mocap):
 
 def test_bench_synth_smoke(scene, mocap):
     from dualpose.addon.bench.synth import bench_synth
-    r = bench_synth(mocap / "cmu_cgspeed_mb" / "02_01.bvh")
-    # The two sampling paths agree; the ratio is the bench's figure, only its sign is checked here.
-    assert r["bones"] == 31 and r["frames"] > 100 and r["ratio"] > 0
+    path = mocap / "cmu_cgspeed_mb" / "02_01.bvh"
+    r = bench_synth(path)
+    # Against the file itself: its joints and its "Frames:" line.
+    text = path.read_text().splitlines()
+    frames = next(int(ln.split()[1]) for ln in text if ln.startswith("Frames:"))
+    assert r["bones"] == sum(ln.split()[0] in ("ROOT", "JOINT") for ln in text if ln.strip()) and r["frames"] == frames
+    # Relations that hold however loaded the machine (the speeds themselves are the bench's job):
+    # the ratio is the two rates' quotient, and the two sampling paths agree.
+    assert r["ratio"] == pytest.approx(r["torch_frames_per_s"] / r["blender_frames_per_s"], rel=0.02, abs=0.1)
     assert r["max_position_diff_m"] < 1e-4

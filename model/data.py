@@ -10,9 +10,11 @@ from .dataset import ACC, ROT
 from .errors import DualPoseError
 
 WINDOW, FUTURE = 50, 30
-# The project's validation subjects (CMU 8 walks, CMU 10 kicks, the Indian dance), never trained on
-# by the bundled model or Table 1.
-VAL_SUBJECTS = ("cmu8", "cmu10", "indian")
+# The project's validation subjects, never trained on by the bundled model or Table 1: whole
+# performers over six motion kinds (docs/benchmarks.md): CMU 8 (walks), 9 (runs, a navigation
+# walk), 10 (kicks), 3 (uneven-terrain walks, CC3 rig), 55 (a whirling dance, FBX-made rig) and the
+# HDM05 actor dg (floor work, squats, reaching, kicks, hops, a jog).
+VAL_SUBJECTS = ("cmu8", "cmu9", "cmu10", "cmu3", "cmu55", "hdm_dg")
 MIN_HISTORY = 20   # frames a padded short training clip must have before a window's last frame
 
 
@@ -35,16 +37,55 @@ def subject_of(source):
     """Group key so every clip of one performer lands on one side of the split.
 
     CMU trials are named SS_TT (or SSS_TT for iClone): both copies of 02_01 share
-    subject 2. acLSTM dance/martial files are one performer per style.
+    subject 2. acLSTM dance/martial files are one performer per style. The salsa partners
+    (CMU 60 and 61, and acLSTM's salsa, which is CMU 60) danced together: one group. HDM05
+    clips are HDM_<actor>_<motion>_...: one group per actor.
     """
     stem = pathlib.Path(str(source.get("file", ""))).stem
+    m = re.match(r"^hdm_([a-z]+)_", stem, re.IGNORECASE)
+    if m:
+        return f"hdm_{m.group(1).lower()}"
     m = re.match(r"^0*(\d+)_\d+", stem)
     if m:
-        return f"cmu{int(m.group(1))}"
+        subject = f"cmu{int(m.group(1))}"
+        return "salsa" if subject in SALSA else subject
     m = re.match(r"^([a-z]+)_\d+$", stem)
     if m:
         return m.group(1)
     return stem
+
+
+SALSA = ("cmu60", "cmu61")
+# Motion kinds, for a validation set that measures more than one style and for per-kind
+# figures: CMU subjects by the CMU index, a few trials by their own description.
+KINDS = ("walk", "run", "kicks_sports", "everyday", "floor", "salsa", "indian", "modern")
+_SUBJECT_KIND = {"cmu1": "kicks_sports", "cmu3": "walk", "cmu5": "modern", "cmu6": "kicks_sports",
+                 "cmu8": "walk", "cmu9": "run", "cmu10": "kicks_sports", "cmu11": "kicks_sports",
+                 "cmu13": "everyday", "cmu35": "walk", "cmu36": "walk", "cmu37": "walk", "cmu38": "walk",
+                 "cmu39": "walk", "cmu49": "floor", "cmu55": "modern", "cmu62": "everyday", "salsa": "salsa",
+                 "indian": "indian", "martial": "kicks_sports"}
+_TRIAL_KIND = {"cmu2": {1: "walk", 2: "walk", 3: "run", 4: "kicks_sports", 5: "kicks_sports",
+                        6: "kicks_sports", 7: "kicks_sports", 8: "kicks_sports", 9: "kicks_sports",
+                        10: "everyday"},
+               "cmu9": {12: "walk"}, "cmu35": {t: "run" for t in range(17, 27)}, "cmu38": {3: "run"},
+               "cmu13": {t: "kicks_sports" for t in (10, 11, 13, 14, 15, 16, 32, 39, 40, 41, 42)}}
+# HDM05 motion names (HDM_<actor>_<motion>_...), by their start
+_HDM_KIND = (("lieDown", "floor"), ("depositFloor", "floor"), ("sitDown", "floor"), ("squat", "everyday"),
+             ("grab", "everyday"), ("deposit", "everyday"), ("kick", "kicks_sports"), ("throw", "kicks_sports"),
+             ("jog", "run"), ("run", "run"), ("elbowToKnee", "kicks_sports"), ("hop", "kicks_sports"),
+             ("jump", "kicks_sports"), ("rotateArms", "kicks_sports"), ("sneak", "walk"), ("walk", "walk"))
+
+
+def kind_of(source):
+    """The motion kind of a clip (one of KINDS), or "other" for a name the tables do not know."""
+    stem = pathlib.Path(str(source.get("file", ""))).stem
+    subject = subject_of(source)
+    if subject.startswith("hdm_"):
+        motion = stem.split("_", 2)[2] if stem.count("_") >= 2 else ""
+        return next((k for start, k in _HDM_KIND if motion.lower().startswith(start.lower())), "other")
+    m = re.match(r"^0*\d+_0*(\d+)", stem)
+    trial = int(m.group(1)) if m else None
+    return _TRIAL_KIND.get(subject, {}).get(trial) or _SUBJECT_KIND.get(subject, "other")
 
 
 def split_by_subject(clips, val_fraction=0.1, seed=0, val_subjects=None):

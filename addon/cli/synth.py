@@ -11,8 +11,11 @@ from .common import add_json_flag, existing_file
 def add_parser(sub):
     p = sub.add_parser("synth", help="synthesize IMU datasets (.pt per clip) from mocap")
     src = p.add_mutually_exclusive_group(required=True)
-    src.add_argument("--bvh", nargs="+", metavar="FILE", help="BVH files to import and synthesize")
+    src.add_argument("--bvh", nargs="+", metavar="FILE", help="BVH files (or AMC files) to import and synthesize")
+    src.add_argument("--amc", nargs="+", metavar="FILE", help="ASF/AMC motions (CMU's and HDM05's format)")
     src.add_argument("--blend", metavar="FILE", help="a .blend holding the armature")
+    p.add_argument("--asf", metavar="FILE", help="the ASF skeleton of the --amc motions (default: the .asf "
+                   "beside each, e.g. HDM_bd.asf for HDM_bd_*.amc)")
     p.add_argument("--armature", help="armature object name (with --blend)")
     p.add_argument("--action", help="action name (default: the armature's own, or every action with --all)")
     p.add_argument("--layout", type=int, choices=(6, 8, 10, 12), default=6, help="sensor layout")
@@ -32,8 +35,8 @@ def add_parser(sub):
 def _clips_from_bvh(args):
     from ...model import dataset
     from ..blender import animdata, sources
-    for path in args.bvh:
-        obj, fps = sources.armature_from_bvh(existing_file(path), args.layout)
+    for path in args.bvh or args.amc:
+        obj, fps = sources.armature_from_bvh(existing_file(path), args.layout, args.asf)
         yield obj, animdata.action_of(obj), fps, {"file": str(path), "licence": dataset.licence_tag(path)}
 
 
@@ -52,18 +55,21 @@ def _clips_from_blend(args):
 
 
 def run(args):
-    for path in args.bvh or ():   # every input and the output folder checked before any work
+    inputs = args.bvh or args.amc
+    if args.asf:
+        existing_file(args.asf)
+    for path in inputs or ():   # every input and the output folder checked before any work
         existing_file(path)
     if pathlib.Path(args.out).exists() and not pathlib.Path(args.out).is_dir():
         raise DualPoseError(f"--out {args.out} is a file, not a folder: give a folder for the clips")
     torch_env.require_torch()
     from ...model import dataset, imu
     from ..blender import synth
-    sources = _clips_from_bvh(args) if args.bvh else _clips_from_blend(args)
+    sources = _clips_from_bvh(args) if inputs else _clips_from_blend(args)
     files, frames, seconds, t0 = [], 0, 0.0, time.perf_counter()
-    count = len(args.bvh) if args.bvh else 1
+    count = len(inputs) if inputs else 1
     # One output file per clip: names that would collide get a suffix (decided before any work).
-    names = dataset.unique_names([{"file": str(p)} for p in args.bvh]) if args.bvh else [None]
+    names = dataset.unique_names([{"file": str(p)} for p in inputs]) if inputs else [None]
     with Progress("synth", count) as progress:
         for i, (obj, action, fps, source) in enumerate(sources):
             clip = synth.synthesize(obj, action=action, fps=fps, method=args.method, source=source,

@@ -213,10 +213,12 @@ class FastPoseModel:
     def macs(self):
         return self.model.net.macs()
 
-    def outputs(self, z, h=None, seq_qv=None, raw=None):
+    def outputs(self, z, h=None, seq_qv=None, raw=None, steps=True):
         """z [S, N, F] normalised, h [3, 3] heading or None, raw [S, N, F] the window before
         normalisation (the model's output step may read it) -> (pose [1 + future, J, 6],) plus,
-        with the root heads, contact probabilities [1 + future, 2] and velocity [1 + future, 3]."""
+        with the root heads, contact probabilities [1 + future, 2] and velocity [1 + future, 3].
+        steps=False: the pose in the world frame before the model's output steps (live runs its
+        own forms of them: streaming.LiveSteps)."""
         s = self.frames
         zf = z.reshape(s, -1)
         xs = zf + self.pe
@@ -228,7 +230,7 @@ class FastPoseModel:
         x = x[-self.tail:].unsqueeze(0)
         out = self.head(x)
         hb = None if h is None else h.unsqueeze(0)
-        finish = getattr(self.model, "_output", None)
+        finish = getattr(self.model, "_output", None) if steps else None
         if finish is not None:
             pose = finish(out, hb, None if raw is None else raw.unsqueeze(0))[0]
         else:

@@ -15,10 +15,12 @@ So the lock fades in and out with the contact probability and never snaps. ``Foo
 the online form (live, one frame at a time); ``fuse_and_lock`` fuses a clip's root path and
 locks its feet on it (bake, bake --range, eval).
 """
+import math
+
 import torch
 
 from . import skeleton, translation
-from .translation import FOOT, HIGH, LOW, smoothstep
+from .translation import HIGH, LOW, smoothstep
 
 LEGS = torch.tensor([[skeleton.INDEX[f"{side}_{j}"] for side in ("left", "right")]
                      for j in ("hip", "knee", "ankle")])   # [3, 2]: thigh, shank, foot joint per leg
@@ -126,47 +128,115 @@ def _legs_example():
             torch.tensor([LOW, HIGH], dtype=d))
 
 
-def live_tick(local, contact, velocity, position, before, travel, planted, targets, scalars, bounds, offsets):
-    """One live tick with the network's heads (pure): the tracker's step (translation.advance) on
-    the pose's foot points, then FootLock.step's lock (lock_legs) on its root. local [J, 3, 3]
-    float32, contact [2], velocity [3]; the tracker's (position, feet, travel), the lock's
-    (planted, targets), the tracker's scalars, the lock's (low, high) bounds, the skeleton's
-    offsets -> (position, shown local [J, 3, 3] float32, feet, travel, planted, targets)."""
-    pose = local.double()
-    feet = translation.feet_relative(pose)
-    contact = contact.double()
-    position, travel = translation.advance(position, before, travel, feet, contact, velocity.double(), pose[0],
-                                           scalars)
-    shown, planted, targets = lock_legs(pose, position, contact, planted, targets, offsets, bounds)
-    return position, shown.to(local.dtype), feet, travel, planted, targets
-
-
-def _tick_example():
-    local, root, _, planted, targets, offsets, bounds = _legs_example()
-    d = torch.float64
-    g = torch.Generator().manual_seed(1)
-    return (local.float(), torch.tensor([0.95, 0.3]), torch.tensor([0.3, 1.1, 0.0]), root,
-            translation.feet_relative(local) + 0.01, torch.randn(2, 2, generator=g, dtype=d) * 0.01, planted,
-            targets, torch.tensor([FOOT, 1 / 60, 1 / 60, 0.0, LOW, HIGH], dtype=d), bounds, offsets)
-
-
 class LiveRoot:
     """Live root motion with the network's heads: ``step`` = tracker.step on the pose's feet, then
-    lock.step on its root (the same values), as one traced graph; the tracker and the lock keep
-    the state, so a tick on another path (a filled gap: the fallback) goes on from it."""
+    lock.step on its root (the same values), on Python floats (translation.advance_floats,
+    lock_floats): a tick's few 3-vectors cost less as floats than as ~150 torch ops, traced or
+    not. The tracker and the lock keep the state (tensors), so a tick on another path (a filled
+    gap: the fallback) goes on from it. ``probe``: a stage clock (bench tick) or None."""
 
     def __init__(self, tracker, lock):
-        from .fastnet import traced_once
         self.tracker, self.lock = tracker, lock
-        self.tick = traced_once(live_tick, _tick_example)
+        self.offsets = [tuple(o) for o in skeleton.OFFSETS]
+        self.probe = None
 
     def step(self, local, contact, velocity, foot, frames=1):
         """-> (pelvis position [3], shown local [J, 3, 3]); the tracker must have its first frame."""
         tr, lock = self.tracker, self.lock
-        tr.position, shown, tr.feet, tr.travel, lock.planted, lock.targets = self.tick(
-            local, contact, velocity, tr.position, tr.feet, tr.travel, lock.planted, lock.targets,
-            tr.scalars(foot, frames), lock.bounds, lock.offsets)
+        rows = translation.chain_floats(local)
+        feet, legs = translation.feet_floats(rows, self.offsets)
+        contact, velocity = contact.tolist(), velocity.tolist()
+        scalars = (foot, min(1.0, frames / (translation.TURN * tr.fps)), frames / tr.fps, tr.floor, tr.low,
+                   tr.high)
+        position, travel = translation.advance_floats(tr.position.tolist(), tr.feet.tolist(), tr.travel.tolist(),
+                                                      feet, contact, velocity, rows[0], scalars)
+        d = torch.float64
+        tr.position = torch.tensor(position, dtype=d)
+        tr.feet, tr.travel = torch.tensor(feet, dtype=d), torch.tensor(travel, dtype=d)
+        if self.probe is not None:
+            self.probe.mark("tracker")
+        low, high = lock.bounds.tolist()
+        shown, planted, targets = lock_floats(local, rows, legs, position, contact, lock.planted.tolist(),
+                                              lock.targets.tolist(), self.offsets, low, high)
+        lock.planted, lock.targets = torch.tensor(planted), torch.tensor(targets, dtype=d)
+        if self.probe is not None:
+            self.probe.mark("foot lock")
         return tr.position.clone(), shown
+
+
+def _cross(a, b):
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+def _dot(a, b):
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def _rot_floats(axis, angle):
+    """_rotation on floats: Rodrigues about a unit axis, a 9-tuple."""
+    x, y, z = axis
+    c, s = math.cos(angle), math.sin(angle)
+    v = 1 - c
+    return (c + v * x * x, -s * z + v * x * y, s * y + v * x * z,
+            s * z + v * y * x, c + v * y * y, -s * x + v * y * z,
+            -s * y + v * z * x, s * x + v * z * y, c + v * z * z)
+
+
+def _turn_floats(a, b):
+    axis = _cross(a, b)
+    sin = _dot(axis, axis) ** 0.5
+    angle = math.atan2(sin, _dot(a, b)) if sin > _EPS else 0.0
+    k = max(sin, _EPS)
+    return _rot_floats((axis[0] / k, axis[1] / k, axis[2] / k), angle)
+
+
+def _two_bone_floats(hip, thigh, shank, u0, v0, target):
+    """two_bone on floats (one leg)."""
+    mv, mm = translation.mat_vec, translation.mat_mul
+    u, v = mv(thigh, u0), mv(shank, v0)
+    l1, l2 = _dot(u, u) ** 0.5, _dot(v, v) ** 0.5
+    to = (target[0] - hip[0], target[1] - hip[1], target[2] - hip[2])
+    d = min(max(_dot(to, to) ** 0.5, abs(l1 - l2) + _EPS), l1 + l2 - _EPS)
+    want = math.acos(min(max((d * d - l1 * l1 - l2 * l2) / (2 * l1 * l2), -1.0), 1.0))
+    now = math.acos(min(max(_dot(u, v) / (l1 * l2), -1.0), 1.0))
+    hinge = _cross(u, v)
+    size = _dot(hinge, hinge) ** 0.5
+    hinge = (hinge[0] / size, hinge[1] / size, hinge[2] / size) if size > _EPS else (thigh[0], thigh[3], thigh[6])
+    bend = _rot_floats(hinge, want - now)
+    bv = mv(bend, v)
+    swing = _turn_floats((u[0] + bv[0], u[1] + bv[1], u[2] + bv[2]), to)
+    return mm(swing, thigh), mm(mm(swing, bend), shank)
+
+
+def lock_floats(local, rows, legs, root, contact, planted, targets, offsets, low, high):
+    """lock_legs on floats, from translation.feet_floats' legs: (shown local [J, 3, 3] in local's
+    dtype, only the locked legs' joints rewritten; planted [2]; targets [2][3])."""
+    h, k, a = LEGS.tolist()
+    planted_now, new_targets, fixed, joints = [], [], [], []
+    pelvis = rows[0]
+    for f in range(2):
+        x = (contact[f] - low) / (high - low)
+        s = translation._smooth(x)
+        thigh, shank, foot, hip_rel = legs[f]
+        hip = (root[0] + hip_rel[0], root[1] + hip_rel[1], root[2] + hip_rel[2])
+        ankle = translation._add(translation._add(hip, translation.mat_vec(thigh, offsets[k[f]])),
+                                 translation.mat_vec(shank, offsets[a[f]]))
+        target = list(targets[f])
+        if s > 0 and not planted[f]:
+            target = list(ankle)
+        new_targets.append(target)
+        planted_now.append(s > 0)
+        if s > 0:
+            goal = tuple(ankle[i] + s * (target[i] - ankle[i]) for i in range(3))
+            thigh, shank = _two_bone_floats(hip, thigh, shank, offsets[k[f]], offsets[a[f]], goal)
+            fixed += [translation.mat_tmul(pelvis, thigh), translation.mat_tmul(thigh, shank),
+                      translation.mat_tmul(shank, foot)]
+            joints += [h[f], k[f], a[f]]
+    if not joints:
+        return local, planted_now, new_targets
+    shown = local.clone()
+    shown[joints] = torch.tensor(fixed, dtype=local.dtype).view(-1, 3, 3)
+    return shown, planted_now, new_targets
 
 
 def needed(source):

@@ -12,7 +12,10 @@ first (SPREAD): a network that has the forearm wrong mostly has the upper arm wr
 way, so putting the whole correction into the elbow bends it where the arm is not.
 """
 
+import math
+
 import torch
+import torch.nn.functional as fn
 
 from . import skeleton
 from .config import SENSED_MODES
@@ -145,3 +148,164 @@ def impose_sixd(out6, window, sites, mode="carry", spread=False):
         moved = _carry(fixed[:, changed], cur[:, changed], future, DECAY_FRAMES if mode == "decay" else None)
         out[:, 1:, changed] = sixd_from_matrix(moved).to(out6.dtype)
     return out
+
+
+# --- the live form: the same step at batch 1, the current frame on Python floats ---------------
+
+def _mm(a, b):
+    a0, a1, a2, a3, a4, a5, a6, a7, a8 = a
+    b0, b1, b2, b3, b4, b5, b6, b7, b8 = b
+    return (a0 * b0 + a1 * b3 + a2 * b6, a0 * b1 + a1 * b4 + a2 * b7, a0 * b2 + a1 * b5 + a2 * b8,
+            a3 * b0 + a4 * b3 + a5 * b6, a3 * b1 + a4 * b4 + a5 * b7, a3 * b2 + a4 * b5 + a5 * b8,
+            a6 * b0 + a7 * b3 + a8 * b6, a6 * b1 + a7 * b4 + a8 * b7, a6 * b2 + a7 * b5 + a8 * b8)
+
+
+def _t(a):
+    return (a[0], a[3], a[6], a[1], a[4], a[7], a[2], a[5], a[8])
+
+
+_EYE = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
+
+
+def _axis_angle(m):
+    """(unit axis or None, angle) of a 9-tuple rotation, as ``fractions`` reads it."""
+    v = (m[7] - m[5], m[2] - m[6], m[3] - m[1])
+    s = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]) ** 0.5   # 2 sin(angle)
+    angle = math.atan2(s / 2, (m[0] + m[4] + m[8] - 1) / 2)
+    return ((v[0] / s, v[1] / s, v[2] / s) if s > 1e-6 else None), angle
+
+
+def _frac(m, t):
+    """fractions(m, t) for one rotation and one fraction."""
+    axis, angle = _axis_angle(m)
+    if axis is None:
+        return _EYE
+    x, y, z = axis
+    c, s = math.cos(angle * t), math.sin(angle * t)
+    v = 1 - c
+    return (c + v * x * x, -s * z + v * x * y, s * y + v * x * z,
+            s * z + v * y * x, c + v * y * y, -s * x + v * y * z,
+            -s * y + v * z * x, s * x + v * z * y, c + v * z * z)
+
+
+def _gram(d):
+    """matrix_from_sixd of one 6-vector, a 9-tuple."""
+    a0, a1, a2, b0, b1, b2 = d
+    n = max((a0 * a0 + a1 * a1 + a2 * a2) ** 0.5, 1e-12)
+    x0, x1, x2 = a0 / n, a1 / n, a2 / n
+    dot = x0 * b0 + x1 * b1 + x2 * b2
+    y0, y1, y2 = b0 - dot * x0, b1 - dot * x1, b2 - dot * x2
+    n = max((y0 * y0 + y1 * y1 + y2 * y2) ** 0.5, 1e-12)
+    y0, y1, y2 = y0 / n, y1 / n, y2 / n
+    return (x0, y0, x1 * y2 - x2 * y1, x1, y1, x2 * y0 - x0 * y2, x2, y2, x0 * y1 - x1 * y0)
+
+
+def _globals_f(rows, joints, known):
+    glob = {}
+    for j in _ancestors(joints):
+        p = skeleton.PARENTS[j]
+        glob[j] = known[j] if j in known else rows[j] if p < 0 else _mm(glob[p], rows[j])
+    return glob
+
+
+def correct_floats(rows, measured, joints, spread):
+    """_correct on 9-tuples: rows {joint: local} (every ancestor of a sensed joint), measured
+    [N] world rotations -> (rows updated in place, the joints whose local changed)."""
+    by_joint = {j: k for k, j in enumerate(joints)}
+    known = {}
+    if spread:
+        if 0 in by_joint:
+            rows[0] = known[0] = measured[by_joint[0]]
+        for stage in SPREAD:
+            chains = {skeleton.INDEX[n]: [(skeleton.INDEX[a], share) for a, share in c] for n, c in stage.items()
+                      if skeleton.INDEX[n] in by_joint}
+            if not chains:
+                continue
+            glob = _globals_f(rows, sorted(chains), known)
+            for j in sorted(chains):
+                target = measured[by_joint[j]]
+                correction = _mm(target, _t(glob[j]))
+                turned = {a: _mm(_frac(correction, share), glob[a]) for a, share in chains[j]}
+                turned[j] = target
+                for k in sorted(turned):
+                    rows[k] = _mm(_t(turned.get(skeleton.PARENTS[k], glob.get(skeleton.PARENTS[k]))), turned[k])
+                known.update(turned)
+    changed = sorted(known)
+    rest = [j for j in joints if j not in changed]
+    if rest:
+        fixed = {j: measured[by_joint[j]] for j in rest}
+        glob = _globals_f(rows, rest, fixed)
+        for j in rest:
+            p = skeleton.PARENTS[j]
+            rows[j] = fixed[j] if p < 0 else _mm(_t(glob[p]), fixed[j])
+    return rows, sorted(set(changed) | set(joints))
+
+
+def _carry_live(out6, fixed6, idx, delta, weights):
+    """out6 [T, J, 6] with the changed joints ``idx`` [K] set: frame 0 to fixed6 [K, 6], later
+    frames turned by their share of each current correction (delta: axis·angle [K, 3], weights
+    [T - 1] the share per frame; all ones for "carry"). Only the first two columns of each
+    future rotation are made and turned: the 6D values need no third."""
+    f6 = out6[1:, idx]                                                # [T-1, K, 6]
+    a, b = f6[..., :3], f6[..., 3:]
+    x = fn.normalize(a, dim=-1)
+    y = fn.normalize(b - (x * b).sum(-1, keepdim=True) * x, dim=-1)
+    cols = torch.stack((x, y), -1)                                    # [T-1, K, 3, 2]
+    angle = delta.norm(dim=-1)                                        # [K]
+    axis = delta / angle.clamp(min=1e-12)[:, None]
+    zero = torch.zeros_like(angle)
+    k = torch.stack((zero, -axis[:, 2], axis[:, 1], axis[:, 2], zero, -axis[:, 0],
+                     -axis[:, 1], axis[:, 0], zero), -1).view(-1, 3, 3)   # [K, 3, 3]
+    kc = k @ cols
+    kkc = k @ kc
+    theta = weights[:, None] * angle                                  # [T-1, K]
+    moved = cols + theta.sin()[..., None, None] * kc + (1 - theta.cos())[..., None, None] * kkc
+    out = out6.clone()
+    out[0, idx] = fixed6
+    out[1:, idx] = moved.transpose(-1, -2).reshape(moved.shape[0], -1, 6)
+    return out
+
+
+class LiveSensed:
+    """``impose_sixd`` for live (batch 1, one window's output [1 + future, J, 6]): the current
+    frame's chain solved on Python floats (about 30 small rotations, where torch would spend
+    more on dispatch than on arithmetic), the forecast's carry as one traced graph of ~25 ops.
+    The same values as impose_sixd within float32 rounding (tests/test_tick.py)."""
+
+    def __init__(self, sites, mode="carry", spread=False, future=30):
+        self.mode, self.spread = mode, spread
+        self.joints = sensed_joints(sites)
+        self.need = _ancestors(self.joints)
+        rows = {j: _EYE for j in self.need}
+        self.changed = correct_floats(rows, [_EYE] * len(self.joints), self.joints, spread)[1]
+        self.idx = torch.tensor(self.changed)
+        t = torch.arange(1, future + 1, dtype=torch.float32)
+        self.weights = torch.exp(-t / DECAY_FRAMES) if mode == "decay" else torch.ones(future)
+        from .fastnet import traced
+        k = len(self.changed)
+        g = torch.Generator().manual_seed(0)
+        example = (torch.randn(1 + future, len(skeleton.PARENTS), 6, generator=g), torch.randn(k, 6, generator=g),
+                   self.idx, 0.3 * torch.randn(k, 3, generator=g), self.weights)
+        self.carry = traced(lambda *a: (_carry_live(*a),), [example])[0]
+
+    def __call__(self, out6, last):
+        """out6 [1 + future, J, 6] (the unheaded output), last [N, 15] the window's newest raw frame."""
+        if self.mode == "off":
+            return out6
+        cur6 = out6[0, self.need].tolist()
+        rows = {j: _gram(d) for j, d in zip(self.need, cur6, strict=True)}
+        cur = dict(rows)
+        measured = [tuple(m) for m in last[:, :9].tolist()]
+        rows, _ = correct_floats(rows, measured, self.joints, self.spread)
+        fixed6, delta = [], []
+        for j in self.changed:
+            m = rows[j]
+            fixed6.append((m[0], m[3], m[6], m[1], m[4], m[7]))
+            axis, angle = _axis_angle(_mm(m, _t(cur[j])))
+            delta.append((0.0, 0.0, 0.0) if axis is None else (axis[0] * angle, axis[1] * angle, axis[2] * angle))
+        fixed6 = torch.tensor(fixed6, dtype=out6.dtype)
+        if self.mode not in ("carry", "decay") or out6.shape[0] < 2:
+            out = out6.clone()
+            out[0, self.idx] = fixed6
+            return out
+        return self.carry(out6, fixed6, self.idx, torch.tensor(delta, dtype=out6.dtype), self.weights)[0]

@@ -11,10 +11,21 @@ def anchor(out, frames):
     present and leaves the far forecast as it was. frames = 0: unchanged."""
     if not frames:
         return out
-    k = torch.arange(1, out.shape[-3], dtype=out.dtype, device=out.device)
-    b = (1 - torch.exp(-(k / float(frames)) ** 2))[:, None, None]
+    b = anchor_weights(out.shape[-3], frames, out.dtype, out.device)
     cur = out[..., :1, :, :]
     return torch.cat((cur, cur + b * (out[..., 1:, :, :] - cur)), -3)
+
+
+_WEIGHTS = {}
+
+
+def anchor_weights(length, frames, dtype=torch.float32, device="cpu"):
+    """anchor's b_k [length - 1, 1, 1], made once per shape (they depend on the settings only)."""
+    key = (length, float(frames), dtype, str(device))
+    if key not in _WEIGHTS:
+        k = torch.arange(1, length, dtype=dtype, device=device)
+        _WEIGHTS[key] = (1 - torch.exp(-(k / float(frames)) ** 2))[:, None, None]
+    return _WEIGHTS[key]
 
 
 class OutputFilter:

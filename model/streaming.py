@@ -83,6 +83,9 @@ class FastStreamingPredictor(StreamingPredictor):
         self.cache = FrameCache(self.fast) if self.incremental else None
         width = self.cache.parts(torch.zeros(model.sensors, model.features)).shape[1] if self.cache else 0
         self.parts = torch.zeros(2 * self.frames, 3, width)
+        # The output steps in their live forms (LiveSteps), where the model's are PoseModel's own.
+        self.steps = LiveSteps.of(model, self.future) if self.cache is not None else None
+        self.probe = None   # a stage clock (addon/bench/tick.py) or None
         self.tick, self.traced = self._tick, False
         if self.cache is not None and trace:
             self.tick, self.traced = traced(self._tick, [self._example(seed) for seed in (0, 1)])
@@ -104,7 +107,7 @@ class FastStreamingPredictor(StreamingPredictor):
         coef, h = c.coefficients(raw[-1])
         mixed = torch.matmul(coef, parts)        # [S, N·F + 3d]
         z = mixed[:, :c.width].reshape(self.frames, self.fast.sensors, -1)
-        return self.fast.outputs(z, h, mixed[:, c.width:] + c.pe_proj, raw)
+        return self.fast.outputs(z, h, mixed[:, c.width:] + c.pe_proj, raw, steps=self.steps is None)
 
     def append(self, frame):
         pos = self.pos
@@ -129,4 +132,55 @@ class FastStreamingPredictor(StreamingPredictor):
                 out = self.tick(self.parts[lo:lo + s], raw)
             if len(out) == 3:
                 self.root_out = out[1:]
-            return self._filtered(out[0])
+            pose, probe = out[0], self.probe
+            if probe is not None:
+                probe.mark("network")
+            if self.cache is not None and self.steps is not None:
+                pose = self.steps(pose, raw[-1], probe)
+            pose = self._filtered(pose)
+            if probe is not None:
+                probe.mark("filter")
+            return pose
+
+
+class LiveSteps:
+    """PoseModel._output's steps (sensed, anchor, knee hinge) for one window's output [1 + future,
+    J, 6] in the world frame: the sensed step as sensed.LiveSensed, the anchor's weights made
+    once, the hinge as a traced graph. ``of(model)`` is None where the model's output steps are
+    not PoseModel's own (they then run inside the network's graph, as before)."""
+
+    def __init__(self, model, future):
+        from . import hinge, sensed
+        from .fastnet import traced
+        from .smoothing import anchor_weights
+        self.sensed = sensed.LiveSensed(model.sites, model.sensed, model.spread, future) \
+            if model.sensed != "off" else None
+        self.anchor = anchor_weights(1 + future, model.anchor) if model.anchor else None
+        self.hinge = None
+        if model.knee_hinge:
+            x = torch.randn(1 + future, model.config.get("joints", 22), 6, generator=torch.Generator().manual_seed(0))
+            self.hinge = traced(lambda y: (hinge.knees_sixd(y),), [(x,)])[0]
+
+    @classmethod
+    def of(cls, model, future):
+        from .posemodel import PoseModel
+        if type(model)._output is not PoseModel._output:
+            return None
+        return cls(model, future)
+
+    def __call__(self, pose, last, probe=None):
+        """pose [1 + future, J, 6] (a new tensor: changed in place), last [N, F] the newest raw frame."""
+        if self.sensed is not None:
+            pose = self.sensed(pose, last)
+        if probe is not None:
+            probe.mark("sensed")
+        if self.anchor is not None:
+            cur = pose[:1]
+            pose[1:].sub_(cur).mul_(self.anchor).add_(cur)   # y0 + b (y - y0), as smoothing.anchor
+        if probe is not None:
+            probe.mark("anchor")
+        if self.hinge is not None:
+            pose = self.hinge(pose)[0]
+        if probe is not None:
+            probe.mark("hinge")
+        return pose

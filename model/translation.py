@@ -20,6 +20,8 @@ a clip (bake range, eval); the shown pose's planted feet are then held by model/
 ``root_outputs`` gives a pose-only model's fallback: contacts from the pose (the lower foot
 is planted), zero velocity.
 """
+import math
+
 import torch
 
 from . import contacts, fk, skeleton
@@ -218,3 +220,99 @@ def mirror_labels(contact, velocity):
     v = velocity.clone()
     v[..., 0] = -v[..., 0]
     return contact.flip(-1), v
+
+
+# --- the live tick in plain floats (footlock.LiveRoot): the same maths as feet_relative and
+# advance on Python floats, float64 as they are, where a handful of 3-vectors made each torch op
+# cost more in dispatch than in arithmetic (docs/live.md, the tick's stages) ---
+
+_CHAIN = (0, 1, 4, 7, 2, 5, 8)   # pelvis, then hip, knee, ankle of each leg: the feet's FK chains
+
+
+def mat_mul(a, b):
+    """3x3 row-major 9-tuples: a @ b."""
+    a0, a1, a2, a3, a4, a5, a6, a7, a8 = a
+    b0, b1, b2, b3, b4, b5, b6, b7, b8 = b
+    return (a0 * b0 + a1 * b3 + a2 * b6, a0 * b1 + a1 * b4 + a2 * b7, a0 * b2 + a1 * b5 + a2 * b8,
+            a3 * b0 + a4 * b3 + a5 * b6, a3 * b1 + a4 * b4 + a5 * b7, a3 * b2 + a4 * b5 + a5 * b8,
+            a6 * b0 + a7 * b3 + a8 * b6, a6 * b1 + a7 * b4 + a8 * b7, a6 * b2 + a7 * b5 + a8 * b8)
+
+
+def mat_tmul(a, b):
+    """aᵀ @ b."""
+    a0, a1, a2, a3, a4, a5, a6, a7, a8 = a
+    b0, b1, b2, b3, b4, b5, b6, b7, b8 = b
+    return (a0 * b0 + a3 * b3 + a6 * b6, a0 * b1 + a3 * b4 + a6 * b7, a0 * b2 + a3 * b5 + a6 * b8,
+            a1 * b0 + a4 * b3 + a7 * b6, a1 * b1 + a4 * b4 + a7 * b7, a1 * b2 + a4 * b5 + a7 * b8,
+            a2 * b0 + a5 * b3 + a8 * b6, a2 * b1 + a5 * b4 + a8 * b7, a2 * b2 + a5 * b5 + a8 * b8)
+
+
+def mat_vec(a, v):
+    x, y, z = v
+    return (a[0] * x + a[1] * y + a[2] * z, a[3] * x + a[4] * y + a[5] * z, a[6] * x + a[7] * y + a[8] * z)
+
+
+def chain_floats(local):
+    """The FK chains' locals of local [J, 3, 3] as {joint: 9-tuple} (one tolist, not 7 indexings)."""
+    rows = local[list(_CHAIN)].reshape(len(_CHAIN), 9).tolist()
+    return dict(zip(_CHAIN, map(tuple, rows), strict=True))
+
+
+def feet_floats(rows, offsets):
+    """feet_relative on the chain's float rows: ((l ankle, l ball), (r ankle, r ball)) 3-tuples, and
+    each leg's (thigh, shank) globals with the hip point, for the foot lock."""
+    pelvis = rows[0]
+    feet, legs = [], []
+    for hip, knee, ankle in ((1, 4, 7), (2, 5, 8)):
+        thigh = mat_mul(pelvis, rows[hip])
+        shank = mat_mul(thigh, rows[knee])
+        hip_p = mat_vec(pelvis, offsets[hip])
+        knee_p = _add(hip_p, mat_vec(thigh, offsets[knee]))
+        ankle_p = _add(knee_p, mat_vec(shank, offsets[ankle]))
+        foot = mat_mul(shank, rows[ankle])
+        ball = _add(ankle_p, mat_vec(foot, offsets[ankle + 3]))   # the foot joint below the ankle
+        feet.append((ankle_p, ball))
+        legs.append((thigh, shank, foot, hip_p))
+    return feet, legs
+
+
+def _add(a, b):
+    return (a[0] + b[0], a[1] + b[1], a[2] + b[2])
+
+
+def _smooth(x):
+    x = min(max(x, 0.0), 1.0)
+    return x * x * (3 - 2 * x)
+
+
+def advance_floats(position, before, travel, feet, contact, velocity, root_rot, scalars):
+    """``advance`` on floats: position (3), before/feet ((2 points of 3) per foot), travel ((2), (2)),
+    contact (2), velocity (3), root_rot a 9-tuple, scalars as advance's -> (position, travel)."""
+    foot, a, dt, floor, low, high = scalars
+    c = [min(max(x, 0.0), 1.0) for x in contact]
+    ground = floor - min(p[2] for pts in feet for p in pts)
+    step = [0.0, 0.0, 0.0]
+    for f in range(2):
+        k = 1 if feet[f][1][2] < feet[f][0][2] else 0   # argmin: the first on a tie
+        now, was = feet[f][k], before[f][k]
+        for i in range(3):
+            step[i] += (was[i] - now[i]) * c[f]
+    total = max(c[0] + c[1], 1e-6)
+    step = [x / total for x in step]
+    x, y = root_rot[0], root_rot[3]   # heading: the root's left axis, flattened
+    n = max((x * x + y * y) ** 0.5, 1e-6)
+    hc, hs = x / n, y / n
+    vx, vy, vz = velocity
+    vel = (dt * (hc * vx - hs * vy), dt * (hs * vx + hc * vy), dt * vz)
+    s = _smooth((max(c) - low) / (high - low))
+    keep, share = 1 - a, s * a
+    f = (travel[0][0] * keep + share * step[0], travel[0][1] * keep + share * step[1])
+    v = (travel[1][0] * keep + share * vel[0], travel[1][1] * keep + share * vel[1])
+    known = (f[0] * f[0] + f[1] * f[1]) ** 0.5 >= 1e-6 and (v[0] * v[0] + v[1] * v[1]) ** 0.5 >= 1e-6
+    angle = TURN_SHARE * math.atan2(v[0] * f[1] - v[1] * f[0], v[0] * f[0] + v[1] * f[1]) if known else 0.0
+    co, si = math.cos(angle), math.sin(angle)
+    vel = (co * vel[0] - si * vel[1], si * vel[0] + co * vel[1], vel[2])
+    w = foot * s
+    p = [position[i] + w * step[i] + (1 - w) * vel[i] for i in range(3)]
+    z = max(s * ground + (1 - s) * p[2], ground)
+    return (p[0], p[1], z), (f, v)

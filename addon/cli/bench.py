@@ -1,16 +1,17 @@
-"""`dualpose bench synth|infer|live|bake|fidelity|all`: figures measured side by side in one run."""
+"""`dualpose bench synth|infer|tick|live|bake|fidelity|all`: figures measured side by side in one run."""
 from ...model.argtypes import float_in, int_in, positive_float
 from ..core import torch_env
 from .common import add_json_flag, existing_file
 
 
 def add_parser(sub):
-    p = sub.add_parser("bench", help="benchmarks: synth, infer, live, bake, fidelity (or all)")
-    p.add_argument("what", choices=("synth", "infer", "live", "bake", "fidelity", "all"))
+    p = sub.add_parser("bench", help="benchmarks: synth, infer, tick, live, bake, fidelity (or all)")
+    p.add_argument("what", choices=("synth", "infer", "tick", "live", "bake", "fidelity", "all"))
     p.add_argument("--bvh", nargs="+", help="clips for the synth and fidelity benchmarks "
                    "(default: a 100-bone CC3 and a 43-bone Daz clip; three CMU walks for fidelity)")
-    p.add_argument("--model", help="checkpoint for bake and live (default: the bundled one)")
-    p.add_argument("--seconds", type=positive_float(), default=20.0, help="duration of the live benchmark")
+    p.add_argument("--model", help="checkpoint for tick, bake and live (default: the bundled one)")
+    p.add_argument("--seconds", type=positive_float(), help="duration of the live benchmark (default 20) and of "
+                   "tick's 60 Hz part (default 5)")
     p.add_argument("--ui-load", type=float_in(0.0), default=0.0, metavar="MS",
                    help="live: a simulated viewport redraw of MS ms after each main-thread pump (C drawing: "
                    "the GIL released)")
@@ -19,7 +20,8 @@ def add_parser(sub):
     p.add_argument("--direct", action="store_true", help="live: no network (sensors drive their segments)")
     p.add_argument("--no-worker", action="store_true",
                    help="live: inference on the main thread, as before the worker (for comparison)")
-    p.add_argument("--runs", type=int_in(1), default=200, help="timed runs for infer and bake")
+    p.add_argument("--runs", type=int_in(1), help="timed runs for infer and bake (default 200), back-to-back "
+                   "rounds for tick (default 600)")
     add_json_flag(p)
     p.set_defaults(run=run)
 
@@ -32,15 +34,20 @@ def run(args):
         out["synth"] = {"clips": [synth.bench_synth(existing_file(p)) for p in (args.bvh or synth.default_bvh())]}
     if args.what in ("infer", "all"):
         from ..bench import infer
-        out["infer"] = infer.bench_infer(args.runs)
+        out["infer"] = infer.bench_infer(args.runs or 200)
+    if args.what in ("tick", "all"):
+        from ..bench import tick
+        out["tick"] = tick.bench_tick(runs=args.runs or 600, seconds=args.seconds or 5.0, model=args.model)
+        if args.what == "tick":   # its headline figures at the top level too (issue 24)
+            out.update({k: out["tick"][k] for k in ("step_ms", "core_share", "stages")})
     if args.what in ("live", "all"):
         from ..bench import live
-        out["live"] = live.bench_live(seconds=args.seconds, model=args.model, ui_load_ms=args.ui_load,
+        out["live"] = live.bench_live(seconds=args.seconds or 20.0, model=args.model, ui_load_ms=args.ui_load,
                                       ui_load_gil=args.ui_load_python, direct=args.direct,
                                       worker=not args.no_worker)
     if args.what in ("bake", "all"):
         from ..bench import bake
-        out["bake"] = bake.bench_bake(args.model, runs=args.runs)
+        out["bake"] = bake.bench_bake(args.model, runs=args.runs or 200)
     if args.what in ("fidelity", "all"):
         from ..bench import fidelity
         out["fidelity"] = fidelity.bench_fidelity([existing_file(p) for p in args.bvh] if args.bvh else None)

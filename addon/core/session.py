@@ -91,6 +91,7 @@ class LiveSession:
         self._last_out = None  # the model's last output, to bridge a sensor gap
         self._gap = 0  # ticks into the current gap
         self._skipped = 0  # backlog ticks not fused since the last pose (root motion spans them)
+        self.probe = None  # a stage clock (addon/bench/tick.py) or None
 
     # --- settings ---
     def set_ahead(self, k):
@@ -259,6 +260,8 @@ class LiveSession:
             if self.recorder is not None:
                 self.recorder.frame(tick.index, tick.time, frame, tick.fresh, None)
             return None
+        if self.probe is not None:
+            self.probe.mark("hand-over")
         t0 = time.perf_counter()
         out = self.predictor.push(frame)
         if out is not None:

@@ -40,6 +40,7 @@ class InferenceWorker:
         self.error = None  # an exception the worker died of (the main thread re-raises it)
         self._stop = threading.Event()
         self._thread = None
+        self.probe = None  # a stage clock (addon/bench/tick.py) or None
 
     # --- the worker side ---
     def process(self, items=(), now=None):
@@ -53,6 +54,8 @@ class InferenceWorker:
             if self.prepare is not None:
                 self.prepare(pose)
             self._publish(pose)
+            if self.probe is not None:
+                self.probe.mark("hand-off")
         return pose
 
     def _publish(self, pose):

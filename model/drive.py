@@ -36,10 +36,3 @@ def basis_rotations(rest, parents, targets):
             pose[b] = parent_pose @ rel[b]
             basis[b] = eye
     return torch.stack(basis, 1)
-
-
-def root_translation(rest, root, pelvis_head_rest, target):
-    """Basis location of the root bone that moves the pelvis joint from its rest
-    position to `target` [T, 3] (armature space), for rigs whose root carries the motion."""
-    rot = rest[root, :3, :3].to(target.dtype)
-    return (rot.T @ (target - pelvis_head_rest.to(target.dtype)).unsqueeze(-1)).squeeze(-1)

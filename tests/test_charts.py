@@ -1,8 +1,6 @@
 """SVG charts: real text, and data marks whose count, values and geometry follow the data (no bpy)."""
-import math
 import xml.etree.ElementTree as ET
 
-import pytest
 import torch
 from dualpose.addon.core import charts
 from dualpose.model import rotations
@@ -98,22 +96,6 @@ def test_scarcity_chart(tmp_path):
     assert [float(r.get("y1")) for r in refs] == sorted(float(r.get("y1")) for r in refs)
     texts = _texts(root)
     assert "DA-3, 6 sensors: 77.0" in texts and "sensors" in texts and "prediction error mm" in texts
-
-
-def test_training_curve(tmp_path):
-    history = [{"epoch": i, "train": 0.01 / i, "val": 0.012 / i} for i in range(1, 6)]
-    root = _svg(charts.training_curve(history, tmp_path / "curve.svg"))
-    lines = {e.get("data-label"): _points(e) for e in _marks(root, "series", "polyline")}
-    assert set(lines) == {"train", "val"} and all(len(p) == 5 for p in lines.values())
-    # val above train (larger error, smaller y), both falling
-    assert all(v[1] < t[1] for v, t in zip(lines["val"], lines["train"], strict=True))
-    assert [p[1] for p in lines["train"]] == sorted(p[1] for p in lines["train"])
-    # y is linear in RMS mm: sqrt(0.01 / epoch) * 1000
-    rms = [math.sqrt(0.01 / i) * 1000 for i in range(1, 6)]
-    slope = (lines["train"][0][1] - lines["train"][-1][1]) / (rms[0] - rms[-1])
-    for (_, y), v in zip(lines["train"], rms, strict=True):
-        assert y == pytest.approx(lines["train"][0][1] + slope * (v - rms[0]), abs=0.15)
-    assert {"Training curve", "epoch", "RMS error mm", "train", "val"} <= set(_texts(root))
 
 
 def test_streams_labelled(tmp_path):

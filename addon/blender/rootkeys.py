@@ -36,10 +36,6 @@ class RootKeys:
         height = rest_pelvis.z - (heads[0].z + heads[1].z) / 2
         self.scale = height / CANONICAL_HEIGHT if height > 1e-6 else 1.0
 
-    def pelvis_world(self):
-        """The pelvis bone's head in the world as Blender evaluates it now."""
-        return self.obj.matrix_world @ self.pelvis.head
-
     def targets(self, path, anchor):
         """World pelvis targets [T, 3] for a canonical path [T, 3] (m) anchored at ``anchor``."""
         path = torch.as_tensor(path, dtype=torch.float64)

@@ -276,24 +276,6 @@ def scarcity_chart(result, path):
     return svg.save(path)
 
 
-def training_curve(history, path):
-    """Train and validation RMS error (sqrt of the m² losses, in mm) per epoch."""
-    epochs = [h["epoch"] for h in history]
-    curves = [(key, [math.sqrt(max(h[key], 0.0)) * 1000 for h in history], c)
-              for key, c in (("train", COLORS[0]), ("val", COLORS[1]))]
-    ylim, ticks = _limits([v for _, ys, _ in curves for v in ys], floor_zero=True)
-    xlim = (min(epochs, default=0) - 0.5, max(epochs, default=1) + 0.5)
-    step = max(1, math.ceil(len(epochs) / 10))
-    svg = Svg(900, 560)
-    title(svg, "Training curve")
-    ax = Axes(svg, (110, 70, 870, 480), xlim, ylim, xticks=epochs[::step], yticks=ticks,
-              xlabel="epoch", ylabel="RMS error mm")
-    for key, ys, c in curves:
-        ax.plot(epochs, ys, c, 3, markers=5, label=key)
-    legend(svg, [(k, c, "marker") for k, _, c in curves], 862, 78)
-    return svg.save(path)
-
-
 def streams(clip, path, width=1400, height=1000, points=500):
     """Each sensor's |a|, |ω| and orientation angles against time (one row per sensor, labelled)."""
     imu = clip["imu"]

@@ -1,4 +1,5 @@
 """The UI operators, run headless, and the training child process behind Train Model."""
+import signal
 import time
 
 import bpy
@@ -70,9 +71,16 @@ def test_training_child_process_finishes_and_cancels(tmp_path, mocap, scene):
         time.sleep(0.2)
     assert done and job.proc.returncode == 0, job.error()
     # The last line says done; per-step progress lines came before it.
-    assert seen and seen[-1].get("done") and job.received > 1 and checkpoint.load(out)
+    assert seen and seen[-1].get("done") and job.received > 1
+    model, ckpt = checkpoint.load(out)   # the run asked for: one sequential layer, one epoch
+    assert (model.config["arch"], model.config["layers"], len(ckpt["meta"]["history"])) == ("seq", 1, 1)
+    # Cancel stops a run that is training (its first progress line is out), not one still starting.
     slow = TrainJob(["--data", str(tmp_path / "clips"), "--arch", "dual", "--layers", "6", "--out",
                      str(tmp_path / "never.pt"), "--epochs", "50"])
-    time.sleep(1.0)
+    deadline = time.monotonic() + 300
+    while slow.received == 0 and slow.proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert slow.received > 0 and slow.proc.poll() is None, slow.error()
     slow.cancel()
-    assert slow.proc.poll() is not None and not (tmp_path / "never.pt").exists()
+    assert slow.proc.returncode in (-signal.SIGTERM, -signal.SIGKILL), slow.proc.returncode
+    assert not (tmp_path / "never.pt").exists()

@@ -387,10 +387,8 @@ def test_take_survives_a_crash(tmp_path):
     _fill(w, 6)
     w.maybe_flush(0.0)
     w.maybe_flush(1.0)
-    deadline = time.monotonic() + 5
-    while take.journal_path(path).stat().st_size < 500 and time.monotonic() < deadline:
-        time.sleep(0.01)
-    time.sleep(0.1)
+    w._queue.put(None)   # no clock: the writer thread writes the chunk it was handed, then stops
+    w._thread.join()
     with open(take.journal_path(path), "a") as f:
         f.write('{"k":"raw","sensor":')  # the line a crash tore
     rec = take.load(path)  # never closed: recovered from the journal
@@ -447,11 +445,15 @@ def test_an_untraced_predictor_says_so(tmp_path, monkeypatch):
     assert out is not None and torch.isfinite(out).all()
 
 
+@pytest.mark.slow
 def test_no_valid_frame_says_why():
+    """Real reader threads on ptys, diagnosing after a wall-clock wait (slow tier): 2 s for the
+    feeder to have written, 60 s for the three messages."""
+    import queue
     pty = [os.openpty() for _ in range(3)]
     paths = [os.ttyname(s) for _, s in pty]
-    q = __import__("queue").Queue()
-    made = [readers.PortReader(p, "witmotion", 0, q, no_frame_after=1.0).start() for p in paths]
+    q = queue.Queue()
+    made = [readers.PortReader(p, "witmotion", 0, q, no_frame_after=2.0).start() for p in paths]
     rng, stop = random.Random(0), threading.Event()
 
     def feed():
@@ -463,11 +465,11 @@ def test_no_valid_frame_says_why():
     feeder = threading.Thread(target=feed, daemon=True)
     feeder.start()
     try:
-        deadline, events = time.monotonic() + 5, {}
+        deadline, events = time.monotonic() + 60, {}
         while len(events) < 3 and time.monotonic() < deadline:
             try:
                 ev = q.get(timeout=0.1)
-            except Exception:
+            except queue.Empty:
                 continue
             if ev.kind == "no_frames":
                 events[ev.port] = ev.message
@@ -484,12 +486,14 @@ def test_no_valid_frame_says_why():
     assert "sends valid hub-csv frames" in events[paths[2]]
 
 
+@pytest.mark.slow
 def test_headless_loop_stops_with_the_message():
+    """A reader thread's wall-clock diagnosis (slow tier): it stops the run long before 60 s."""
     m, s = os.openpty()
     try:
         lp = live.make_loop(["pelvis"], {os.ttyname(s): 0}, "bno08x-rvc", no_frame_after=0.5)
         with pytest.raises(DualPoseError, match="no data from"):
-            lp.run_headless(3.0)
+            lp.run_headless(60.0)
         assert not lp.running and not lp.readers
     finally:
         os.close(m)
@@ -535,14 +539,15 @@ def test_live_panel_status_shows_main_thread_and_inference_times():
     try:
         lp = live.make_loop(["pelvis"], {path: {0: 0}}, "hub-bin")
         lp.open()
-        emu.start()
-        lp.run_headless(0.3)
+        for _ in range(5):   # five timer calls, however long they take: no clock decides
+            lp.pump()
         lines = Lines()
         DUALPOSE_PT_live._status(None, lines, lp)
     finally:
         lp.stop()
         emu.stop()
-    assert any(t.startswith("main thread p99 ") and "inference p99" in t for t in lines.text), lines.text
+    line = next(t for t in lines.text if t.startswith("main thread p99 "))
+    assert "inference p99" in line and float(line.split()[3]) >= 0, lines.text   # a figure, not None
 
 
 # --- the whole path over ptys -------------------------------------------------------------------
@@ -714,6 +719,7 @@ def test_ghost_copy_and_operators(scene):
     assert bpy.ops.dualpose.list_ports() == {"FINISHED"}
 
 
+@pytest.mark.slow
 def test_bench_live_short():
     from dualpose.addon.bench.live import bench_live
     r = bench_live(seconds=2.0, protocol="hub-bin", pose=False, ui_load_ms=4.0)

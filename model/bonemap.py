@@ -53,7 +53,8 @@ PREFIXES = ("def-", "cc_base_", "j_bip_", "m_avg_", "f_avg_", "smplx_")
 SIDES = {"l": "left", "left": "left", "r": "right", "right": "right"}
 CENTRE = {"c", "center", "centre"}
 ALL_CORES = {c for _, cores in LEG + ARM for c in cores}
-FIX = ("assign the bones by hand in the DualPose panel, or pass an explicit mapping")
+FIX = ("assign the bones by hand in the DualPose panel (Assign Bones by Hand) and save the .blend: "
+       "`--blend` then uses that map")
 
 
 class BoneMapError(ValueError):
@@ -269,6 +270,17 @@ def by_topology(tree):
     return found
 
 
+def _named_cause(limbs):
+    """The error when neither names nor shape found the limbs: the limbs that the names found
+    say which are absent (a rig without legs is not "no arms above the hips")."""
+    absent = [f"{side} {limb}" for limb, chain in (("leg", LEG), ("arm", ARM)) for side in ("left", "right")
+              if not any(f"{side}_{role}" in limbs for role, _ in chain)]
+    if not (limbs and absent):
+        return None   # the shape's own reason stands
+    return BoneMapError(REQUIRED, reason=f"not a humanoid armature: no {', no '.join(absent)} "
+                        "(no bones named or shaped like them; DualPose needs both arms and both legs)")
+
+
 def detect(bones):
     """Canonical joint -> bone name (None for optional joints that are absent).
 
@@ -280,7 +292,10 @@ def detect(bones):
         raise BoneMapError(REQUIRED, reason="not a humanoid armature: no bones")
     limbs = by_names(tree)
     if not all(k in limbs for k in REQUIRED if k not in ("pelvis", "spine1", "head")):
-        limbs = by_topology(tree)
+        try:
+            limbs = by_topology(tree)
+        except BoneMapError as exc:
+            raise (_named_cause(limbs) or exc) from None
     jm = dict.fromkeys(JOINTS)
     jm.update(limbs)
     pelvis = tree.lca(jm["left_hip"], jm["right_hip"])

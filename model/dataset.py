@@ -35,11 +35,27 @@ def licence_tag(path):
     return "CC-BY-SA" if "hdm05" in path or pathlib.Path(path).name.startswith("hdm_") else "CMU"
 
 
+NAME_BYTES = 249   # 255 bytes a file name may take, less ".pt" and a "-99" suffix (unique_names)
+
+
+def _safe(name):
+    """Letters of any script, digits, '_', '.', '-' kept ("走る" stays "走る"); anything else '_'."""
+    return re.sub(r"[^\w.-]+", "_", name)
+
+
 def clip_name(source):
+    """FOLDER__STEM of the source file, or STEM alone (then a shortened one) where that would be
+    longer than a file name may be: a long input name is a valid input."""
     stem = pathlib.Path(source.get("file") or source.get("action") or "clip").stem
     parent = pathlib.Path(source.get("file", "")).parent.name
-    name = f"{parent}__{stem}" if parent else stem
-    return re.sub(r"[^A-Za-z0-9_.-]+", "_", name)
+    name = _safe(f"{parent}__{stem}" if parent else stem)
+    if len(name.encode()) > NAME_BYTES:
+        name = _safe(stem)
+    if len(name.encode()) > NAME_BYTES:
+        import hashlib
+        tag = hashlib.sha1(name.encode()).hexdigest()[:8]
+        name = name.encode()[:NAME_BYTES - 9].decode(errors="ignore") + "-" + tag
+    return name
 
 
 def unique_names(sources):
@@ -66,12 +82,30 @@ def save_clip(clip, out_dir, name=None):
     return files.save_torch({k: clip[k] for k in KEYS}, path)
 
 
+def kind_of_file(obj):
+    """What a loaded DualPose file is, from its keys: "clip", "a model checkpoint", "a take", or
+    None when it is none of them (each loader then names its own problem)."""
+    if not isinstance(obj, dict):
+        return None
+    if obj.get("kind") == "dualpose-checkpoint" or {"state_dict", "config"} <= obj.keys():
+        return "a model checkpoint"
+    if {"raw", "imu", "sites"} <= obj.keys():
+        return "a take"
+    if {"imu", "joints", "rotations"} <= obj.keys():
+        return "clip"
+    return None
+
+
 def load_clip(path):
     try:
         clip = torch.load(path, weights_only=True)
     except Exception as exc:
         raise DualPoseError(f"{path}: not a DualPose dataset file ({type(exc).__name__}); "
                             "make it with `dualpose synth`") from None
+    what = kind_of_file(clip)
+    if what != "clip" and what is not None:
+        raise DualPoseError(f"{path} is {what}, not a dataset clip: move it out of the --data folder"
+                            + (" (a model goes to --model)" if what.endswith("checkpoint") else ""))
     if not isinstance(clip, dict) or clip.get("format_version") != FORMAT_VERSION:
         found = clip.get("format_version") if isinstance(clip, dict) else "?"
         why = " (it has no contact / root-velocity labels)" if found == 1 else ""

@@ -35,11 +35,25 @@ def _disk_full(path):
         return False
 
 
+NAME_MAX = 255   # bytes in one file name on Linux, macOS and Windows file systems
+
+
+def temp_beside(path):
+    """A temporary name beside ``path``: `.NAME.PID.tmp`, or a short hashed one where that
+    would be longer than a file name may be (a 250-character name is a valid output)."""
+    path = pathlib.Path(path)
+    name = f".{path.name}.{os.getpid()}.tmp"
+    if len(name.encode()) > NAME_MAX:
+        import hashlib
+        name = f".dualpose-{hashlib.sha1(path.name.encode()).hexdigest()[:16]}.{os.getpid()}.tmp"
+    return path.with_name(name)
+
+
 @contextlib.contextmanager
 def replacing(path):
     """``with replacing(p) as tmp:`` write tmp; on success tmp becomes p in one rename."""
     path = pathlib.Path(path)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp = temp_beside(path)
     try:
         yield tmp
         if tmp.exists():

@@ -286,7 +286,7 @@ def test_missing_sites_message():
         bonemap.sites_from_map(jm, skeleton.layout(12) + ("bogus",))
     assert err.value.missing == ["left_shoulder", "right_shoulder", "bogus"]
     msg = str(err.value)
-    assert "left_shoulder" in msg and "bogus" in msg and "DualPose panel" in msg and "explicit mapping" in msg
+    assert "left_shoulder" in msg and "bogus" in msg and "DualPose panel" in msg and "--blend" in msg
 
 
 def test_missing_joint_message():

@@ -107,3 +107,109 @@ def test_live_refuses_to_replace_a_take_or_blend_without_force(capsys, tmp_path,
         kept = pathlib.Path(line.split("the take is kept at ")[1].split(" ")[0])
         for p in kept.parent.glob(kept.name + "*"):
             p.unlink()
+
+
+# --- item 6: one line that names the real cause ----------------------------------------------------
+
+def _without_joints(text, drop):
+    """A BVH with the joints named in ``drop`` (and everything below them) cut out, their MOTION
+    columns too."""
+    head, motion = text.split("MOTION", 1)
+    kept, keep_cols, depth, skip_at = [], [], 0, None
+    for line in head.split("\n"):
+        word = line.split()[0] if line.split() else ""
+        if skip_at is None and word == "JOINT" and line.split()[1] in drop:
+            skip_at = depth
+        if word == "CHANNELS":
+            keep_cols += [skip_at is None] * int(line.split()[1])
+        if word == "{":
+            depth += 1
+        elif word == "}":
+            depth -= 1
+            if skip_at is not None and depth == skip_at:
+                skip_at = None
+                continue
+        if skip_at is None:
+            kept.append(line)
+    lines = motion.split("\n")
+    body = [" ".join(v for v, k in zip(ln.split(), keep_cols, strict=True) if k)
+            if ln.strip() and ":" not in ln else ln
+            for ln in lines]
+    return "\n".join(kept) + "MOTION" + "\n".join(body)
+
+
+def _edited(mocap, tmp_path, name, edit, encoding="utf-8"):
+    out = tmp_path / name
+    out.write_text(edit((mocap / CMU).read_text()), encoding=encoding)
+    return out
+
+
+@pytest.mark.parametrize("case, words", [
+    ("bom", ["byte-order mark", "without a BOM"]),
+    ("trailing", ["text after its 343 frames", "'junk here'"]),
+    ("frame_time_0", ["Frame Time is 0", "positive"]),
+    ("frame_time_negative", ["Frame Time is -0.01", "positive"]),
+    ("no_legs", ["no left leg, no right leg"]),
+    ("folder", ["is a folder", "*.bvh"]),
+])
+def test_bad_bvh_names_its_cause(capsys, mocap, tmp_path, case, words):
+    import re
+    edits = {
+        "bom": lambda t: t,
+        "trailing": lambda t: t.rstrip("\n") + "\njunk here\n",
+        "frame_time_0": lambda t: re.sub(r"Frame Time:\s*\S+", "Frame Time: 0", t),
+        "frame_time_negative": lambda t: re.sub(r"Frame Time:\s*\S+", "Frame Time: -0.01", t),
+        "no_legs": lambda t: _without_joints(t, {"LHipJoint", "RHipJoint"}),
+    }
+    if case == "folder":
+        bvh = tmp_path / "walks.bvh"
+        bvh.mkdir()
+    else:
+        bvh = _edited(mocap, tmp_path, f"{case}.bvh", edits[case], "utf-8-sig" if case == "bom" else "utf-8")
+    line = failed(capsys, 1, words, "synth", "--bvh", bvh, "--out", tmp_path / "clips")
+    assert "ops.py" not in line and "explicit mapping" not in line and "above the hips" not in line
+    assert not (tmp_path / "clips").exists() or not list((tmp_path / "clips").iterdir())
+
+
+def test_a_bad_later_file_fails_before_any_clip_is_written(capsys, mocap, tmp_path):
+    bad = _edited(mocap, tmp_path, "bad.bvh", lambda t: t + "junk\n")
+    failed(capsys, 1, ["bad.bvh", "text after"], "synth", "--bvh", mocap / CMU, bad, "--out", tmp_path / "clips")
+    assert not (tmp_path / "clips").exists() or not list((tmp_path / "clips").iterdir())
+
+
+def test_checkpoint_in_a_data_folder_and_as_a_take(capsys, tmp_path):
+    data = tmp_path / "clips"
+    data.mkdir()
+    shutil.copy(BUNDLED / "dualpose.pt", data / "model.pt")
+    failed(capsys, 1, ["is a model checkpoint, not a dataset clip", "--model"], "eval", "--data", data,
+           "--runs", 1)
+    failed(capsys, 1, ["is a model checkpoint, not a take", "--model"], "replay", "--take",
+           data / "model.pt", "--seconds", 1)
+
+
+def test_a_250_character_name_is_a_valid_output(capsys, mocap, tmp_path):
+    """Found: the temporary file beside the output took the name past 255 bytes."""
+    bvh = tmp_path / ("w" * 246 + ".bvh")
+    shutil.copy(mocap / CMU, bvh)
+    rc, _, err = cli(capsys, "synth", "--bvh", bvh, "--out", tmp_path / "clips")
+    assert rc == 0, err[-1500:]
+    assert [p.name for p in (tmp_path / "clips").iterdir()] == ["w" * 246 + ".pt"]
+
+
+def test_synth_plot_folder_checked_before_the_clip(capsys, mocap, tmp_path):
+    failed(capsys, 1, ["does not exist"], "synth", "--bvh", mocap / CMU, "--out", tmp_path / "clips",
+           "--plot", tmp_path / "missing" / "streams.svg")
+    assert not (tmp_path / "clips").exists()
+
+
+# --- item 12: names keep their letters -------------------------------------------------------------
+
+def test_clip_names_keep_unicode_letters(capsys, mocap, tmp_path):
+    """Found: "走る" became `u___`."""
+    folder = tmp_path / "データ"
+    folder.mkdir()
+    bvh = folder / "走る walk.bvh"
+    shutil.copy(mocap / CMU, bvh)
+    rc, _, err = cli(capsys, "synth", "--bvh", bvh, "--out", tmp_path / "clips")
+    assert rc == 0, err[-1500:]
+    assert [p.name for p in (tmp_path / "clips").iterdir()] == ["データ__走る_walk.pt"]

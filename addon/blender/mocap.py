@@ -40,10 +40,15 @@ def bvh_skeleton(hierarchy):
 
 def check_bvh(path):
     path = pathlib.Path(path)
+    if path.is_dir():
+        raise DualPoseError(f"{path} is a folder, not a BVH file: give the files in it ({path}/*.bvh)")
     if not path.is_file():
         raise DualPoseError(f"file not found: {path}")
     with open(path, errors="replace") as f:
         text = f.read()
+    if text.startswith("\ufeff"):   # Blender's importer reads the mark as part of the first word
+        raise DualPoseError(f"{path.name} starts with a UTF-8 byte-order mark, which Blender's BVH importer "
+                            "cannot read: save it as UTF-8 without a BOM (or plain ASCII)")
     if not text.lstrip().startswith("HIERARCHY") or "MOTION" not in text:
         raise DualPoseError(f"{path.name} is not a BVH file (no HIERARCHY/MOTION sections): "
                             "export it again as BVH")
@@ -53,8 +58,11 @@ def check_bvh(path):
         frames, frame_time = int(header["Frames"]), float(header["Frame Time"])
     except (KeyError, ValueError):
         raise DualPoseError(f"{path.name}: broken MOTION header (Frames / Frame Time)") from None
-    if frames < 3 or frame_time <= 0 or not math.isfinite(frame_time):
-        raise DualPoseError(f"{path.name}: {frames} frames at {frame_time} s; IMU synthesis needs at least 3")
+    if frame_time <= 0 or not math.isfinite(frame_time):
+        raise DualPoseError(f"{path.name}: Frame Time is {header['Frame Time']} s; it must be the positive "
+                            "seconds per frame (0.0083333 at 120 fps): fix the MOTION header")
+    if frames < 3:
+        raise DualPoseError(f"{path.name}: {frames} frames; IMU synthesis needs at least 3")
     check_motion(path, text, frames)
     return path, 1.0 / frame_time
 
@@ -94,6 +102,11 @@ def check_motion(path, text, frames):
         raise DualPoseError(f"{path.name} is truncated: the header says {frames} frames, the file holds "
                             f"{len(lines)}; export or download it again")
     width = len(columns)
+    for f, line in enumerate(lines[frames:], start=frames):   # Blender's importer reads them all
+        parts = line.split()
+        if len(parts) != width or not all(_is_number(v) for v in parts):
+            raise DualPoseError(f"{path.name}: text after its {frames} frames (frame line {f + 1}: "
+                                f"{line.strip()[:40]!r}): delete it, or export the file again")
     for f, line in enumerate(lines[:frames]):
         parts = line.split()
         if len(parts) != width:

@@ -22,6 +22,8 @@ def add_json_flag(parser):
 
 def existing_file(path):
     p = pathlib.Path(path)
+    if p.is_dir():
+        raise DualPoseError(f"{p} is a folder, not a file: give the files in it (e.g. {p}/*{p.suffix or '.bvh'})")
     if not p.is_file():
         raise DualPoseError(f"file not found: {p}")
     return p
@@ -75,8 +77,10 @@ def _keep_previous(p):
     """x.blend -> x.blend1 (a hard link, so x.blend stays in place until the new one replaces it)."""
     import os
     import shutil
+
+    from ...model import files
     previous = p.with_name(p.name + "1")
-    tmp = p.with_name(f".{p.name}1.{os.getpid()}.tmp")
+    tmp = files.temp_beside(previous)
     try:
         os.link(p, tmp)
     except OSError:   # a file system without hard links: a copy

@@ -5,7 +5,7 @@ import time
 from ...model.errors import DualPoseError
 from ..core import torch_env
 from ..core.progress import Progress
-from .common import add_json_flag, existing_file
+from .common import add_json_flag, existing_file, writable_output
 
 
 def add_parser(sub):
@@ -62,9 +62,13 @@ def run(args):
         existing_file(path)
     if pathlib.Path(args.out).exists() and not pathlib.Path(args.out).is_dir():
         raise DualPoseError(f"--out {args.out} is a file, not a folder: give a folder for the clips")
+    if args.plot:   # its folder, before the clips are written (the chart comes after the first)
+        writable_output(args.plot)
     torch_env.require_torch()
     from ...model import dataset, imu
-    from ..blender import synth
+    from ..blender import mocap, synth
+    for path in args.bvh or ():   # every file's contents too: a bad third file fails before the first clip
+        mocap.check_bvh(path)
     sources = _clips_from_bvh(args) if inputs else _clips_from_blend(args)
     files, frames, seconds, t0 = [], 0, 0.0, time.perf_counter()
     count = len(inputs) if inputs else 1

@@ -239,6 +239,14 @@ def load(path):
         raise DualPoseError(f"no take at {path} (nor its journal {journal_path(path).name})")
     if not isinstance(take, dict):
         raise DualPoseError(not_take)
+    from ...model.dataset import kind_of_file
+    what = kind_of_file(take)
+    if what == "a model checkpoint":
+        raise DualPoseError(f"{path} is a model checkpoint, not a take: give it as --model, and a take "
+                            "recorded with `dualpose live --take FILE` as --take")
+    if what == "clip":
+        raise DualPoseError(f"{path} is a dataset clip, not a take: bake its source with `dualpose bake --bvh`, "
+                            "or give a take recorded with `dualpose live --take FILE`")
     if take.get("format_version") != FORMAT_VERSION:
         raise DualPoseError(f"{path}: take format {take.get('format_version')}, this DualPose reads "
                             f"{FORMAT_VERSION}: record it again")

@@ -1,6 +1,8 @@
 """SVG charts: real text, and data marks whose count, values and geometry follow the data (no bpy)."""
+import math
 import xml.etree.ElementTree as ET
 
+import pytest
 import torch
 from dualpose.addon.core import charts
 from dualpose.model import rotations
@@ -115,3 +117,18 @@ def test_streams_labelled(tmp_path):
     roll = next(e for e in series if e.get("data-label") == "pelvis angle x")
     pts = _points(roll)
     assert len(pts) == t and pts[-1][1] < pts[0][1]                  # the roll rises 0 -> 3 rad: upwards
+
+
+def test_root_plot_draws_both_paths_at_one_scale():
+    from dualpose.addon.core import rootplot
+    paths = {"truth": [(0.0, 0.0), (3.0, 0.0), (3.0, 4.0)], "DualPose <heads>": [(0.0, 0.0), (0.0, 1.0)]}
+    root = ET.fromstring(rootplot.svg(paths, "walk & turn"))
+    assert root.tag == NS + "svg" and "walk & turn" in _texts(root) and "DualPose <heads>" in _texts(root)
+    lines = {e.get("data-label"): _points(e) for e in _marks(root, "series", "polyline")}
+    assert set(lines) == set(paths) and [len(p) for p in lines.values()] == [3, 2]
+    (bar,) = _marks(root, "scale", "line")
+    metre = float(bar.get("x2")) - float(bar.get("x1"))
+    (a, b, c) = lines["truth"]
+    # Equal axes, Y up the page: 3 m right is 3 bars, 4 m up is 4 bars upwards, 5 m across.
+    assert b[0] - a[0] == pytest.approx(3 * metre, abs=0.2) and c[1] - b[1] == pytest.approx(-4 * metre, abs=0.2)
+    assert math.dist(a, c) == pytest.approx(5 * metre, abs=0.3)

@@ -72,6 +72,11 @@ class Svg:
         return self.add("text", text, x=float(x), y=float(y), font_size=size, text_anchor=anchor, fill=fill,
                         font_weight=weight, transform=f"rotate(-90 {_num(x)} {_num(y)})" if rotate else None, **attrs)
 
+    def tostring(self):
+        """The document as text (what ``save`` writes)."""
+        ET.indent(self.root)
+        return ET.tostring(self.root, encoding="unicode", xml_declaration=True) + "\n"
+
     def save(self, path):
         path = svg_path(path)
         ET.indent(self.root)

@@ -213,3 +213,26 @@ def test_clip_names_keep_unicode_letters(capsys, mocap, tmp_path):
     rc, _, err = cli(capsys, "synth", "--bvh", bvh, "--out", tmp_path / "clips")
     assert rc == 0, err[-1500:]
     assert [p.name for p in (tmp_path / "clips").iterdir()] == ["データ__走る_walk.pt"]
+
+
+# --- item 9: Blender's chatter off stdout, shown with --verbose ---------------------------------------
+
+def test_blender_chatter_is_caught_and_shown_with_verbose(mocap, tmp_path):
+    """Found: eval --bvh on 27 clips printed hundreds of importer lines before its table. The real
+    program in a subprocess: the BVH importer's Python prints and Blender's C-level save message."""
+    import json
+    import subprocess
+    import sys
+    dualpose = pathlib.Path(sys.executable).parent / "dualpose"
+    argv = [str(dualpose), "bake", "--bvh", str(mocap / CMU), "--frame", "150", "--out", str(tmp_path / "o.blend")]
+    quiet = subprocess.run(argv + ["--json"], capture_output=True, text=True, timeout=300)
+    assert quiet.returncode == 0, quiet.stderr[-2000:]
+    assert len(quiet.stdout.splitlines()) == 1 and json.loads(quiet.stdout)["frames_baked"] == 30, quiet.stdout
+    assert "parsing bvh" not in quiet.stdout + quiet.stderr and "Saved" not in quiet.stdout + quiet.stderr
+    loud = subprocess.run(argv + ["--verbose"], capture_output=True, text=True, timeout=300)
+    assert loud.returncode == 0, loud.stderr[-2000:]
+    assert loud.stdout.startswith("baked 30 frames") and len(loud.stdout.splitlines()) == 1, loud.stdout
+    assert "parsing bvh" in loud.stderr and "Saved" in loud.stderr
+    failing = subprocess.run(argv[:-2] + ["--out", str(tmp_path / "missing" / "o.blend")], capture_output=True,
+                             text=True, timeout=300)   # errors still come through
+    assert failing.returncode == 1 and "does not exist" in failing.stderr and not failing.stdout

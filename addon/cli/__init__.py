@@ -12,7 +12,7 @@ import json
 import os
 import sys
 
-from . import bake, bench, demo, info, live, package, replay, synth, table, train
+from . import bake, bench, chatter, demo, info, live, package, replay, synth, table, train
 from .common import UsageError, check_outputs, strict_json
 
 PROG = "dualpose"
@@ -31,6 +31,9 @@ def build_parser():
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     for module in COMMANDS:
         module.add_parser(sub)
+    for command in sub.choices.values():
+        command.add_argument("--verbose", action="store_true",
+                             help="show Blender's own output (the BVH importer's, saves, renders) on stderr")
     return parser
 
 
@@ -57,7 +60,8 @@ def parse(argv):
 def run(args):
     """Run parsed arguments; the exit code (0, or 1 after one line on stderr)."""
     try:
-        summary = args.run(args)
+        with chatter.caught(getattr(args, "verbose", False)):   # Blender's chatter off stdout
+            summary = args.run(args)
     except KeyboardInterrupt:
         print(f"{PROG} {args.command}: interrupted", file=sys.stderr)
         return 1

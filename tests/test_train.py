@@ -1,4 +1,5 @@
 """Training on real mocap: the validation loss falls, resume works, DDP stays in sync."""
+import copy
 import json
 import os
 import pathlib
@@ -105,8 +106,13 @@ def test_weight_averaging_competes_for_the_best_epoch(clips_dir, tmp_path):
     val_set = data.Windows([clips[i] for i in va], clips[0]["sites"], stride=5)
     model.sensed, model.anchor, model.knee_hinge = "off", 0.0, False
     assert abs(train.validate(model, val_set, "cpu") - ckpt["meta"]["best_val"]) < 1e-6
-    if ckpt["meta"]["best_val"] == history[2]["val_swa"]:   # the mean of three epochs won: it is saved
-        assert torch.allclose(model.state_dict()[net], last[net])
+    # The stored mean is the state whose validation was recorded (recomputed here), and the saved
+    # pose is that mean exactly when it validated best: both hold whichever epoch won.
+    mean = copy.deepcopy(model)
+    mean.load_state_dict({**model.state_dict(), **last})
+    assert abs(train.validate(mean, val_set, "cpu") - history[2]["val_swa"]) < 1e-6
+    saved_is_mean = torch.allclose(model.state_dict()[net], last[net])
+    assert saved_is_mean == (ckpt["meta"]["best_val"] == history[2]["val_swa"]), (saved_is_mean, history)
 
 
 def test_sensed_rotation_loss_by_hand():

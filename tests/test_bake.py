@@ -13,6 +13,7 @@ from dualpose.addon.blender.binding import Binding
 from dualpose.model import checkpoint, networks, retarget, skeleton
 from dualpose.model.errors import DualPoseError
 from dualpose.model.posemodel import PoseModel
+from dualpose.model.rotations import matrix_from_sixd
 
 pytestmark = pytest.mark.usefixtures("registered")
 
@@ -56,12 +57,18 @@ def test_bake_keys_equal_the_model_through_blender(cmu, model_path):
     assert baked
     for fc in baked:
         assert sum(1 for k in fc.keyframe_points if k.co.x > frame) == 30, fc.data_path
-    # Blender's evaluation of the baked frames gives back the model's rotations.
+    # Blender's evaluation of the baked frames gives back the network's output put through FK:
+    # the 50 IMU frames up to F (scene frames at 120 fps, two per 60 Hz sample) straight into the
+    # model, none of bake's own steps. The legs are left out: bake locks the planted feet there.
     clip, start = bake.history(cmu, user_action, frame, recipe=getattr(model, "synthesis", None))
-    index, step = bake.imu_index(clip, frame, start)
-    expected = retarget.to_global(bake.predict_with_root(model, clip, index)[0][1:])   # what bake keys
+    step = bpy.context.scene.render.fps / 60
+    index = round((frame - start) / step) - clip["dropped_frames"] - 1   # the sample at scene frame F
+    with torch.no_grad():
+        out = model(clip["imu"][index - 49:index + 1].unsqueeze(0))[0, 1:]
+    expected = retarget.to_global(matrix_from_sixd(out).double())
     b = Binding(cmu)
-    mapped = [j for j, name in enumerate(b.bones) if name and b.bones.count(name) == 1]
+    legs = {skeleton.INDEX[f"{side}_{j}"] for side in ("left", "right") for j in ("hip", "knee", "ankle", "foot")}
+    mapped = [j for j, name in enumerate(b.bones) if name and b.bones.count(name) == 1 and j not in legs]
     for i in (0, 14, 29):
         bpy.context.scene.frame_set(int(frame + step * (i + 1)))
         world = torch.stack([torch.tensor([list(r) for r in (cmu.matrix_world @ cmu.pose.bones[b.bones[j]].matrix)

@@ -21,6 +21,7 @@ Integrating it back needs that frame's heading, which the pose gives.
 import torch
 
 from . import data, skeleton
+from .constants import RATE
 
 SPEED = 0.4           # m/s: a planted foot moves less than this (a swinging one 1-5 m/s)
 HEIGHT = 0.08         # m above the point's floor level
@@ -65,7 +66,7 @@ def speed(p, fps):
     return v.norm(dim=-1)
 
 
-def contact_labels(joints, fps=60.0, mapped=None, glob=None, speed_limit=SPEED, height=HEIGHT):
+def contact_labels(joints, fps=RATE, mapped=None, glob=None, speed_limit=SPEED, height=HEIGHT):
     """joints [T, 22, 3] world positions (m, Z up) -> contact flags [T, 2] float (left, right).
     glob: canonical global rotations, for the ball of the foot (see ``foot_points``)."""
     pts = foot_points(joints.to(torch.float64), mapped, glob)   # [T, 2, 2, 3]
@@ -97,7 +98,7 @@ def local_floor(z, half):
     return (-m[0].T)[: z.shape[0]]
 
 
-def root_velocity(root_pos, root_rot, fps=60.0):
+def root_velocity(root_pos, root_rot, fps=RATE):
     """Pelvis velocity [T, 3] (m/s) in each frame's heading frame; frame 0 repeats frame 1."""
     p = root_pos.to(torch.float64)
     v = torch.zeros_like(p)

@@ -6,10 +6,10 @@ import re
 import torch
 
 from . import fk
+from .constants import FUTURE, WINDOW
 from .dataset import ACC, ROT
 from .errors import DualPoseError
 
-WINDOW, FUTURE = 50, 30
 # The project's validation subjects, never trained on by the bundled model or Table 1: whole
 # performers over six motion kinds (docs/benchmarks.md): CMU 8 (walks), 9 (runs, a navigation
 # walk), 10 (kicks), 3 (uneven-terrain walks, CC3 rig), 55 (a whirling dance, FBX-made rig) and the

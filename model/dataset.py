@@ -14,7 +14,6 @@ KEYS = ("imu", "sites", "fps", "joints", "rotations", "root", "contact", "root_v
 # One IMU frame is [N, 15]: a row-major 3x3 world-from-sensor rotation, then acceleration
 # (m/s², world, gravity-free), then angular velocity (rad/s, world).
 ROT, ACC, GYRO = slice(0, 9), slice(9, 12), slice(12, 15)
-FEATURES = 15
 
 
 def split(imu):

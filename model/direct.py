@@ -8,12 +8,13 @@ a live session without a checkpoint still moves the avatar's sensor-bearing segm
 import torch
 
 from . import skeleton
+from .constants import FUTURE
 from .retarget import to_local
 from .rotations import sixd_from_matrix
 
 
 class DirectPredictor:
-    def __init__(self, sites, future=30):
+    def __init__(self, sites, future=FUTURE):
         self.driver = {skeleton.INDEX[skeleton.SITE_SEGMENT[s]]: k for k, s in enumerate(sites)}
         self.future = future
         self.frames = 1

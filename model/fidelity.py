@@ -6,9 +6,9 @@ where differentiated marker noise lives and a body-worn sensor reads little.
 """
 import torch
 
+from .constants import G
 from .rotations import quat_to_matrix
 
-G = 9.80665
 HIGH_HZ = 10.0
 
 

@@ -20,11 +20,11 @@ import math
 import torch
 
 from . import skeleton, translation
+from .constants import EPS
 from .translation import HIGH, LOW, smoothstep
 
 LEGS = torch.tensor([[skeleton.INDEX[f"{side}_{j}"] for side in ("left", "right")]
                      for j in ("hip", "knee", "ankle")])   # [3, 2]: thigh, shank, foot joint per leg
-_EPS = 1e-6
 
 
 def _apply(m, x):
@@ -46,8 +46,8 @@ def _turn(a, b):
     they are parallel; never opposite for a leg within reach)."""
     axis = torch.linalg.cross(a, b)
     sin = axis.norm(dim=-1)
-    angle = torch.where(sin > _EPS, torch.atan2(sin, (a * b).sum(-1)), 0.0)
-    return _rotation(axis / sin.clamp(min=_EPS).unsqueeze(-1), angle)
+    angle = torch.where(sin > EPS, torch.atan2(sin, (a * b).sum(-1)), 0.0)
+    return _rotation(axis / sin.clamp(min=EPS).unsqueeze(-1), angle)
 
 
 def two_bone(hip, thigh, shank, u0, v0, target):
@@ -56,13 +56,13 @@ def two_bone(hip, thigh, shank, u0, v0, target):
     rest offsets."""
     u, v = _apply(thigh, u0), _apply(shank, v0)          # hip -> knee, knee -> ankle
     l1, l2 = u.norm(dim=-1), v.norm(dim=-1)
-    d = torch.minimum(torch.maximum((target - hip).norm(dim=-1), (l1 - l2).abs() + _EPS), l1 + l2 - _EPS)
+    d = torch.minimum(torch.maximum((target - hip).norm(dim=-1), (l1 - l2).abs() + EPS), l1 + l2 - EPS)
     # flexion phi (0: straight) with |u + v| = d, about the knee's hinge (the thigh's x axis when straight)
     want = torch.acos(((d * d - l1 * l1 - l2 * l2) / (2 * l1 * l2)).clamp(-1.0, 1.0))
     now = torch.acos(((u * v).sum(-1) / (l1 * l2)).clamp(-1.0, 1.0))
     hinge = torch.linalg.cross(u, v)
     size = hinge.norm(dim=-1, keepdim=True)
-    hinge = torch.where(size > _EPS, hinge / size.clamp(min=_EPS), thigh[..., :, 0])
+    hinge = torch.where(size > EPS, hinge / size.clamp(min=EPS), thigh[..., :, 0])
     bend = _rotation(hinge, want - now)
     swing = _turn(u + _apply(bend, v), target - hip)
     return swing @ thigh, swing @ bend @ shank
@@ -185,8 +185,8 @@ def _rot_floats(axis, angle):
 def _turn_floats(a, b):
     axis = _cross(a, b)
     sin = _dot(axis, axis) ** 0.5
-    angle = math.atan2(sin, _dot(a, b)) if sin > _EPS else 0.0
-    k = max(sin, _EPS)
+    angle = math.atan2(sin, _dot(a, b)) if sin > EPS else 0.0
+    k = max(sin, EPS)
     return _rot_floats((axis[0] / k, axis[1] / k, axis[2] / k), angle)
 
 
@@ -196,12 +196,12 @@ def _two_bone_floats(hip, thigh, shank, u0, v0, target):
     u, v = mv(thigh, u0), mv(shank, v0)
     l1, l2 = _dot(u, u) ** 0.5, _dot(v, v) ** 0.5
     to = (target[0] - hip[0], target[1] - hip[1], target[2] - hip[2])
-    d = min(max(_dot(to, to) ** 0.5, abs(l1 - l2) + _EPS), l1 + l2 - _EPS)
+    d = min(max(_dot(to, to) ** 0.5, abs(l1 - l2) + EPS), l1 + l2 - EPS)
     want = math.acos(min(max((d * d - l1 * l1 - l2 * l2) / (2 * l1 * l2), -1.0), 1.0))
     now = math.acos(min(max(_dot(u, v) / (l1 * l2), -1.0), 1.0))
     hinge = _cross(u, v)
     size = _dot(hinge, hinge) ** 0.5
-    hinge = (hinge[0] / size, hinge[1] / size, hinge[2] / size) if size > _EPS else (thigh[0], thigh[3], thigh[6])
+    hinge = (hinge[0] / size, hinge[1] / size, hinge[2] / size) if size > EPS else (thigh[0], thigh[3], thigh[6])
     bend = _rot_floats(hinge, want - now)
     bv = mv(bend, v)
     swing = _turn_floats((u[0] + bv[0], u[1] + bv[1], u[2] + bv[2]), to)

@@ -13,6 +13,7 @@ import torch.nn.functional as fn
 from torch import nn
 
 from .config import model_config
+from .constants import FEATURES, FUTURE, WINDOW
 
 IDENTITY_6D = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0)
 
@@ -323,8 +324,8 @@ class PoseNet(nn.Module):
     """Positional encoding, `layers` stacked attention blocks, fully connected head
     (and, with a config ``root``, the root-motion module beside it: ``forward_root``)."""
 
-    def __init__(self, arch="dual", layers=3, sensors=6, frames=50, features=15, joints=22,
-                 future=30, hidden=256, ffn=2, tail=4, basis=10, root=False, root_hidden=None):
+    def __init__(self, arch="dual", layers=3, sensors=6, frames=WINDOW, features=FEATURES, joints=22,
+                 future=FUTURE, hidden=256, ffn=2, tail=4, basis=10, root=False, root_hidden=None):
         super().__init__()
         block = {"dual": DualAttentionBlock, "seq": SequentialAttentionBlock}[arch]
         self.sensors, self.frames, self.features = sensors, frames, features
@@ -362,7 +363,7 @@ class BiRNN(nn.Module):
     few frames ahead; here every model is causal so they compare fairly).
     """
 
-    def __init__(self, sensors=6, frames=50, features=15, joints=22, future=30, hidden=256,
+    def __init__(self, sensors=6, frames=WINDOW, features=FEATURES, joints=22, future=FUTURE, hidden=256,
                  tail=4, basis=10, rnn=512, root=False, root_hidden=None):
         super().__init__()
         self.sensors, self.frames, self.features = sensors, frames, features

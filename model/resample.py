@@ -3,9 +3,8 @@ import math
 
 import torch
 
+from .constants import RATE
 from .rotations import matrix_to_quat, quat_to_matrix, slerp
-
-RATE = 60.0
 
 
 def resample(r, p, fps, rate=RATE):

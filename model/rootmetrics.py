@@ -16,6 +16,7 @@ import math
 import torch
 
 from . import contacts, data, fk, footlock, translation
+from .constants import RATE
 
 SEGMENT = 120
 STRIDE = 30   # segments start every 0.5 s (overlapping): short mocap walks still give several
@@ -64,7 +65,7 @@ def segment_errors(est, true, est_rot, true_rot, segment=SEGMENT, stride=STRIDE)
     return torch.tensor(errs, dtype=torch.float64), torch.tensor(still, dtype=torch.float64)
 
 
-def skate(feet, labels, fps=60.0):
+def skate(feet, labels, fps=RATE):
     """(sum of horizontal speeds m/s, count) over frame pairs in contact for both frames."""
     if labels is None:
         return 0.0, 0

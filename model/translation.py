@@ -25,6 +25,7 @@ import math
 import torch
 
 from . import contacts, fk, skeleton
+from .constants import EPS, RATE
 
 LOW, HIGH = 0.5, 0.9   # contact probability where the foot term starts / fully takes over
 # The foot term's weight in a fully planted frame's horizontal step (the rest: the velocity).
@@ -36,7 +37,6 @@ TURN = 1.0   # s: the window over which the velocity's direction is turned onto 
 # How far onto the feet's direction: both directions are estimates, off by similar amounts
 # (the regressed velocity's own, each planted foot's by the leg's toe-out), so halfway.
 TURN_SHARE = 0.5
-FPS = 60.0
 _FEET = [skeleton.INDEX[j] for pair in contacts.FEET for j in pair]   # l ankle, l ball, r ankle, r ball
 
 
@@ -59,7 +59,7 @@ def smoothstep(x):
 class RootTracker:
     """Online fusion. ``step`` returns the pelvis world position [3] of the frame."""
 
-    def __init__(self, origin=(0.0, 0.0), floor=0.0, fps=FPS, low=LOW, high=HIGH, foot=None):
+    def __init__(self, origin=(0.0, 0.0), floor=0.0, fps=RATE, low=LOW, high=HIGH, foot=None):
         self.fps, self.low, self.high = float(fps), low, high
         self.foot = FOOT if foot is None else float(foot)
         from .fastnet import traced_once
@@ -75,12 +75,6 @@ class RootTracker:
         self.position = None
         self.feet = None   # the last step's foot points, relative to the pelvis
         self.travel = torch.zeros(2, 2, dtype=torch.float64)   # running (feet, velocity) horizontal steps
-
-    def state(self):
-        return tuple(None if s is None else s.clone() for s in (self.position, self.feet, self.travel))
-
-    def restore(self, state):
-        self.position, self.feet, self.travel = (None if s is None else s.clone() for s in state)
 
     def step(self, feet, contact, velocity, root_rot, foot=None, frames=1):
         """feet [2, 2, 3] foot points relative to the pelvis (world axes), contact [2] in 0..1,
@@ -115,13 +109,13 @@ def advance(position, before, travel, feet, contact, velocity, root_rot, scalars
     k = feet[..., 2].argmin(-1, keepdim=True)           # each foot's planted point: its lower one now
     now = feet.gather(1, k[..., None].expand(2, 1, 3))[:, 0]
     was = before.gather(1, k[..., None].expand(2, 1, 3))[:, 0]
-    foot_step = ((was - now) * contact[:, None]).sum(0) / contact.sum().clamp(min=1e-6)
+    foot_step = ((was - now) * contact[:, None]).sum(0) / contact.sum().clamp(min=EPS)
     vel_step = contacts.world_velocity(velocity, root_rot) * dt
     s = smoothstep((contact.max() - low) / (high - low))
     # the velocity's direction turned TURN_SHARE of the way onto the planted feet's recent travel
     travel = travel * (1 - a) + s * a * torch.stack((foot_step[:2], vel_step[:2]))
     f, v = travel
-    known = (f.norm() >= 1e-6) & (v.norm() >= 1e-6)
+    known = (f.norm() >= EPS) & (v.norm() >= EPS)
     angle = torch.where(known, TURN_SHARE * torch.atan2(v[0] * f[1] - v[1] * f[0], torch.dot(v, f)), 0.0)
     c, si = torch.cos(angle), torch.sin(angle)
     vel_step = torch.stack((c * vel_step[0] - si * vel_step[1], si * vel_step[0] + c * vel_step[1], vel_step[2]))
@@ -138,10 +132,10 @@ def _advance_example():
     feet = torch.randn(2, 2, 3, generator=g, dtype=d) * 0.2 - torch.tensor([0.0, 0.0, 0.8], dtype=d)
     return (torch.tensor([0.1, 0.2, 0.9], dtype=d), feet + 0.01, torch.randn(2, 2, generator=g, dtype=d) * 0.01,
             feet, torch.tensor([0.95, 0.2], dtype=d), torch.tensor([0.3, 1.1, 0.0], dtype=d),
-            torch.eye(3, dtype=d), torch.tensor([FOOT, 1 / 60, 1 / 60, 0.0, LOW, HIGH], dtype=d))
+            torch.eye(3, dtype=d), torch.tensor([FOOT, 1 / RATE, 1 / RATE, 0.0, LOW, HIGH], dtype=d))
 
 
-def fuse(local, contact, velocity, origin=(0.0, 0.0), floor=0.0, fps=FPS, tracker=None, foot=None):
+def fuse(local, contact, velocity, origin=(0.0, 0.0), floor=0.0, fps=RATE, tracker=None, foot=None):
     """Pelvis world positions [T, 3] over a clip: local [T, J, 3, 3] (root global),
     contact [T, 2] probabilities, velocity [T, 3] heading frame. ``tracker``: go on from it."""
     tracker = tracker or RootTracker(origin, floor, fps, foot=foot)
@@ -191,13 +185,6 @@ def current_outputs(model, windows, batch=256):
             cons.append(contact[:, 0])
             vels.append(vel[:, 0])
     return torch.cat(locs), torch.cat(cons), torch.cat(vels), source
-
-
-def source_of(model):
-    """Which root-motion estimate a model gives, in words (for CLI output)."""
-    if getattr(model, "has_root", False):
-        return "root motion: the network's contact and velocity heads"
-    return "root motion: fallback for a pose-only model (the lower foot is planted, velocity zero)"
 
 
 CONTACT_WEIGHT, VELOCITY_WEIGHT = 0.01, 0.1   # beside Eq. 25's m^2 (docs/model.md, root translation)
@@ -297,10 +284,10 @@ def advance_floats(position, before, travel, feet, contact, velocity, root_rot, 
         now, was = feet[f][k], before[f][k]
         for i in range(3):
             step[i] += (was[i] - now[i]) * c[f]
-    total = max(c[0] + c[1], 1e-6)
+    total = max(c[0] + c[1], EPS)
     step = [x / total for x in step]
     x, y = root_rot[0], root_rot[3]   # heading: the root's left axis, flattened
-    n = max((x * x + y * y) ** 0.5, 1e-6)
+    n = max((x * x + y * y) ** 0.5, EPS)
     hc, hs = x / n, y / n
     vx, vy, vz = velocity
     vel = (dt * (hc * vx - hs * vy), dt * (hs * vx + hc * vy), dt * vz)
@@ -308,7 +295,7 @@ def advance_floats(position, before, travel, feet, contact, velocity, root_rot, 
     keep, share = 1 - a, s * a
     f = (travel[0][0] * keep + share * step[0], travel[0][1] * keep + share * step[1])
     v = (travel[1][0] * keep + share * vel[0], travel[1][1] * keep + share * vel[1])
-    known = (f[0] * f[0] + f[1] * f[1]) ** 0.5 >= 1e-6 and (v[0] * v[0] + v[1] * v[1]) ** 0.5 >= 1e-6
+    known = (f[0] * f[0] + f[1] * f[1]) ** 0.5 >= EPS and (v[0] * v[0] + v[1] * v[1]) ** 0.5 >= EPS
     angle = TURN_SHARE * math.atan2(v[0] * f[1] - v[1] * f[0], v[0] * f[0] + v[1] * f[1]) if known else 0.0
     co, si = math.cos(angle), math.sin(angle)
     vel = (co * vel[0] - si * vel[1], si * vel[0] + co * vel[1], vel[2])

@@ -187,7 +187,7 @@ def run(out_dir, bvh=None, model_path=None, progress=print):
     stream["sites"] = clip["sites"]
     bpy.ops.wm.read_factory_settings(use_empty=True)
     scene = bpy.context.scene
-    scene.render.fps = 60
+    scene.render.fps = int(resample.RATE)
     progress("building the default avatar and placing six virtual IMUs")
     person = avatar.build_avatar("DualPose Avatar")
     sensors.place(person, 6)

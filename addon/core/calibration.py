@@ -23,10 +23,10 @@ import math
 import torch
 
 from ...model import retarget, skeleton
+from ...model.constants import G
 from ...model.errors import DualPoseError
 from ...model.rotations import quat_to_matrix
 
-G = 9.80665
 POSES = ("tpose", "npose")
 HEADINGS = ("mean", "pelvis", "none")
 MAX_SPREAD_DEG = 8.0  # more motion than this during the hold spoils R_SB

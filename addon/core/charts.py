@@ -10,6 +10,7 @@ import pathlib
 import xml.etree.ElementTree as ET
 
 from ...model import rotations
+from ...model.constants import RATE
 from ...model.dataset import ACC, GYRO, ROT
 
 COLORS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f")
@@ -285,7 +286,7 @@ def streams(clip, path, width=1400, height=1000, points=500):
     """Each sensor's |a|, |ω| and orientation angles against time (one row per sensor, labelled)."""
     imu = clip["imu"]
     t, n = imu.shape[:2]
-    fps = float(clip.get("fps") or 60)
+    fps = float(clip.get("fps") or RATE)
     sites = list(clip.get("sites") or [f"sensor {i}" for i in range(n)])
     step = max(1, math.ceil(t / points))   # more points than pixels only makes the file bigger
     imu = imu[::step]

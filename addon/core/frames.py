@@ -10,16 +10,14 @@ import math
 
 import torch
 
+from ...model.constants import RATE, G
 from ...model.rotations import axis_angle_from_matrix, quat_to_matrix
-
-FEATURES = 15
-
 
 # Plausible ranges per quantity, above any supported sensor's full scale (WitMotion: 16 g and
 # 2000 deg/s per axis). A value finite on the wire but beyond these (1e39 as text, 3e38 in binary)
 # would overflow float32 and turn the pose into NaN.
 QUAT_NORM = (0.5, 1.5)        # a unit quaternion, with room for int16 rounding
-ACC_MAX = 64 * 9.80665        # m/s^2, |specific force|
+ACC_MAX = 64 * G              # m/s^2, |specific force|
 GYRO_MAX = math.radians(4000)  # rad/s, |angular rate|
 
 
@@ -40,7 +38,7 @@ def finite_sample(raw):
 
 
 class FrameBuilder:
-    def __init__(self, calibration, rate=60.0):
+    def __init__(self, calibration, rate=RATE):
         self.calibration = calibration
         self.dt = 1.0 / rate
         self.prev = None  # R_MB of the previous tick, for gyro-less sensors

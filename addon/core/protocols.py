@@ -9,9 +9,8 @@ the parser and unit conversions.
 """
 from dataclasses import dataclass
 
+from ...model.constants import G
 from .devices import bno08x_rvc, hub, witmotion
-
-G = witmotion.G
 
 
 @dataclass

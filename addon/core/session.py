@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 
 import torch
 
+from ...model.constants import RATE
 from ...model.rotations import matrix_from_sixd
 from . import frames
 from .calibration import Calibration, CalibrationError
@@ -69,7 +70,7 @@ class Stats:
 
 
 class LiveSession:
-    def __init__(self, predictor, sites, calibration=None, rate=60.0, ahead=0, ghost=False,
+    def __init__(self, predictor, sites, calibration=None, rate=RATE, ahead=0, ghost=False,
                  seq_bits=None, recorder=None, stale_after=0.1):
         self.predictor = predictor
         self.sites = list(sites)

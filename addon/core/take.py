@@ -24,6 +24,7 @@ import threading
 
 import torch
 
+from ...model.constants import RATE
 from ...model.rotations import matrix_to_quat
 
 FORMAT_VERSION = 1
@@ -56,7 +57,7 @@ class TakeWriter:
     """Buffers samples and ticks on the main thread (cheap appends); a writer thread encodes,
     writes and fsyncs a chunk every ``flush_every`` s."""
 
-    def __init__(self, path, sites, protocol="", fps=60, flush_every=1.0):
+    def __init__(self, path, sites, protocol="", fps=int(RATE), flush_every=1.0):
         self.path = pathlib.Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.journal = journal_path(self.path)

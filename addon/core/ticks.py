@@ -22,6 +22,7 @@ from collections import deque
 from dataclasses import dataclass
 from itertools import takewhile
 
+from ...model.constants import RATE
 from .devices.timebase import SequenceTracker, StaleEvent
 
 RATE_WINDOW = 1.0  # s over which a sensor's rate is measured
@@ -38,7 +39,7 @@ class Tick:
 
 
 class TickAssembler:
-    def __init__(self, n, rate=60.0, stale_after=0.1, deadline=0.6, realign_after=30, max_queue=8,
+    def __init__(self, n, rate=RATE, stale_after=0.1, deadline=0.6, realign_after=30, max_queue=8,
                  seq_bits=None):
         self.n = n
         self.period = 1.0 / rate

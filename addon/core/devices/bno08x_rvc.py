@@ -15,8 +15,9 @@ Axes: yaw about z, pitch about y, roll about x, applied as R = Rz(yaw) Ry(pitch)
 import struct
 from dataclasses import dataclass
 
+from ....model.constants import G
 from .framing import BAD, FrameParser
-from .witmotion import G, euler_zyx_to_quat, quat_to_euler_zyx
+from .witmotion import euler_zyx_to_quat, quat_to_euler_zyx
 
 HEADER = b"\xaa\xaa"
 FRAME_LEN = 19

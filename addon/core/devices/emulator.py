@@ -39,10 +39,10 @@ import threading
 import time
 import tty
 
+from ....model.constants import RATE, G
 from . import bno08x_rvc, hub, witmotion
 
 PROTOCOLS = ("hub-binary", "hub-csv", "witmotion", "rvc")
-G = witmotion.G
 _DEG = 57.29577951308232
 _CALSW, _CALSW_YAW_ZERO = 0x01, 0x0004   # WitMotion's calibration register and its "Z angle to 0"
 
@@ -65,7 +65,7 @@ def _open_pty():
 
 
 class Emulator:
-    def __init__(self, frames, protocol="hub-binary", per_sensor_ports=False, rate=60.0,
+    def __init__(self, frames, protocol="hub-binary", per_sensor_ports=False, rate=RATE,
                  hold_seconds=0.0, loop=False, garbage_rate=0.0, drop_rate=0.0,
                  bad_checksum_rate=0.0, split_rate=0.0, stray_sync=False, unplug_after=None,
                  replug_delay=0.5, on_replug=None, seed=0):

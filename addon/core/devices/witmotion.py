@@ -10,6 +10,7 @@ import math
 import struct
 from dataclasses import dataclass
 
+from ....model.constants import G
 from .framing import BAD, NOT_A_FRAME, FrameParser
 
 HEADER = 0x55
@@ -21,7 +22,6 @@ ACC_SCALE = 16.0 / 32768.0  # g per LSB
 GYRO_SCALE = 2000.0 / 32768.0  # deg/s per LSB
 ANGLE_SCALE = 180.0 / 32768.0  # deg per LSB
 QUAT_SCALE = 1.0 / 32768.0
-G = 9.80665
 
 # Angle packets, with no quaternion ever seen, before angles drive the samples (a device
 # set to send no quaternions); once a quaternion is seen, quaternions close the groups.

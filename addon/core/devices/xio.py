@@ -5,8 +5,6 @@ import pathlib
 
 import torch
 
-G = 9.80665
-
 
 def _rows(path):
     with open(path, newline="") as f:

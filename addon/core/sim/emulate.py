@@ -13,8 +13,9 @@ import random
 
 import torch
 
+from ....model.constants import G
 from ....model.rotations import matrix_from_axis_angle, matrix_to_quat
-from ..calibration import UP, G, targets, yaw_matrix
+from ..calibration import UP, targets, yaw_matrix
 
 
 def random_mounts(n, seed, max_tilt_deg=30.0, pose_rot=None):

@@ -236,3 +236,26 @@ def test_blender_chatter_is_caught_and_shown_with_verbose(mocap, tmp_path):
     failing = subprocess.run(argv[:-2] + ["--out", str(tmp_path / "missing" / "o.blend")], capture_output=True,
                              text=True, timeout=300)   # errors still come through
     assert failing.returncode == 1 and "does not exist" in failing.stderr and not failing.stdout
+
+
+# --- item 11: a bake reads the source action; one armature needs no name -----------------------------
+
+def test_a_second_bake_reads_the_source_action_and_needs_no_armature_name(capsys, mocap, tmp_path):
+    """Found: the first bake left '02_01 predicted' active, so a second one baked '02_01 predicted
+    predicted'; and --blend without --armature said "no armature 'None'"."""
+    import json
+    first, second = tmp_path / "first.blend", tmp_path / "second.blend"
+    rc, _, err = cli(capsys, "bake", "--bvh", mocap / CMU, "--frame", 200, "--out", first)
+    assert rc == 0, err[-1500:]
+    rc, out, err = cli(capsys, "bake", "--blend", first, "--frame", 150, "--out", second, "--json")
+    assert rc == 0, err[-1500:]
+    summary = json.loads(out.strip().splitlines()[-1])
+    assert summary["source_action"] == "02_01" and not summary["action"].endswith("predicted predicted"), summary
+    rc, out, err = cli(capsys, "bake", "--blend", first, "--range", "--out", tmp_path / "range.blend")
+    assert rc == 0, err[-1500:]
+    assert "from '02_01' into" in out, out
+    bpy.data.objects.new("another", bpy.data.armatures.new("another"))
+    bpy.context.scene.collection.objects.link(bpy.data.objects["another"])
+    bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "two.blend"))
+    failed(capsys, 1, ["holds 2 armatures", "another", "--armature"], "bake", "--blend", tmp_path / "two.blend",
+           "--frame", 150, "--out", tmp_path / "o.blend")

@@ -82,6 +82,28 @@ def check_finite(local):
                             "data): nothing keyed; retrain the model or check the input")
 
 
+SOURCE_KEY = "dualpose_source"   # on a baked action: the name of the action it was baked from
+SUFFIX = " predicted"
+
+
+def use_source_action(obj, mode):
+    """For new-action, the action a bake reads: a bake left its predicted action active, and a
+    second bake of the same file would read the prediction ("clip predicted predicted"). The
+    action it was baked from is made active again; insert/replace key the active action as asked."""
+    ad = obj.animation_data
+    action = ad.action if ad else None
+    if mode != "new-action" or action is None:
+        return action
+    source = bpy.data.actions.get(action.get(SOURCE_KEY, ""))
+    if source is None and action.name.endswith(SUFFIX):   # baked before the mark was kept
+        source = bpy.data.actions.get(action.name[:-len(SUFFIX)])
+    if source is not None and source != action:
+        ad.action = source
+        if ad.action_slot is None and source.slots:
+            ad.action_slot = source.slots[0]
+    return ad.action
+
+
 def _target_action(obj, mode, frame=None):
     """The action to key: the user's (insert/replace), or a copy of it holding the history up to
     `frame` and no key after it (new-action: a prediction never contains the real future).
@@ -90,7 +112,9 @@ def _target_action(obj, mode, frame=None):
     action = ad.action
     if mode == "new-action" or action is None:   # history up to F, then the prediction
         new = action.copy() if action is not None else bpy.data.actions.new(f"{obj.name} baked")
-        new.name = f"{action.name if action else obj.name} predicted"
+        new.name = f"{action.name if action else obj.name}{SUFFIX}"
+        if action is not None:
+            new[SOURCE_KEY] = action.name
         slot = ad.action_slot
         if action is not None:
             action.use_fake_user = True
@@ -114,7 +138,7 @@ def bake(obj, model, frame, count=30, mode="new-action", interpolation="LINEAR")
         raise DualPoseError(f"--frames must be 1..{data.FUTURE}, not {count}")
     if not obj.dualpose.sensors:
         sensors.place(obj, len(model.sites))
-    source = animdata.action_of(obj)
+    source = use_source_action(obj, mode)
     rig.check_action(obj, source)
     t0 = time.perf_counter()
     applier = Applier(obj)   # its binding serves the IMU history too
@@ -134,7 +158,8 @@ def bake(obj, model, frame, count=30, mode="new-action", interpolation="LINEAR")
     channels += rootkeys.key_path(obj, action, applier, path[:count + 1], anchor, frames, interpolation, skip=1)[0]
     t2 = time.perf_counter()
     return {"frames_baked": count, "bones": len(applier.pose_bones), "channels": channels, "action": action.name,
-            "first_frame": frames[0], "last_frame": frames[-1], "root_motion": root_source,
+            "source_action": source.name, "first_frame": frames[0], "last_frame": frames[-1],
+            "root_motion": root_source,
             "ms": {"inference": round((t1 - t0) * 1e3, 2), "writing": round((t2 - t1) * 1e3, 2)}}
 
 
@@ -168,13 +193,14 @@ def reconstruct_range(obj, model, take_path=None, mode="new-action", interpolati
         if list(take["sites"]) != model.sites:
             raise DualPoseError(f"the take's sensors {take['sites']} differ from the model's {model.sites}")
         return reconstruct(obj, model, take["imu"].float(), start_frame=obj.users_scene[0].frame_current)
-    source = animdata.action_of(obj)
+    source = use_source_action(obj, mode)
     rig.check_action(obj, source)
     clip = synth.synthesize(obj, action=source, recipe=model.synthesis)
     step = clip["source"]["fps"] / resample.RATE
     start = rig.frame_range(obj, source)[0] + step * (clip["dropped_frames"] + 1)
     first = clip["root"][data.WINDOW - 1, :3, 3].double() / rig.unit_scale(obj)   # the action's own pelvis there
-    return reconstruct(obj, model, clip["imu"], start, mode, interpolation, step, anchor=first)
+    summary = reconstruct(obj, model, clip["imu"], start, mode, interpolation, step, anchor=first)
+    return dict(summary, source_action=source.name)
 
 
 def predicted_joints(obj, model, frame):

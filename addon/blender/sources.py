@@ -46,9 +46,16 @@ def armature_from_blend(blend, name):
     if not blend.is_file():
         raise DualPoseError(f"file not found: {blend}")
     bpy.ops.wm.open_mainfile(filepath=str(blend))
-    obj = bpy.data.objects.get(name or "")
+    names = [o.name for o in bpy.data.objects if o.type == "ARMATURE"]
+    if not name:   # one armature (a live run's ghost of it aside): no name needed
+        ghost = " ghost"   # live.GHOST_SUFFIX (live.py loads the whole live loop: not imported for this)
+        mains = [n for n in names if not (n.endswith(ghost) and n[:-len(ghost)] in names)]
+        if len(mains) != 1:
+            raise DualPoseError(f"{blend} holds {len(mains)} armatures" + (f" ({', '.join(mains)})" if mains else "")
+                                + (": pass --armature NAME" if mains else ": add one, or open another file"))
+        name = mains[0]
+    obj = bpy.data.objects.get(name)
     if obj is None or obj.type != "ARMATURE":
-        names = [o.name for o in bpy.data.objects if o.type == "ARMATURE"]
         raise DualPoseError(f"no armature '{name}' in {blend}; armatures there: {names} (pass --armature NAME)")
     from . import sensors
     sensors.sync_offsets(obj)   # Empties moved by hand in the saved file

@@ -1,7 +1,7 @@
 """`dualpose bake`: predicted future frames written as keyframes, saved to a .blend."""
 
-from ...model.argtypes import int_in
 from ..core.options import BAKE_MODES
+from .argtypes import int_in
 from .common import UsageError, add_json_flag, existing_file, saved_blend, writable_output
 
 
@@ -10,7 +10,7 @@ def add_parser(sub):
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--blend", metavar="IN.blend", help="a .blend holding the armature")
     src.add_argument("--bvh", metavar="FILE", help="a BVH to import and bake onto")
-    p.add_argument("--armature", help="armature object name (with --blend)")
+    p.add_argument("--armature", help="armature object name (with --blend; not needed where it holds one)")
     p.add_argument("--model", help="checkpoint (default: the bundled one)")
     p.add_argument("--frame", type=int, help="bake after this frame (needs 50 IMU frames before it)")
     p.add_argument("--range", action="store_true",
@@ -57,5 +57,6 @@ def run(args):
     summary["blend"] = str(args.out)
     if not args.json:
         print(f"baked {summary['frames_baked']} frames ({summary['first_frame']}..{summary['last_frame']}) "
-              f"on {summary['bones']} bones into '{summary['action']}' -> {args.out}")
+              f"on {summary['bones']} bones from '{summary.get('source_action')}' into '{summary['action']}' "
+              f"-> {args.out}")
     return summary

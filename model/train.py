@@ -1,16 +1,13 @@
 """Training (Eqs. 25-26): MSE on joint positions through FK, Adam, lr * 0.98^epoch,
 early stopping on validation. Runs alone, under torchrun (DDP), or as a child
-process of Blender's Train Model operator (`python -m dualpose.model.train`).
+process of Blender's Train Model operator (addon/cli/train_child.py holds its command line).
 """
-import argparse
 import copy
-import json
 import math
 import os
 import pathlib
 import random
 import subprocess
-import sys
 import time
 
 import torch
@@ -18,7 +15,6 @@ import torch
 from . import augment, checkpoint, data, dataset, files, fk, imu, mirror, networks, skeleton, translation
 from .config import ANCHOR_FRAMES, SMOOTH
 from .errors import DualPoseError
-from .options import add_train_arguments
 from .posemodel import PoseModel, feature_stats
 from .rotations import matrix_from_sixd
 from .sensed import sensed_joints
@@ -337,26 +333,3 @@ def run(args, progress=None):
                  body_scale=args.body_scale, sensed_weight=args.sensed_weight, anchor=args.anchor,
                  swa=args.swa, knee_hinge=not args.no_knee_hinge, through_output=args.through_output,
                  root_from=args.root_from, hidden=args.hidden, ffn=args.ffn, spread=not args.no_spread)
-
-
-def _line_progress(epoch, step, steps, train_loss, val_loss):
-    """One JSON line per update, which the Blender operator parses."""
-    print(json.dumps({"epoch": epoch, "step": step, "steps": steps, "train": train_loss, "val": val_loss}),
-          flush=True)
-
-
-def main(argv=None):
-    p = argparse.ArgumentParser(prog="python -m dualpose.model.train")
-    add_train_arguments(p)
-    args = p.parse_args(argv)
-    try:
-        summary = run(args, progress=_line_progress)
-    except DualPoseError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
-    print(json.dumps({"done": True, **{k: v for k, v in summary.items() if k != "history"}}), flush=True)
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

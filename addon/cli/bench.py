@@ -1,6 +1,6 @@
 """`dualpose bench synth|infer|tick|live|bake|fidelity|all`: figures measured side by side in one run."""
-from ...model.argtypes import float_in, int_in, positive_float
 from ..core import torch_env
+from .argtypes import float_in, int_in, positive_float
 from .common import add_json_flag, existing_file
 
 

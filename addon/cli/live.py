@@ -9,9 +9,9 @@ import tempfile
 import time
 
 from ...model import skeleton
-from ...model.argtypes import float_in, int_in, positive_float
 from ...model.errors import DualPoseError
 from ..core import protocols
+from .argtypes import float_in, int_in, positive_float
 from .common import UsageError, add_json_flag, saved_blend, writable_output
 
 

@@ -13,9 +13,9 @@ import sys
 import threading
 import time
 
-from ...model.argtypes import float_in, positive_float
 from ...model.errors import DualPoseError
 from ..core import protocols
+from .argtypes import float_in, positive_float
 from .common import UsageError, add_json_flag, existing_file
 
 

@@ -1,17 +1,17 @@
 """`dualpose train` and `dualpose eval`."""
 import sys
 
-from ...model.argtypes import float_in, int_in
 from ...model.config import SENSED_MODES
 from ...model.errors import DualPoseError
 from ..core import torch_env
 from ..core.progress import Progress
+from .argtypes import float_in, int_in
 from .common import add_json_flag, existing_file, strict_json, writable_output
 
 
 def add_parser(sub):
     p = sub.add_parser("train", help="train a pose network on synthesized clips")
-    from ...model.options import add_train_arguments
+    from .options import add_train_arguments
     add_train_arguments(p)
     add_json_flag(p)
     p.set_defaults(run=run_train)

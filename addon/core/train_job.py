@@ -1,6 +1,6 @@
 """Training in a child process for the UI: Blender never blocks, and Cancel kills it.
 
-The child runs `dualpose.model.train` (torch only, no bpy) from this extension's
+The child runs `dualpose.addon.cli.train_child` (torch only, no bpy) from this extension's
 folder; a reader thread turns its JSON progress lines into a queue that a
 modal operator drains on the main thread.
 """
@@ -18,8 +18,8 @@ _BOOT = (
     "spec = importlib.util.spec_from_file_location('dualpose', root + '/__init__.py', "
     "submodule_search_locations=[root])\n"
     "mod = importlib.util.module_from_spec(spec); sys.modules['dualpose'] = mod; spec.loader.exec_module(mod)\n"
-    "from dualpose.model import train\n"
-    "sys.exit(train.main(sys.argv[2:]))\n"
+    "from dualpose.addon.cli import train_child\n"
+    "sys.exit(train_child.main(sys.argv[2:]))\n"
 )
 
 

@@ -1,7 +1,8 @@
-"""Training options, shared by `dualpose train` and `python -m dualpose.model.train` (no torch import)."""
+"""Training options, shared by `dualpose train` and the training child (`python -m dualpose.addon.cli.train_child`:
+the UI's Train Model, torchrun); no torch import."""
 
+from ...model.config import ANCHOR_FRAMES, ARCHS, SENSED_MODES, SMOOTH
 from .argtypes import float_in, int_in
-from .config import ANCHOR_FRAMES, ARCHS, SENSED_MODES, SMOOTH
 
 
 def add_train_arguments(p):

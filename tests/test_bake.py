@@ -267,19 +267,6 @@ def test_bake_every_rig_family(family, scene, mocap, model_path):
     assert summary["channels"] == len([k for k in keyed])
 
 
-@pytest.fixture(scope="module")
-def root_model_path(tmp_path_factory):
-    """A model with the root-motion heads (issue 12), untrained but moving."""
-    torch.manual_seed(1)
-    model = PoseModel(networks.model_config(arch="dual", layers=1, root=True), skeleton.layout(6))
-    for p in model.net.parameters():
-        p.data.mul_(3.0)
-    networks.forget_folds(model)
-    path = checkpoint.save(tmp_path_factory.mktemp("mr") / "mr.pt", model)
-    checkpoint.set_output(path, "off", smooth=0.5, anchor=0.0, knee_hinge=False)   # the aligned filter on
-    return path
-
-
 def _evaluated_pelvis(obj, frames, bone="Hips"):
     """World head of the pelvis bone at scene frames, as Blender's depsgraph evaluates it."""
     scene = obj.users_scene[0]
@@ -290,37 +277,51 @@ def _evaluated_pelvis(obj, frames, bone="Hips"):
     return torch.tensor(out, dtype=torch.float64)
 
 
-@pytest.mark.parametrize("which", ["root_model_path", "model_path"])
-def test_bake_range_root_keys_follow_the_fused_path(cmu, which, request):
+def _steady_model(path, heads):
+    """A network whose every output is fixed by hand: the rest pose in every frame, its inputs not
+    turned to the pelvis heading; with heads: no foot ever planted (contact logits -20) and
+    1 m/s along the heading frame's +y."""
+    model = PoseModel(networks.model_config(arch="dual", layers=1, root="imu" if heads else False),
+                      skeleton.layout(6), heading=False)
+    with torch.no_grad():
+        model.net.head.fc2.weight.zero_()   # its bias: identity rotations, no future offset
+        if heads:
+            model.net.root_head.fc2.weight.zero_()
+            bias = model.net.root_head.fc2.bias.view(-1, 5)
+            bias.zero_()
+            bias[:, :2], bias[:, 3] = -20.0, 1.0
+    networks.forget_folds(model)
+    out = checkpoint.save(path, model)
+    checkpoint.set_output(out, "off", smooth=0.5, anchor=0.0, knee_hinge=False)   # the aligned filter on
+    return out
+
+
+@pytest.mark.parametrize("heads", [True, False])
+def test_bake_range_root_keys_follow_the_fused_path(cmu, heads, tmp_path):
     """bake --range keys the root bone's location so that Blender's own evaluation puts the
-    pelvis on the fused trajectory: anchor + scale * (path - path[0]), with the scale from
-    the rig's rest bones. Both a model with heads and a pose-only one (the fallback)."""
+    pelvis where the network's outputs put it, worked out by hand: a model that says "rest pose,
+    feet in the air, 1 m/s along +y" walks the rig's pelvis 1/60 m per 60 Hz frame along world +y
+    (scaled from the canonical leg to the rig's); a pose-only one standing in the rest pose (the
+    fallback: the lower foot planted, velocity zero) keeps it where the action's pelvis was."""
     from dualpose.addon.blender import synth
-    from dualpose.model import data, translation
-    from dualpose.model.smoothing import OutputFilter
-    model, _ = checkpoint.load(request.getfixturevalue(which))
+    from dualpose.model import data
+    model, _ = checkpoint.load(_steady_model(tmp_path / "steady.pt", heads))
+    assert model.has_root == heads
     clip = synth.synthesize(cmu, action=cmu.animation_data.action, recipe=model.synthesis)
     summary = bake.reconstruct_range(cmu, model)
-    assert summary["root_motion"] == ("heads" if model.has_root else "fallback")
-    assert summary["root_keys"] == "bone"
-    # The reference trajectory, straight from the model and the fusion.
-    windows = clip["imu"].unfold(0, data.WINDOW, 1).permute(0, 3, 1, 2)
-    with torch.inference_mode():   # the take's windows in order, through the live output filter
-        smoother = OutputFilter(model.smooth, model.smooth_aligned)
-        local, contact, vel, source = translation.root_outputs(model, windows, smoother)
-    path = translation.fuse(local[:, 0], contact[:, 0], vel[:, 0], foot=translation.foot_weight(source))
-    bones = cmu.data.bones
-    mw = cmu.matrix_world
+    assert summary["root_motion"] == ("heads" if heads else "fallback") and summary["root_keys"] == "bone"
+    bones, mw = cmu.data.bones, cmu.matrix_world
     rest_pelvis = mw @ bones["Hips"].head_local
     ankles = [(mw @ bones[b].head_local).z for b in ("LeftFoot", "RightFoot")]   # BVH bone = segment below
-    scale = (rest_pelvis.z - sum(ankles) / 2) / 0.89
+    # The canonical pelvis height above the ankles: the hip, thigh and shank offsets (model/skeleton).
+    canonical = -sum(skeleton.OFFSETS[skeleton.INDEX[j]][2] for j in ("left_hip", "left_knee", "left_ankle"))
+    scale = (rest_pelvis.z - sum(ankles) / 2) / canonical
     anchor = clip["root"][data.WINDOW - 1, :3, 3].double()   # metres; 02_01 imports in metres
-    expected = anchor + scale * (path - path[0])
-    frames = [summary["first_frame"] + 2 * i for i in (0, 10, 40, 80, 120)]
-    got = _evaluated_pelvis(cmu, frames)
-    want = expected[[0, 10, 40, 80, 120]]
-    assert (got - want).norm(dim=-1).max() < 1e-3   # metres
-    assert (path[-1] - path[0])[:2].norm() > 0.01 or not model.has_root   # the heads' path moves
+    ks = torch.tensor([0, 10, 40, 80, 120], dtype=torch.float64)
+    got = _evaluated_pelvis(cmu, [summary["first_frame"] + 2 * int(k) for k in ks])   # 120 fps: 2 per sample
+    speed = 1.0 if heads else 0.0
+    want = anchor + scale * torch.stack((0 * ks, speed * ks / 60, 0 * ks), -1)
+    assert (got - want).norm(dim=-1).max() < 1e-3, (got - want)   # metres
 
 
 def test_frame_100_of_02_01_is_not_past_the_end(cmu, model_path):

@@ -237,7 +237,7 @@ def _mixamo(obj):
 
 
 def _keys_after(obj, action, frame):
-    return {(fc.data_path, fc.array_index): sum(1 for x in animdata.key_values(fc)[0] if x > frame + 1e-4)
+    return {(fc.data_path, fc.array_index): sum(1 for k in fc.keyframe_points if k.co.x > frame + 1e-4)
             for fc in animdata.fcurves(obj, action)}
 
 

@@ -36,14 +36,6 @@ def fcurves(obj, action=None):
     return list(bag.fcurves) if bag else []
 
 
-def key_values(fcurve):
-    """(frames, values) of an F-curve's keys, read in bulk."""
-    n = len(fcurve.keyframe_points)
-    co = [0.0] * (2 * n)
-    fcurve.keyframe_points.foreach_get("co", co)
-    return co[0::2], co[1::2]
-
-
 def sample(fcurve, frames):
     """Values [T] at the integer frames `frames` (consecutive): straight from the keys
     when the curve has one key on every frame of its range, else by evaluating it."""

@@ -32,6 +32,7 @@ def real_rows(folder=None):
 
 def synthetic_rows(path):
     from ...model import fidelity, imu, retarget, skeleton
+    from ...model.constants import RATE
     from ..blender import sources
     rows = []
     for name, recipe in (("physical", imu.RECIPE), ("paper", imu.PAPER)):
@@ -40,12 +41,12 @@ def synthetic_rows(path):
         for site, ours in (("pelvis", "pelvis"), ("lower_leg", "left_ankle")):
             k = clip["sites"].index(ours)
             rows.append({"source": f"{path.stem} ({name})", "site": site,
-                         **fidelity.stats(x[:, k, 9:12], x[:, k, 12:15], 60.0)})
+                         **fidelity.stats(x[:, k, 9:12], x[:, k, 12:15], RATE)})
         foot = skeleton.INDEX["left_foot"]
         rot = retarget.to_global(clip["rotations"].double())[:, foot]
-        f = imu.features(rot[:, None], clip["joints"].double()[:, foot, None], 60.0, recipe)[:, 0]
+        f = imu.features(rot[:, None], clip["joints"].double()[:, foot, None], RATE, recipe)[:, 0]
         rows.append({"source": f"{path.stem} ({name})", "site": "foot",
-                     **fidelity.stats(f[:, 9:12], f[:, 12:15], 60.0)})
+                     **fidelity.stats(f[:, 9:12], f[:, 12:15], RATE)})
     return rows
 
 

@@ -1,6 +1,6 @@
 """`dualpose bench live`: 6 sensors at 60 Hz through pseudo-terminals into the live loop.
 
-The emulator runs in a child process (plain Python, devices/ only), as real sensors would:
+The emulator runs in a child process (plain Python: devices/ and model/constants, no torch), as real sensors would:
 outside DualPose's interpreter, so it does not share our GIL. The loop runs the bundled
 model (or the checkpoint given; ``direct=True``: no network) on its inference worker thread
 and, when bpy is importable, poses the default avatar on the main thread. Latency is per
@@ -19,18 +19,19 @@ import time
 _CHILD = r"""
 import importlib.util, math, sys
 root = sys.argv[1]
-spec = importlib.util.spec_from_file_location("dp_devices", root + "/__init__.py", submodule_search_locations=[root])
-pkg = importlib.util.module_from_spec(spec); sys.modules["dp_devices"] = pkg; spec.loader.exec_module(pkg)
-from dp_devices import emulator
+spec = importlib.util.spec_from_file_location("dualpose", root + "/__init__.py", submodule_search_locations=[root])
+pkg = importlib.util.module_from_spec(spec); sys.modules["dualpose"] = pkg; spec.loader.exec_module(pkg)
+from dualpose.addon.core.devices import emulator   # loads no torch or bpy: devices/ and model/constants
+from dualpose.model.constants import G, RATE
 protocol, per_port, seconds, n = sys.argv[2], sys.argv[3] == "1", float(sys.argv[4]), 6
 frames = []
 for k in range(600):  # 10 s of motion, looped: every sensor turning at its own rate
     row = []
     for s in range(n):
         a = 0.02 * k * (s + 1)
-        row.append(((math.cos(a / 2), 0.0, 0.0, math.sin(a / 2)), (0.0, 0.0, 9.80665), (0.0, 0.0, 1.2 * (s + 1))))
+        row.append(((math.cos(a / 2), 0.0, 0.0, math.sin(a / 2)), (0.0, 0.0, G), (0.0, 0.0, 1.2 * (s + 1))))
     frames.append(row)
-emu = emulator.Emulator(frames, protocol, per_sensor_ports=per_port, rate=60.0, loop=True)
+emu = emulator.Emulator(frames, protocol, per_sensor_ports=per_port, rate=RATE, loop=True)
 for p in emu.open():
     print(p, flush=True)
 sys.stdin.readline()  # the parent has opened the ports
@@ -52,9 +53,9 @@ def rss_mb():
 
 def _child(protocol, per_port, seconds):
     from ..core import protocols
-    devices = pathlib.Path(__file__).resolve().parents[1] / "core" / "devices"
+    root = pathlib.Path(__file__).resolve().parents[2]   # the extension: the child imports dualpose from it
     proto = protocols.get(protocol)
-    proc = subprocess.Popen([sys.executable, "-c", _CHILD, str(devices), proto.emulator, "1" if per_port else "0",
+    proc = subprocess.Popen([sys.executable, "-c", _CHILD, str(root), proto.emulator, "1" if per_port else "0",
                              str(seconds)], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
     paths = [proc.stdout.readline().strip() for _ in range(6 if per_port else 1)]
     if not all(paths):

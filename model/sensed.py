@@ -19,6 +19,7 @@ import torch.nn.functional as fn
 
 from . import skeleton
 from .config import SENSED_MODES
+from .constants import FUTURE
 from .rotations import fractions, matrix_from_sixd, sixd_from_matrix
 
 MODES = SENSED_MODES
@@ -272,7 +273,7 @@ class LiveSensed:
     more on dispatch than on arithmetic), the forecast's carry as one traced graph of ~25 ops.
     The same values as impose_sixd within float32 rounding (tests/test_tick.py)."""
 
-    def __init__(self, sites, mode="carry", spread=False, future=30):
+    def __init__(self, sites, mode="carry", spread=False, future=FUTURE):
         self.mode, self.spread = mode, spread
         self.joints = sensed_joints(sites)
         self.need = _ancestors(self.joints)

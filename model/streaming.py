@@ -5,6 +5,7 @@ Both predictors pass their outputs through the model's causal output filter
 """
 import torch
 
+from .constants import WINDOW
 from .smoothing import OutputFilter
 
 
@@ -18,7 +19,7 @@ class StreamingPredictor:
     Puts the model in eval mode.
     """
 
-    def __init__(self, model, frames=50):
+    def __init__(self, model, frames=WINDOW):
         if frames != model.frames:
             raise ValueError(f"model takes {model.frames}-frame windows, not {frames}")
         self.model = model.eval()

@@ -26,6 +26,18 @@ def join(rot, acc, gyro):
     return torch.cat([rot.flatten(-2), acc, gyro], dim=-1)
 
 
+# What each licence asks a product to say (checkpoint meta "attribution", README, docs).
+ATTRIBUTION = {
+    "CMU": "The data used in this project was obtained from mocap.cs.cmu.edu. The database was created "
+           "with funding from NSF EIA-0196217.",
+    "CC-BY-SA": "The data used in this project was obtained from HDM05 (M. Müller, T. Röder, M. Clausen, "
+                "B. Eberhardt, B. Krüger, A. Weber: Documentation Mocap Database HDM05, Universität Bonn, "
+                "CG-2007-2, 2007), under CC BY-SA 3.0.",
+    "CC-BY-NC": "Bandai Namco Research Motion Dataset, (c) 2022 Bandai Namco Research Inc., CC BY-NC 4.0 "
+                "(non-commercial only).",
+}
+
+
 def licence_tag(path):
     """The terms a clip's motion comes under: Bandai's set is non-commercial, HDM05 share-alike."""
     path = str(path).lower()

@@ -2,6 +2,8 @@
 
 Errors are root-aligned mean joint position errors (pelvis at the origin) in mm.
 """
+import math
+
 import torch
 
 from . import data, fk, rootmetrics, skeleton
@@ -34,14 +36,35 @@ def evaluate(model, clips, batch=256, runs=200, threads=2, groups=True):
                   arch=model.config["arch"], layers=model.config["layers"], sensors=model.config["sensors"])
     report.update(rootmetrics.evaluate_root(model, clips))   # root translation (issue 12)
     if groups:
-        names = [data.subject_of(c["source"]) for c in clips]
-        report["groups"] = {}
-        for g in sorted(set(names)):
-            ids = torch.tensor([i for i, n in enumerate(names) if n == g])
-            mask = torch.isin(rows["clip"], ids)
-            if mask.any():
-                report["groups"][g] = _summary(rows, recon, truth, mask)
+        report["groups"] = _grouped(rows, recon, truth, clips, data.subject_of)
+        kinds = _grouped(rows, recon, truth, clips, data.kind_of)
+        for kind, summary in kinds.items():   # root translation and foot skate per kind too
+            summary.update(rootmetrics.evaluate_root(model, [c for c in clips if data.kind_of(c["source"]) == kind]))
+        report["kinds"] = kinds
+        report["macro"] = {k: _mean([g[k] for g in kinds.values()]) for k in MACRO}
     return report
+
+
+# The figures averaged over motion kinds (each kind counts once, whatever its windows).
+MACRO = ("reconstruction_mm", "prediction_mm", "zero_velocity_mm", "hold_reconstruction_mm", "jitter",
+         "jitter_truth", "translation_mm", "foot_skate_mm_s", "foot_skate_truth_mm_s")
+
+
+def _mean(values):
+    """Mean of the finite values (a kind too short for a translation segment has none)."""
+    values = [v for v in values if math.isfinite(v)]
+    return sum(values) / len(values) if values else float("nan")
+
+
+def _grouped(rows, recon, truth, clips, key):
+    """{group: summary} over the clips ``key(source)`` puts together."""
+    names = [key(c["source"]) for c in clips]
+    out = {}
+    for g in sorted(set(names)):
+        mask = torch.isin(rows["clip"], torch.tensor([i for i, n in enumerate(names) if n == g]))
+        if mask.any():
+            out[g] = _summary(rows, recon, truth, mask)
+    return out
 
 
 def _per_window(model, clips, batch):
@@ -120,6 +143,15 @@ def _jitter(recon, fps=60.0):
 
 def table(report):
     """The report as aligned text lines."""
-    rows = [(k, v) for k, v in report.items() if k not in ("horizons_mm", "hold_horizons_mm", "joints_mm", "groups")]
+    rows = [(k, v) for k, v in report.items()
+            if k not in ("horizons_mm", "hold_horizons_mm", "joints_mm", "groups", "kinds", "macro")]
     rows[2:2] = [(f"horizon {k}", v) for k, v in report["horizons_mm"].items()]
-    return "\n".join(f"{k:24s} {v:10.2f}" if isinstance(v, float) else f"{k:24s} {v!s:>10}" for k, v in rows)
+    rows += [(f"macro {k}", v) for k, v in report.get("macro", {}).items()]
+    lines = [f"{k:24s} {v:10.2f}" if isinstance(v, float) else f"{k:24s} {v!s:>10}" for k, v in rows]
+    if report.get("kinds"):
+        lines.append(f"{'kind':14s} {'windows':>8s} {'recon':>8s} {'pred':>8s} {'hold':>8s} {'zero-v':>8s} "
+                     f"{'jitter':>8s} {'truth':>8s} {'transl':>8s}")
+        lines += [f"{k:14s} {g['windows']:8d} {g['reconstruction_mm']:8.1f} {g['prediction_mm']:8.1f} "
+                  f"{g['hold_reconstruction_mm']:8.1f} {g['zero_velocity_mm']:8.1f} {g['jitter']:8.0f} "
+                  f"{g['jitter_truth']:8.0f} {g['translation_mm']:8.0f}" for k, g in report["kinds"].items()]
+    return "\n".join(lines)

@@ -319,3 +319,52 @@ def streams(clip, path, width=1400, height=1000, points=500):
     legend(svg, [("x roll", COLORS[0], "line"), ("y pitch", COLORS[1], "line"), ("z yaw", COLORS[2], "line")],
            width - right, 8, across=True)
     return svg.save(path)
+
+
+def power_fit(xs, ys):
+    """(a, b) of y = a·x^-b by least squares in log-log (the usual shape of a learning curve)."""
+    lx, ly = [math.log(x) for x in xs], [math.log(y) for y in ys]
+    mx, my = sum(lx) / len(lx), sum(ly) / len(ly)
+    slope = sum((a - mx) * (b - my) for a, b in zip(lx, ly, strict=True)) / sum((a - mx) ** 2 for a in lx)
+    return math.exp(my - slope * mx), -slope
+
+
+def minutes_for(fit, target):
+    """Training minutes at which the fitted curve reaches ``target`` (inf if it never falls)."""
+    a, b = fit
+    return (a / target) ** (1 / b) if b > 0 else math.inf
+
+
+def learning_curve(rows, path, targets=(45.0, 55.0)):
+    """Error against training minutes: one series per metric, each point the mean of its seeds with a
+    ±spread whisker, the power-law fit drawn out to where it meets the targets."""
+    metrics = (("reconstruction_mm", "reconstruction", COLORS[0]), ("prediction_mm", "prediction", COLORS[1]))
+    fits = {m: power_fit([r["minutes"] for r in rows], [r[m] for r in rows]) for m, _, _ in metrics}
+    reach = {m: {t: minutes_for(fits[m], t) for t in targets} for m in fits}
+    # out to where a target is met, up to 10x the data there is
+    far = max([r["minutes"] for r in rows] + [v for d in reach.values() for v in d.values()
+                                               if v < 10 * max(r["minutes"] for r in rows)])
+    xticks = nice_limits(0, far * 1.05)
+    xlim = (xticks[0], xticks[-1])
+    ys = [r[m] for r in rows for m, _, _ in metrics] + list(targets)
+    ylim, ticks = _limits(ys, floor_zero=True)
+    svg = Svg(1000, 640)
+    title(svg, "Validation error against training minutes (macro over motion kinds)")
+    ax = Axes(svg, (110, 70, 970, 560), xlim, ylim, xticks=xticks, yticks=ticks,
+              xlabel="minutes of training motion", ylabel="error mm")
+    items = []
+    for m, label, color in metrics:
+        xs = [r["minutes"] for r in rows]
+        ax.plot(xs, [r[m] for r in rows], color, 3, markers=6, label=label)
+        for r in rows:
+            spread = r.get(m.replace("_mm", "_spread"), 0.0)
+            if spread:
+                svg.line(ax.x(r["minutes"]), ax.y(r[m] - spread), ax.x(r["minutes"]), ax.y(r[m] + spread), color, 2)
+        a, b = fits[m]
+        grid = [xs[0] + (xlim[1] - xs[0]) * k / 40 for k in range(41)]
+        ax.plot(grid, [a * g ** -b for g in grid], color, 1, label=f"{label} fit")
+        items.append((f"{label}: {a:.0f}·min^-{b:.2f}", color, "marker"))
+    for t in targets:
+        ax.hline(t, GREY, 1, label=f"{t:g} mm")
+    legend(svg, items, 962, 78)
+    return svg.save(path), fits, reach

@@ -259,3 +259,124 @@ def test_a_second_bake_reads_the_source_action_and_needs_no_armature_name(capsys
     bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "two.blend"))
     failed(capsys, 1, ["holds 2 armatures", "another", "--armature"], "bake", "--blend", tmp_path / "two.blend",
            "--frame", 150, "--out", tmp_path / "o.blend")
+
+
+# --- items 4, 5, 13: a take kept whatever ends the run; journals read directly; links removed ------
+
+def _live_argv(take, *more):
+    return ("live", "--port", "loop://", "--protocol", "hub-bin", "--calibrate", "none", "--direct",
+            "--take", take, *more)
+
+
+def _block_once_recording(take):
+    """A thread that puts a folder where the take goes as soon as its journal exists (the run is
+    recording): the final rename then fails."""
+    import threading
+    import time
+
+    def block():
+        end = time.monotonic() + 60
+        while not pathlib.Path(f"{take}.jsonl").exists() and time.monotonic() < end:
+            time.sleep(0.02)
+        take.mkdir()
+    t = threading.Thread(target=block, daemon=True)
+    t.start()
+    return t
+
+
+def test_a_take_that_cannot_be_saved_names_its_journal(capsys, tmp_path):
+    """Found: with the folder made unwritable during the run, live said "nothing was written" while
+    the take's journal (1 MB) was there. The take's place becomes a folder mid-run (root ignores
+    read-only folders; a folder in the way fails for everyone)."""
+    take = tmp_path / "t.take"
+    _block_once_recording(take)
+    line = failed(capsys, 1, ["could not be saved", "all of it is in its journal", "t.take.jsonl",
+                              "bake --range --take"], *_live_argv(take, "--seconds", 2))
+    assert "nothing was written" not in line and (tmp_path / "t.take.jsonl").is_file()
+    take.rmdir()
+    (tmp_path / "t.take.jsonl").unlink()
+    _block_once_recording(take)   # with --record: the message names the journal too
+    failed(capsys, 1, ["the take is kept at", "t.take.jsonl"],
+           *_live_argv(take, "--seconds", 2, "--record", tmp_path / "r.blend"))
+
+
+def test_sigterm_stops_a_recording_like_ctrl_c(tmp_path):
+    """Found: SIGTERM exited 143 with no message, and only the take's journal remained."""
+    import signal
+    import subprocess
+    import sys
+    import time
+    dualpose = pathlib.Path(sys.executable).parent / "dualpose"
+    take = tmp_path / "t.take"
+    proc = subprocess.Popen([str(dualpose), *map(str, _live_argv(take))], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        end = time.monotonic() + 120
+        while not (tmp_path / "t.take.jsonl").exists() and time.monotonic() < end and proc.poll() is None:
+            time.sleep(0.1)
+        time.sleep(0.5)
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=120)
+    finally:
+        proc.kill()
+    assert proc.returncode == 0, err[-2000:]
+    assert take.is_file() and not (tmp_path / "t.take.jsonl").exists()
+    from dualpose.addon.core import take as takefile
+    assert takefile.load(take)["sites"]
+
+
+def _journal_only(path):
+    """A take's journal as a crashed session leaves it: the demo take's IMU, written by the real
+    TakeWriter, never closed."""
+    import torch
+    from dualpose.addon.core import take as takefile
+    from dualpose.addon.core.protocols import RawSample
+    from dualpose.model.rotations import matrix_to_quat
+    clip = torch.load(BUNDLED / "demo_take.pt", weights_only=True)
+    imu = clip["imu"].float()
+    w = takefile.TakeWriter(path, clip["sites"], "hub-bin", flush_every=0.0)
+    for k in range(imu.shape[0]):
+        for s in range(imu.shape[1]):
+            q = tuple(matrix_to_quat(imu[k, s, :9].reshape(3, 3).double()).tolist())
+            w.raw(s, k / 60, RawSample(q, tuple(imu[k, s, 9:12].tolist()), tuple(imu[k, s, 12:15].tolist()), seq=k))
+        w.frame(k, k / 60, imu[k], [True] * imu.shape[1], None)
+    w.maybe_flush(0.0)
+    w.maybe_flush(1.0)
+    w._queue.put(None)   # the writer thread writes what it was handed and stops: no close()
+    w._thread.join()
+    w._file.close()
+    return takefile.journal_path(path)
+
+
+def test_bake_and_replay_read_a_journal_given_directly(capsys, mocap, tmp_path):
+    """Found: `bake --take T.take.jsonl` and `replay --take T.take.jsonl` said "not a DualPose take"."""
+    journal = _journal_only(tmp_path / "t.take")
+    assert journal.is_file() and not (tmp_path / "t.take").exists()
+    rc, out, err = cli(capsys, "bake", "--bvh", mocap / CMU, "--range", "--take", journal,
+                       "--out", tmp_path / "o.blend", "--json")
+    assert rc == 0, err[-1500:]
+    assert (tmp_path / "o.blend").is_file()
+    rc, out, err = cli(capsys, "replay", "--take", journal, "--seconds", 0.3, "--json")
+    assert rc == 0, err[-1500:]
+
+
+def test_replay_link_removes_its_links_on_sigterm(tmp_path):
+    """Found: a replay stopped by a signal left PREFIX0... behind."""
+    import signal
+    import subprocess
+    import sys
+    dualpose = pathlib.Path(sys.executable).parent / "dualpose"
+    journal = _journal_only(tmp_path / "t.take")
+    prefix = tmp_path / "imu"
+    proc = subprocess.Popen([str(dualpose), "replay", "--take", str(journal), "--link", str(prefix)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        first = proc.stdout.readline()   # the first link, once the ptys are open
+        assert first.strip() == f"{prefix}0", proc.stderr.read()[-2000:] if proc.poll() is not None else first
+        assert (tmp_path / "imu0").is_symlink()
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    assert proc.returncode == 0, err[-2000:]
+    assert not any(tmp_path.glob("imu*")), list(tmp_path.glob("imu*"))

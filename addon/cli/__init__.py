@@ -8,9 +8,12 @@ The command modules import neither bpy nor torch at the top: the venv's entry pa
 arguments (and answers --help and usage errors) before Blender or torch loads.
 """
 import argparse
+import contextlib
 import json
 import os
+import signal
 import sys
+import threading
 
 from . import bake, bench, chatter, demo, info, live, package, replay, synth, table, train
 from .common import UsageError, check_outputs, strict_json
@@ -57,10 +60,35 @@ def parse(argv):
     return args
 
 
+@contextlib.contextmanager
+def _stop_signals_as_ctrl_c():
+    """SIGTERM (a service manager, `kill`, a closed terminal's SIGHUP) stops a command as Ctrl-C
+    does: a recording keeps its take and its .blend, replay removes its links. Only where the
+    signal was left at its default (not inside a Blender that handles it)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def interrupt(signum, frame):
+        signal.signal(signum, signal.SIG_IGN)   # once: a second SIGTERM must not cut the save short
+        raise KeyboardInterrupt(signal.Signals(signum).name)
+
+    saved = {}
+    for name in ("SIGTERM", "SIGHUP"):
+        sig = getattr(signal, name, None)
+        if sig is not None and signal.getsignal(sig) is signal.SIG_DFL:
+            saved[sig] = signal.signal(sig, interrupt)
+    try:
+        yield
+    finally:
+        for sig, handler in saved.items():
+            signal.signal(sig, handler)
+
+
 def run(args):
     """Run parsed arguments; the exit code (0, or 1 after one line on stderr)."""
     try:
-        with chatter.caught(getattr(args, "verbose", False)):   # Blender's chatter off stdout
+        with chatter.caught(getattr(args, "verbose", False)), _stop_signals_as_ctrl_c():
             summary = args.run(args)
     except KeyboardInterrupt:
         print(f"{PROG} {args.command}: interrupted", file=sys.stderr)

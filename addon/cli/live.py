@@ -106,6 +106,14 @@ def _armature(args):
     return sources.armature_from_blend(args.blend, args.armature)
 
 
+def _kept(take_path):
+    """Where the performance is kept after a failure: the take, or its journal."""
+    for path in (take_path, f"{take_path}.jsonl") if take_path else ():
+        if os.path.isfile(path):
+            return f"; the take is kept at {path} (bake it with `dualpose bake --range --take {path}`)"
+    return ""
+
+
 def run(args):
     if args.list_ports:
         return list_ports(args)
@@ -136,17 +144,23 @@ def run(args):
         print(f"live: {len(sites)} sites on {len(bound)} port(s), {args.protocol}; {what}; "
               f"driving '{obj.name}'", flush=True)
     _wait_for(list(bound), args.wait)
-    summary = loop.run_headless(args.seconds)
+    from ..core.take import TakeNotSaved
+    unsaved = None
+    try:
+        summary = loop.run_headless(args.seconds)
+    except TakeNotSaved as exc:   # the take file failed; its journal holds it all: save the .blend anyway
+        unsaved, summary = exc, loop.summary()
     try:
         if loop.session.calibrated and args.calibrate != "none":
             live.store_calibration(obj, sites, loop.session.calibration)
         if args.record:
             record_action(obj, loop.take)
             saved_blend(os.path.abspath(args.record), keep_previous=True)
-    except Exception as exc:   # the performance is in the take: keep it and say where
-        kept = f"; the take is kept at {take_path} (bake it with `dualpose bake --range --take`)" \
-            if take_path and os.path.exists(take_path) else ""
-        raise DualPoseError(f"{exc}{kept}") from None
+    except Exception as exc:   # the performance is in the take (or its journal): keep it and say where
+        raise DualPoseError(f"{exc}{_kept(take_path)}") from None
+    if unsaved is not None:
+        saved = f"; the .blend was saved as {args.record}" if args.record else ""
+        raise DualPoseError(f"{unsaved}{saved}")
     if take_path and take_path != args.take and os.path.exists(take_path):
         os.unlink(take_path)  # the scratch take behind --record, once the .blend is saved
     if not args.json:

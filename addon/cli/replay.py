@@ -169,11 +169,12 @@ def run(args):
                    split_rate=0.3 if args.split else 0.0, unplug_after=args.unplug_after,
                    replug_delay=args.replug_delay, on_replug=replugged)
     paths = emu.open()
-    shown = links.point(paths) if links else paths
-    for p in shown:
-        print(p, flush=True)
-    emu.start()
-    try:
+    shown = paths
+    try:   # from the first link on: Ctrl-C or SIGTERM at any moment removes them
+        shown = links.point(paths) if links else paths
+        for p in shown:
+            print(p, flush=True)
+        emu.start()
         if args.seconds is None:
             while not emu.wait(0.2):
                 pass

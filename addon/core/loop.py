@@ -140,7 +140,12 @@ class LiveLoop:
         _last = self
         recorder, self.session.recorder = self.session.recorder, None
         if recorder is not None:
-            self.take = recorder.close()
+            from .take import TakeNotSaved
+            try:
+                self.take = recorder.close()
+            except TakeNotSaved as exc:   # the take is whole in memory and in its journal
+                self.take = exc.take
+                raise
         return self.summary()
 
     def summary(self):

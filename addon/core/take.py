@@ -25,6 +25,7 @@ import threading
 import torch
 
 from ...model.constants import RATE
+from ...model.errors import DualPoseError
 from ...model.rotations import matrix_to_quat
 
 FORMAT_VERSION = 1
@@ -51,6 +52,17 @@ def _dec(d):
 
 def journal_path(path):
     return pathlib.Path(str(path) + ".jsonl")
+
+
+class TakeNotSaved(DualPoseError):
+    """The take file could not be written; the whole take is in its journal (and in ``take``)."""
+
+    def __init__(self, take, path, journal, cause):
+        self.take, self.journal = take, journal
+        reason = str(cause).split(": ", 1)[-1].split(";")[0]
+        super().__init__(f"the take could not be saved as {path} ({reason}); all of it is in its journal "
+                         f"{journal}: bake it with `dualpose bake --range --take {journal}` (or copy it "
+                         "somewhere safe)")
 
 
 class TakeWriter:
@@ -119,7 +131,10 @@ class TakeWriter:
             raise OSError(f"could not write the take journal {self.journal}: {self.error}")
         take = recover(self.journal)
         from ...model import files
-        files.save_torch(take, self.path)   # whole or not at all; on failure the journal stays
+        try:
+            files.save_torch(take, self.path)   # whole or not at all; on failure the journal stays
+        except DualPoseError as exc:
+            raise TakeNotSaved(take, self.path, self.journal, exc) from None
         self.journal.unlink()
         return take
 
@@ -219,12 +234,26 @@ def recover(journal):
             "imu": fr.pop("imu"), **fr, "calibration": cals, "events": events}
 
 
+def _is_journal(path):
+    """A journal starts with its JSON head line; a take file is a torch zip ("PK")."""
+    with open(path, "rb") as f:
+        start = f.read(64)
+    return start.lstrip().startswith(b'{"k": "head"') or start.lstrip().startswith(b'{"k":"head"')
+
+
 def load(path):
     """A take from its file, or recovered from its journal if the session never closed it."""
     from ...model.errors import DualPoseError
     path = pathlib.Path(path)
     not_take = f"{path} is not a DualPose take (record one with `dualpose live --take FILE`)"
-    if path.is_file():
+    if path.is_file() and _is_journal(path):   # the journal itself, given as the take
+        journal = path
+        try:
+            take = recover(journal)
+        except (ValueError, KeyError, TypeError, UnicodeDecodeError) as exc:
+            raise DualPoseError(f"{journal}: a damaged take journal ({exc}); nothing to recover") from None
+        take["recovered"] = True
+    elif path.is_file():
         try:
             take = torch.load(path, weights_only=True)
         except Exception as exc:   # never torch's advice to load it unsafely

@@ -55,3 +55,21 @@ def test_blender_imports_only_in_the_blender_layers():
             if len(words) >= 2 and words[0] in ("import", "from") and words[1].split(".")[0] in BLENDER_MODULES:
                 offenders.append(f"{rel}: {line.strip()}")
     assert not offenders, offenders
+
+
+def test_no_paths_of_one_machine():
+    """Found: .ci/run fell back to an absolute mocap path of one machine. Tracked text files name
+    no absolute home, root or work folder (CI has ../shared beside the clone)."""
+    import re
+    import subprocess
+    root = pathlib.Path(__file__).resolve().parents[1]
+    files = subprocess.run(["git", "ls-files"], cwd=root, capture_output=True, text=True, check=True).stdout.split()
+    pattern = re.compile(r"(?<![\w.~])/(work|root|home|Users)/")
+    found = []
+    for name in files:
+        path = root / name
+        if path.suffix in (".pt", ".png", ".zip", ".whl") or not path.is_file():
+            continue
+        text = path.read_bytes().decode("utf-8", errors="ignore")
+        found += [f"{name}:{n}" for n, line in enumerate(text.splitlines(), 1) if pattern.search(line)]
+    assert not found, found

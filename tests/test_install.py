@@ -96,3 +96,41 @@ def test_quitting_blender_after_enabling_is_clean(zip_path, tmp_path):
     assert "ENABLED" in proc.stdout, proc.stderr[-3000:]
     assert proc.returncode == 0 and "Traceback" not in proc.stderr and "atexit" not in proc.stderr, \
         proc.stderr[-3000:]
+
+
+REPO_SCRIPT = """
+import sys
+import bpy
+prefs = bpy.context.preferences
+prefs.system.use_online_access = True   # a file:// repository: nothing leaves the machine
+repo = prefs.extensions.repos.new(name="Studio", module="studio", remote_url=sys.argv[1])
+repo.use_remote_url = True
+index = list(prefs.extensions.repos).index(repo)
+assert bpy.ops.extensions.repo_sync(repo_directory=repo.directory, repo_index=index) == {"FINISHED"}
+assert bpy.ops.extensions.package_install(repo_directory=repo.directory, repo_index=index, pkg_id="dualpose",
+                                          enable_on_install=True) == {"FINISHED"}
+assert "bl_ext.studio.dualpose" in prefs.addons and hasattr(bpy.types, "DUALPOSE_PT_main")
+assert hasattr(bpy.ops.dualpose, "install_torch")
+print("INSTALLED FROM", sys.argv[1], flush=True)
+"""
+
+
+def test_build_writes_a_repository_a_fresh_blender_installs_from(extension_zip, tmp_path):
+    """`dualpose build` writes the zip and Blender's own index.json in one folder; a fresh
+    Blender adds it as a remote repository (file://), syncs, installs and enables DualPose."""
+    import json
+    import os
+    import subprocess
+    import sys
+    repo = pathlib.Path(extension_zip["repository"])
+    index = json.loads((repo / "index.json").read_text())
+    assert [p["id"] for p in index["data"]] == ["dualpose"]
+    assert (repo / pathlib.Path(extension_zip["zip"]).name).is_file()
+    env = dict(os.environ, HOME=str(tmp_path))
+    for key in ("CONFIG", "SCRIPTS", "DATAFILES", "EXTENSIONS", "RESOURCES"):
+        env[f"BLENDER_USER_{key}"] = str(tmp_path / key.lower())
+    url = (repo / "index.json").as_uri()
+    proc = subprocess.run([sys.executable, "-c", REPO_SCRIPT, url], capture_output=True, text=True, timeout=300,
+                          env=env)
+    assert proc.returncode == 0 and f"INSTALLED FROM {url}" in proc.stdout, (proc.stdout + proc.stderr)[-3000:]
+    assert "Traceback" not in proc.stderr, proc.stderr[-3000:]

@@ -239,7 +239,8 @@ def test_bench_infer_smoke(capsys):
     assert out["matmul_peak_gflops"] == pytest.approx(peak, abs=0.051) and peak > 0
     for m in out["models"]:
         assert 0 < m["median_ms"] <= m["p90_ms"], m
-        assert m["gflops_per_s"] == pytest.approx(m["mflops"] / m["median_ms"], rel=0.01, abs=0.051), m
+        # GFLOP/s = MFLOP / ms; both figures are rounded to 0.1, hence the margins
+        assert m["gflops_per_s"] == pytest.approx(m["mflops"] / m["median_ms"], rel=0.02, abs=0.1), m
         assert m["peak_pct"] == pytest.approx(100 * m["gflops_per_s"] / peak, rel=5e-3, abs=0.1), m
     rows = {(m["arch"], m["layers"], m["variant"]): m for m in out["models"]}
     for layers in (1, 3):

@@ -5,7 +5,7 @@ import re
 
 import torch
 
-from . import fk
+from . import accfilter, fk
 from .constants import FUTURE, WINDOW
 from .dataset import ACC, ROT
 from .errors import DualPoseError
@@ -164,14 +164,15 @@ def to_root_frame(x, pelvis):
 class Windows:
     """All (clip, frame) windows of a set of clips: 50 frames in, 1 + 30 frames of targets."""
 
-    def __init__(self, clips, sites, stride=1, pad_short=False):
+    def __init__(self, clips, sites, stride=1, pad_short=False, acc_lowpass=0.0):
         """pad_short: a clip too short for a full window (but with MIN_HISTORY frames of history)
-        still gives windows, its history padded with its first frame (training only)."""
+        still gives windows, its history padded with its first frame (training only).
+        acc_lowpass: the model's input filter (model/accfilter.py), over each whole clip."""
         self.imu, self.rot, self.pos, self.labels = [], [], [], []
         self.index = []
         for ci, c in enumerate(clips):
             order = [c["sites"].index(s) for s in sites]
-            self.imu.append(c["imu"][:, order].float())
+            self.imu.append(accfilter.inputs(c["imu"][:, order].float(), acc_lowpass))
             self.rot.append(c["rotations"].float())
             self.pos.append(fk.canonical_fk(c["rotations"].float())[0])
             self.labels.append(_root_labels(c))

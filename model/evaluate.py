@@ -34,12 +34,14 @@ def evaluate(model, clips, batch=256, runs=200, threads=2, groups=True):
     bench = benchmark_inference(model, len(model.sites), runs=runs, threads=threads)
     report.update(inference_ms=bench["median_ms"], inference_threads=bench["threads"],
                   arch=model.config["arch"], layers=model.config["layers"], sensors=model.config["sensors"])
-    report.update(rootmetrics.evaluate_root(model, clips))   # root translation (issue 12)
+    parts = [rootmetrics.clip_parts(model, c) for c in clips]   # root translation (issue 12)
+    report.update(rootmetrics.pool(parts))
     if groups:
         report["groups"] = _grouped(rows, recon, truth, clips, data.subject_of)
         kinds = _grouped(rows, recon, truth, clips, data.kind_of)
         for kind, summary in kinds.items():   # root translation and foot skate per kind too
-            summary.update(rootmetrics.evaluate_root(model, [c for c in clips if data.kind_of(c["source"]) == kind]))
+            summary.update(rootmetrics.pool([p for p, c in zip(parts, clips, strict=True)
+                                             if data.kind_of(c["source"]) == kind]))
         report["kinds"] = kinds
         report["macro"] = {k: _mean([g[k] for g in kinds.values()]) for k in MACRO}
     return report
@@ -70,7 +72,7 @@ def _grouped(rows, recon, truth, clips, key):
 def _per_window(model, clips, batch):
     """Per-window errors (mm) in one pass: rows {name: [n] or [n, ...]}, and the reconstructed
     and true joint tracks of each clip (for jitter)."""
-    windows = data.Windows(clips, model.sites, stride=1)
+    windows = data.Windows(clips, model.sites, stride=1, acc_lowpass=model.acc_lowpass)
     if len(windows) == 0:
         raise ValueError("no evaluation windows: clips need at least 80 frames at 60 Hz")
     model.eval()

@@ -23,6 +23,7 @@ def build_model(config):
     config = model_config(**config)
     keys = dict(config)
     arch = keys.pop("arch")
+    del keys["acc_lowpass_hz"]   # an input step (model/accfilter.py), not the network's
     if arch == "birnn":
         del keys["layers"], keys["ffn"]
         return BiRNN(**keys)

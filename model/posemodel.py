@@ -22,6 +22,8 @@ class PoseModel(nn.Module):
         self.register_buffer("mean", torch.zeros(n, f) if mean is None else mean.float())
         self.register_buffer("std", torch.ones(n, f) if std is None else std.float())
         self.pelvis = self.sites.index("pelvis") if "pelvis" in self.sites else 0
+        # Input accelerations' causal low-pass (model/accfilter.py), offline over a clip, live per sample.
+        self.acc_lowpass = float(config.get("acc_lowpass_hz") or 0.0)
         # The IMU recipe its training data was synthesized with (model/imu.py); checkpoint.load sets it.
         self.synthesis = dict(imu.RECIPE)
         # Output post-steps (model/sensed.py, smoothing, model/hinge.py); checkpoint.load sets them.

@@ -15,7 +15,7 @@ import math
 
 import torch
 
-from . import contacts, data, fk, footlock, translation
+from . import accfilter, contacts, data, fk, footlock, translation
 from .constants import RATE
 
 SEGMENT = 120
@@ -33,7 +33,7 @@ def trajectories(model, clip, batch=256):
     """Per frame from the first full window on: dict of estimated and true root positions
     [T', 3], estimated / true foot midpoints [T', 2, 3], contact probabilities and labels."""
     order = [clip["sites"].index(s) for s in model.sites]
-    imu = clip["imu"][:, order].float()
+    imu = accfilter.inputs(clip["imu"][:, order].float(), model.acc_lowpass)
     if imu.shape[0] < data.WINDOW:
         return None
     windows = imu.unfold(0, data.WINDOW, 1).permute(0, 3, 1, 2)
@@ -74,33 +74,31 @@ def skate(feet, labels, fps=RATE):
     return float(v[both].sum()), int(both.sum())
 
 
-def evaluate_root(model, clips, segment=SEGMENT):
-    """The metrics above over clips (segments and frames pooled)."""
-    errs, still = [], []
-    skate_est = skate_true = 0.0
-    pairs = 0
-    tp = fp = fn = tn = 0
-    source = None
-    for clip in clips:
-        tr = trajectories(model, clip)
-        if tr is None:
-            continue
-        source = tr["source"]
-        e, s = segment_errors(tr["est"], tr["true"], tr["est_rot"], tr["true_rot"], segment)
-        errs.append(e)
-        still.append(s)
-        a, n = skate(tr["est_feet"], tr["labels"])
-        b, _ = skate(tr["true_feet"], tr["labels"])
-        skate_est, skate_true, pairs = skate_est + a, skate_true + b, pairs + n
-        if tr["labels"] is not None:
-            pred, lab = tr["contact"] > 0.5, tr["labels"] > 0.5
-            tp += int((pred & lab).sum())
-            fp += int((pred & ~lab).sum())
-            fn += int((~pred & lab).sum())
-            tn += int((~pred & ~lab).sum())
-    errs = torch.cat(errs) if errs else torch.zeros(0)
-    still = torch.cat(still) if still else torch.zeros(0)
+def clip_parts(model, clip, segment=SEGMENT):
+    """One clip's share of the metrics (None when it is shorter than a window), for ``pool``."""
+    tr = trajectories(model, clip)
+    if tr is None:
+        return None
+    e, s = segment_errors(tr["est"], tr["true"], tr["est_rot"], tr["true_rot"], segment)
+    a, n = skate(tr["est_feet"], tr["labels"])
+    b, _ = skate(tr["true_feet"], tr["labels"])
+    counts = (0, 0, 0, 0)
+    if tr["labels"] is not None:
+        pred, lab = tr["contact"] > 0.5, tr["labels"] > 0.5
+        counts = (int((pred & lab).sum()), int((pred & ~lab).sum()), int((~pred & lab).sum()),
+                  int((~pred & ~lab).sum()))
+    return {"errs": e, "still": s, "skate": (a, b, n), "counts": counts, "source": tr["source"]}
+
+
+def pool(parts):
+    """The metrics above over several clips' ``clip_parts`` (segments and frames pooled)."""
+    parts = [p for p in parts if p is not None]
+    errs = torch.cat([p["errs"] for p in parts]) if parts else torch.zeros(0)
+    still = torch.cat([p["still"] for p in parts]) if parts else torch.zeros(0)
+    skate_est, skate_true, pairs = (sum(p["skate"][k] for p in parts) for k in range(3))
+    tp, fp, fn, tn = (sum(p["counts"][k] for p in parts) for k in range(4))
     total = tp + fp + fn + tn
+    source = parts[-1]["source"] if parts else None
     nan = float("nan")
     return {
         "translation_mm": float(errs.mean()) * 1000 if len(errs) else nan,

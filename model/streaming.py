@@ -5,7 +5,9 @@ Both predictors pass their outputs through the model's causal output filter
 """
 import torch
 
+from . import accfilter
 from .constants import WINDOW
+from .dataset import ACC
 from .smoothing import OutputFilter
 
 
@@ -34,6 +36,8 @@ class StreamingPredictor:
         self.pos = 0
         self.elapsed = 0   # frames in since the last output (the aligned filter's shift)
         self.filter = OutputFilter.of(self.model)
+        # the model's input filter on accelerations, sample by sample as offline over a clip
+        self.acc = accfilter.Stream(self.model.acc_lowpass) if self.model.acc_lowpass else None
 
     def _check(self, frame):
         if tuple(frame.shape) != tuple(self.buffer.shape[1:]):
@@ -42,6 +46,12 @@ class StreamingPredictor:
     def append(self, frame):
         """Add one [N, F] frame to the window without running the model (a backlog)."""
         self._check(frame)
+        if self.acc is not None:
+            frame = frame.clone()
+            frame[:, ACC] = self.acc(frame[:, ACC]).to(frame.dtype)
+        self._store(frame)
+
+    def _store(self, frame):
         s = self.frames
         with torch.inference_mode():
             self.buffer[self.pos].copy_(frame)
@@ -110,9 +120,9 @@ class FastStreamingPredictor(StreamingPredictor):
         z = mixed[:, :c.width].reshape(self.frames, self.fast.sensors, -1)
         return self.fast.outputs(z, h, mixed[:, c.width:] + c.pe_proj, raw, steps=self.steps is None)
 
-    def append(self, frame):
+    def _store(self, frame):
         pos = self.pos
-        super().append(frame)
+        super()._store(frame)
         if self.cache is not None:
             with torch.inference_mode():
                 p = self.cache.parts(frame)

@@ -61,7 +61,7 @@ def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64,
           noise=True, rot_weight=ROT_WEIGHT, return_model=False, root=True, val_subjects=None,
           sensed="decay", smooth=SMOOTH, dropout=0.0, weight_decay=0.0, time_warp=(), body_scale=0.0,
           sensed_weight=SENSED_WEIGHT, anchor=ANCHOR_FRAMES, swa=0, knee_hinge=True, through_output=False,
-          root_from=None, hidden=None, ffn=None, lr=1e-3, spread=True):
+          root_from=None, hidden=None, ffn=None, lr=1e-3, spread=True, acc_lowpass=0.0):
     rank, world = _dist()
     if epochs < 1:
         raise DualPoseError(f"epochs={epochs}: train at least 1 epoch (an untrained model is never saved)")
@@ -83,8 +83,8 @@ def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64,
     train_ids, val_ids = data.split_by_subject(clips, seed=seed, val_subjects=val_subjects)
     train_clips = [clips[i] for i in train_ids]
     train_clips += [augment.time_warp(c, f) for f in time_warp for c in train_clips]
-    train_set = data.Windows(train_clips, sites, stride=1, pad_short=True)
-    val_set = data.Windows([clips[i] for i in val_ids], sites, stride=5)
+    train_set = data.Windows(train_clips, sites, stride=1, pad_short=True, acc_lowpass=acc_lowpass)
+    val_set = data.Windows([clips[i] for i in val_ids], sites, stride=5, acc_lowpass=acc_lowpass)
     if len(train_set) == 0 or len(val_set) == 0:
         raise DualPoseError("too little data: training and validation each need clips of at least "
                             f"{data.WINDOW + data.FUTURE} frames at 60 Hz")
@@ -94,7 +94,8 @@ def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64,
     branch = _root_branch_of(root_from, mean, std) if root_from else None   # checked before the work
     if branch:
         width["root_hidden"] = branch[1]["hidden"]
-    config = networks.model_config(arch=arch, layers=layers, sensors=sensors, root=root, **width)
+    config = networks.model_config(arch=arch, layers=layers, sensors=sensors, root=root,
+                                   acc_lowpass_hz=float(acc_lowpass), **width)
     model = PoseModel(config, sites, mean, std, heading=heading).to(device)
     networks.set_dropout(model, dropout)
     if through_output:   # the loss and the validation see the output steps that eval and live apply
@@ -334,4 +335,5 @@ def run(args, progress=None):
                  dropout=args.dropout, weight_decay=args.weight_decay, lr=args.lr, time_warp=tuple(args.time_warp),
                  body_scale=args.body_scale, sensed_weight=args.sensed_weight, anchor=args.anchor,
                  swa=args.swa, knee_hinge=not args.no_knee_hinge, through_output=args.through_output,
-                 root_from=args.root_from, hidden=args.hidden, ffn=args.ffn, spread=not args.no_spread)
+                 root_from=args.root_from, hidden=args.hidden, ffn=args.ffn, spread=not args.no_spread,
+                 acc_lowpass=getattr(args, "acc_lowpass", 0.0))

@@ -10,7 +10,7 @@ import time
 import bpy
 import torch
 
-from ...model import data, resample, translation
+from ...model import accfilter, data, resample, translation
 from ...model.errors import DualPoseError
 from ...model.rotations import matrix_from_sixd
 from . import animdata, rig, rootkeys, sensors, synth
@@ -25,10 +25,18 @@ def check_writable(obj):
                             "(Object > Relations > Make Local) before baking")
 
 
+def imu_frame(clip, start, k):
+    """The scene frame of IMU sample ``k`` of a clip sampled from scene frame ``start``: synthesis
+    dropped ``dropped_frames`` source frames (a reference pose), resampled to 60 Hz (``step`` scene
+    frames apart) and lost the first 60 Hz frame to the finite differences."""
+    step = clip["source"]["fps"] / resample.RATE
+    return start + clip["dropped_frames"] + step * (k + 1)
+
+
 def imu_index(clip, frame, start):
     """Index of the IMU sample at scene frame `frame` (clip sampled from frame `start`)."""
     step = clip["source"]["fps"] / resample.RATE
-    return int(round((frame - start) / step)) - clip["dropped_frames"] - 1, step
+    return int(round((frame - start - clip["dropped_frames"]) / step)) - 1, step
 
 
 def history(obj, action, frame, binding=None, recipe=None):
@@ -45,8 +53,9 @@ def history(obj, action, frame, binding=None, recipe=None):
     return clip, lo
 
 
-def _window(clip, index):
-    """The IMU window [1, S, N, F] ending at ``index``, or why there is none."""
+def _window(clip, index, acc_lowpass=0.0):
+    """The IMU window [1, S, N, F] ending at ``index`` as the network sees it (the input filter run
+    from the clip's start), or why there is none."""
     if index < data.WINDOW - 1:
         need = data.WINDOW
         raise DualPoseError(f"frame has only {max(index + 1, 0)} IMU frames of history; the model needs {need} "
@@ -54,13 +63,13 @@ def _window(clip, index):
     if index >= clip["imu"].shape[0]:
         raise DualPoseError("the frame has no IMU sample after it (the IMU needs the next frame too): "
                             "bake at an earlier frame")
-    return clip["imu"][index - data.WINDOW + 1:index + 1].unsqueeze(0)
+    return accfilter.inputs(clip["imu"][:index + 1], acc_lowpass)[-data.WINDOW:].unsqueeze(0)
 
 
 def predict(model, clip, index):
     """Local rotations [31, J, 3, 3] of the window ending at ``index`` (0: now, 1..30: future)."""
     with torch.inference_mode():
-        local = matrix_from_sixd(model(_window(clip, index))[0]).double()
+        local = matrix_from_sixd(model(_window(clip, index, model.acc_lowpass))[0]).double()
     check_finite(local)
     return local
 
@@ -69,7 +78,7 @@ def predict_with_root(model, clip, index):
     """``predict`` with the planted feet locked (model/footlock.py), the fused root path [31, 3]
     from the same network pass, and its source."""
     with torch.inference_mode():
-        local, contact, vel, source = translation.root_outputs(model, _window(clip, index))
+        local, contact, vel, source = translation.root_outputs(model, _window(clip, index, model.acc_lowpass))
     check_finite(local)
     path, shown = rootkeys.future_path(local[0], contact[0], vel[0], clip["root"][index, :3, 3], source)
     return shown, path, source
@@ -171,7 +180,7 @@ def reconstruct(obj, model, take_imu, start_frame=1, mode="new-action", interpol
     check_writable(obj)
     if take_imu.shape[0] < data.WINDOW:
         raise DualPoseError(f"the take has {take_imu.shape[0]} frames; reconstruction needs at least {data.WINDOW}")
-    windows = take_imu.unfold(0, data.WINDOW, 1).permute(0, 3, 1, 2)
+    windows = accfilter.inputs(take_imu, model.acc_lowpass).unfold(0, data.WINDOW, 1).permute(0, 3, 1, 2)
     local, path, root_source = rootkeys.range_outputs(model, windows)
     check_finite(local)
     applier = Applier(obj)
@@ -197,7 +206,7 @@ def reconstruct_range(obj, model, take_path=None, mode="new-action", interpolati
     rig.check_action(obj, source)
     clip = synth.synthesize(obj, action=source, recipe=model.synthesis)
     step = clip["source"]["fps"] / resample.RATE
-    start = rig.frame_range(obj, source)[0] + step * (clip["dropped_frames"] + 1)
+    start = imu_frame(clip, rig.frame_range(obj, source)[0], 0)   # the scene frame of IMU sample 0
     first = clip["root"][data.WINDOW - 1, :3, 3].double() / rig.unit_scale(obj)   # the action's own pelvis there
     summary = reconstruct(obj, model, clip["imu"], start, mode, interpolation, step, anchor=first)
     return dict(summary, source_action=source.name)

@@ -61,6 +61,8 @@ def add_train_arguments(p):
     p.add_argument("--weight-decay", type=float_in(0.0), default=0.0, help="AdamW's decoupled weight decay")
     p.add_argument("--lr", type=float_in(1e-6, 1.0), default=1e-3,
                    help="Adam's learning rate (the paper's 1e-3, times 0.98 each epoch)")
+    p.add_argument("--acc-lowpass", type=float_in(0.0, 29.9), default=0.0, metavar="HZ",
+                   help="a causal low-pass on the input accelerations, the same offline and live (0: none)")
     p.add_argument("--time-warp", type=float_in(0.5, 2.0), nargs="+", default=(), metavar="F",
                    help="also train on every training clip played F times as fast (e.g. 0.8 0.9 1.1 1.25)")
     p.add_argument("--body-scale", type=float_in(0.0, 0.5), default=0.0, metavar="S",

@@ -9,6 +9,7 @@ import tempfile
 import time
 
 from ...model import skeleton
+from ...model.constants import RATE
 from ...model.errors import DualPoseError
 from ..core import protocols
 from .argtypes import float_in, int_in, positive_float
@@ -101,7 +102,7 @@ def _wait_for(paths, seconds):
 def _armature(args):
     from ..blender import avatar, sources
     if not args.blend:
-        sources.empty_scene(fps=60)
+        sources.empty_scene(fps=int(RATE))
         return avatar.build_avatar()
     return sources.armature_from_blend(args.blend, args.armature)
 

@@ -13,6 +13,7 @@ import sys
 import threading
 import time
 
+from ...model.constants import RATE
 from ...model.errors import DualPoseError
 from ..core import protocols
 from .argtypes import float_in, positive_float
@@ -27,7 +28,7 @@ def add_parser(sub):
     p.add_argument("--protocol", choices=protocols.NAMES, default="hub-bin")
     p.add_argument("--ports", type=int, choices=(1, 6), default=None,
                    help="1 (hub protocols) or 6 (one per sensor; WitMotion and RVC need 6)")
-    p.add_argument("--rate", type=positive_float(), default=60.0, help="frames per second")
+    p.add_argument("--rate", type=positive_float(), default=RATE, help="frames per second")
     p.add_argument("--garbage-rate", type=float_in(0.0, 1.0), default=0.0, help="chance of junk bytes before a sample")
     p.add_argument("--drop-rate", type=float_in(0.0, 1.0), default=0.0, help="chance a sample is not sent")
     p.add_argument("--split", action="store_true", help="split writes at random points")

@@ -208,7 +208,8 @@ def test_canonical_segments_follow_the_rig(scene, mocap, rel):
 
 def test_bench_fidelity_smoke(scene, mocap):
     from dualpose.addon.bench import fidelity
-    out = fidelity.bench_fidelity([mocap / "cmu_cgspeed_mb" / "02_01.bvh"], mocap / "xio_imu_mocap_real_imu")
+    out = fidelity.bench_fidelity([mocap / "cmu_cgspeed_mb" / "02_01.bvh"], mocap / "xio_imu_mocap_real_imu",
+                                  acc_lowpass=6.0)
     rows = {(r["source"], r["site"]): r for r in out["rows"]}
     real = rows[("x-io real log", "pelvis")]
     assert 0.5 < real["acc_median"] < 3.0 and 40 < real["fps"] < 60   # a body-worn sensor, about 50 Hz
@@ -217,6 +218,11 @@ def test_bench_fidelity_smoke(scene, mocap):
     assert phys["acc_median"] < 0.5 * paper["acc_median"] and phys["acc_above_10hz"] < paper["acc_above_10hz"]
     assert phys["gyro_median"] == paper["gyro_median"]                  # only accelerations change
     assert {r["site"] for r in out["rows"]} == {"pelvis", "lower_leg", "foot"}
+    # the network's input filter, the same on both: it takes the real log's energy above 10 Hz away
+    seen = rows[("x-io real log, low-pass 6 Hz", "pelvis")]
+    assert seen["acc_above_10hz"] < 0.5 * real["acc_above_10hz"] and seen["gyro_median"] == real["gyro_median"]
+    assert rows[("02_01 (physical, low-pass 6 Hz)", "pelvis")]["acc_above_10hz"] <= phys["acc_above_10hz"]
+    assert all(abs(sum(r["acc_bands"]) - 1.0) < 0.01 for r in out["rows"])
 
 
 def test_bundled_model_matches_the_current_synthesis(scene, mocap):

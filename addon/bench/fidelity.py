@@ -16,8 +16,9 @@ def default_bvh():
     return [paths.mocap_dir() / p for p in DEFAULT_BVH]
 
 
-def real_rows(folder=None):
-    from ...model import fidelity
+def real_rows(folder=None, acc_lowpass=0.0):
+    """The x-io log's sites; with ``acc_lowpass``, also as the network sees them live (model/accfilter.py)."""
+    from ...model import accfilter, fidelity
     from ..core.devices import xio
     folder = folder or paths.mocap_dir() / "xio_imu_mocap_real_imu"
     rows = []
@@ -25,13 +26,16 @@ def real_rows(folder=None):
         log = xio.read_log(folder / sub)
         fps = (log["t"].shape[0] - 1) / float(log["t"][-1] - log["t"][0])
         acc = fidelity.free_acceleration(log["quat"], log["acc"])
-        rows.append({"source": "x-io real log", "site": site,
-                     **fidelity.stats(acc, log["gyro"] * math.pi / 180.0, fps)})
+        gyro = log["gyro"] * math.pi / 180.0
+        rows.append({"source": "x-io real log", "site": site, **fidelity.stats(acc, gyro, fps)})
+        if acc_lowpass:
+            rows.append({"source": f"x-io real log, low-pass {acc_lowpass:g} Hz", "site": site,
+                         **fidelity.stats(accfilter.sequence(acc.double(), acc_lowpass, fps), gyro, fps)})
     return rows
 
 
-def synthetic_rows(path):
-    from ...model import fidelity, imu, retarget, skeleton
+def synthetic_rows(path, acc_lowpass=0.0):
+    from ...model import accfilter, fidelity, imu, retarget, skeleton
     from ...model.constants import RATE
     from ..blender import sources
     rows = []
@@ -42,6 +46,9 @@ def synthetic_rows(path):
             k = clip["sites"].index(ours)
             rows.append({"source": f"{path.stem} ({name})", "site": site,
                          **fidelity.stats(x[:, k, 9:12], x[:, k, 12:15], RATE)})
+            if acc_lowpass and name == "physical":
+                rows.append({"source": f"{path.stem} ({name}, low-pass {acc_lowpass:g} Hz)", "site": site,
+                             **fidelity.stats(accfilter.sequence(x[:, k, 9:12], acc_lowpass), x[:, k, 12:15], RATE)})
         foot = skeleton.INDEX["left_foot"]
         rot = retarget.to_global(clip["rotations"].double())[:, foot]
         f = imu.features(rot[:, None], clip["joints"].double()[:, foot, None], RATE, recipe)[:, 0]
@@ -50,8 +57,16 @@ def synthetic_rows(path):
     return rows
 
 
-def bench_fidelity(bvh=None, folder=None):
-    rows = real_rows(folder)
+def bench_fidelity(bvh=None, folder=None, acc_lowpass=None):
+    """The rows; ``acc_lowpass`` (default: the bundled model's input filter) adds each signal as the
+    network sees it, live and offline alike."""
+    if acc_lowpass is None:
+        from ..blender import sources
+        acc_lowpass = sources.load_model().acc_lowpass
+    rows = real_rows(folder, acc_lowpass)
     for path in bvh or default_bvh():
-        rows.extend(synthetic_rows(path))
-    return {"rows": rows, "columns": "median/p95 |a| m/s^2, median/p95 |w| rad/s, share of acc energy > 10 Hz"}
+        rows.extend(synthetic_rows(path, acc_lowpass))
+    from ...model.fidelity import BANDS
+    return {"rows": rows, "acc_lowpass_hz": acc_lowpass,
+            "columns": "median/p95 |a| m/s^2, median/p95 |w| rad/s, share of acc energy > 10 Hz, "
+                       f"acc energy shares in bands from {list(BANDS)} Hz"}

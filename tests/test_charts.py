@@ -132,3 +132,20 @@ def test_root_plot_draws_both_paths_at_one_scale():
     # Equal axes, Y up the page: 3 m right is 3 bars, 4 m up is 4 bars upwards, 5 m across.
     assert b[0] - a[0] == pytest.approx(3 * metre, abs=0.2) and c[1] - b[1] == pytest.approx(-4 * metre, abs=0.2)
     assert math.dist(a, c) == pytest.approx(5 * metre, abs=0.3)
+
+
+def test_learning_curve_fits_a_power_law(tmp_path):
+    # points on y = 200·x^-0.5 exactly: the fit gives a and b back, and 50 mm at 16 minutes
+    rows = [{"minutes": m, "reconstruction_mm": 200 * m ** -0.5, "prediction_mm": 300 * m ** -0.25} for m in (4, 9, 25)]
+    path, fits, reach = charts.learning_curve(rows, tmp_path / "lc.svg", targets=(50.0,))
+    assert fits["reconstruction_mm"] == pytest.approx((200.0, 0.5))
+    assert fits["prediction_mm"] == pytest.approx((300.0, 0.25))
+    assert reach["reconstruction_mm"][50.0] == pytest.approx(16.0)
+    assert reach["prediction_mm"][50.0] == pytest.approx(6 ** 4)
+    root = ET.fromstring(path.read_text())
+    lines = {e.get("data-label"): _points(e) for e in _marks(root, "series", "polyline")}
+    assert len(lines["reconstruction"]) == 3 and len(lines["prediction fit"]) == 41
+    # the measured points fall, left to right, on the page (y grows downwards)
+    (a, b, c) = lines["reconstruction"]
+    assert a[0] < b[0] < c[0] and a[1] < b[1] < c[1]
+    assert charts.minutes_for((100.0, 0.0), 50.0) == math.inf   # a flat curve never gets there

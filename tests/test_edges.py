@@ -380,3 +380,68 @@ def test_replay_link_removes_its_links_on_sigterm(tmp_path):
         proc.kill()
     assert proc.returncode == 0, err[-2000:]
     assert not any(tmp_path.glob("imu*")), list(tmp_path.glob("imu*"))
+
+
+# --- item 1: bake --range lines up in time --------------------------------------------------------
+
+def _variant(src, out, every=1, drop_first=0, reference=False):
+    """A real BVH re-timed: every k-th frame (120 -> 60, 60 -> 30 fps), its first frames dropped,
+    or a reference pose (every rotation 0, as cgspeed's T-pose frame) put first."""
+    head, motion = src.read_text().split("MOTION", 1)
+    lines = [ln for ln in motion.strip().split("\n")]
+    ftime = float(lines[1].split(":")[1])
+    rows = lines[2:][drop_first::every]
+    if reference:
+        names = [tok for ln in head.split("\n") if ln.split()[:1] == ["CHANNELS"] for tok in ln.split()[2:]]
+        first = rows[0].split()
+        rows.insert(0, " ".join(v if n.endswith("position") else "0" for n, v in zip(names, first, strict=True)))
+    out.write_text(f"{head}MOTION\nFrames: {len(rows)}\nFrame Time: {ftime * every:.6f}\n" + "\n".join(rows) + "\n")
+    return out
+
+
+def _best_shift(blend, first, last):
+    """The shift s (scene frames) that best fits the baked action at frame f to the source at f - s,
+    on the sensed segments' world rotations; and the mean error there (degrees)."""
+    import torch
+    from dualpose.addon.blender import sampling
+    bpy.ops.wm.open_mainfile(filepath=str(blend))
+    obj = next(o for o in bpy.data.objects if o.type == "ARMATURE")
+    baked = obj.animation_data.action
+    source = bpy.data.actions[baked["dualpose_source"]]
+    bones = sorted({s.bone for s in obj.dualpose.sensors})
+    frames = list(range(int(first + 0.999), int(last) + 1))
+    got = sampling.sample_fast(obj, baked, bones, frames)[..., :3, :3]
+    lo, hi = source.frame_range
+    errors = {}
+    for s in range(-8, 9):
+        keep = [i for i, f in enumerate(frames) if lo <= f - s <= hi]
+        want = sampling.sample_fast(obj, source, bones, [frames[i] - s for i in keep])[..., :3, :3]
+        cos = (((got[keep].transpose(-1, -2) @ want).diagonal(dim1=-2, dim2=-1).sum(-1) - 1) / 2).clamp(-1, 1)
+        errors[s] = float(torch.rad2deg(torch.acos(cos)).mean())
+    best = min(errors, key=errors.get)
+    return best, errors[best], errors[0]
+
+
+@pytest.mark.parametrize("case", ["120-reference", "120-daz-reference", "120", "60", "60-reference", "30",
+                                  "30-reference"])
+def test_bake_range_lines_up_in_time(capsys, mocap, tmp_path, case):
+    """Found: at 120 fps the baked range was 7 frames (58 ms) late, at 60 fps 1-2 frames: the
+    dropped reference frames were counted in 60 Hz frames, and the causal output filter lagged."""
+    import json
+    cgspeed, cc3 = mocap / CMU, mocap / "cmu_iclone_cc3" / "002_01.bvh"
+    bvh = {"120-reference": lambda p: shutil.copy(cgspeed, p) and p,
+           "120-daz-reference": lambda p: shutil.copy(mocap / "cmu_daz_przestr" / "08_04.bvh", p) and p,
+           "120": lambda p: _variant(cgspeed, p, drop_first=1),
+           "60": lambda p: shutil.copy(cc3, p) and p,
+           "60-reference": lambda p: _variant(cc3, p, reference=True),
+           "30": lambda p: _variant(cc3, p, every=2),
+           "30-reference": lambda p: _variant(cc3, p, every=2, reference=True)}[case](tmp_path / "clip.bvh")
+    out = tmp_path / "range.blend"
+    rc, stdout, err = cli(capsys, "bake", "--bvh", bvh, "--range", "--out", out, "--json")
+    assert rc == 0, err[-1500:]
+    summary = json.loads(stdout.strip().splitlines()[-1])
+    fps = bpy.context.scene.render.fps
+    best, at_best, at_zero = _best_shift(out, summary["first_frame"], summary["last_frame"])
+    assert abs(best) / fps <= 1 / 60 + 1e-9, (case, best, at_best, at_zero)
+    action = bpy.data.actions[summary["source_action"]]
+    assert summary["last_frame"] <= action.frame_range[1]   # no key past the source's end

@@ -100,9 +100,10 @@ def future_path(local, contact, vel, start, source="heads"):
 
 def range_outputs(model, windows):
     """(local [W, J, 3, 3] with the planted feet locked, fused path [W, 3], source) of every
-    window's current frame."""
-    from ...model import footlock, translation
-    local, contact, vel, source = translation.current_outputs(model, windows)
+    window's current frame, through the output filter without its lag (model/zerophase.py: the
+    whole take is known, nothing need be causal)."""
+    from ...model import footlock, zerophase
+    local, contact, vel, source = zerophase.current_outputs(model, windows)
     path, shown = footlock.fuse_and_lock(local, contact, vel, source)
     return shown, path, source
 

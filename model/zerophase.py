@@ -1,0 +1,38 @@
+"""The output filter without its lag, where the whole take is known (bake --range).
+
+Live runs the causal filter (smoothing.OutputFilter): y_t = a x_t + (1 - a) y_{t-1}, which lags
+a step by (1 - a) / a frames (1.5 frames, 25 ms, for the bundled a = 0.4; the aligned variant
+about 1). Offline, the same exponential runs forward and backward and the two are averaged: a
+two-sided kernel a (1 - a)^|k| / 2 beside a on the frame itself, weights summing to 1, symmetric,
+so no lag, and as smooth on each side as the live filter is on one."""
+import torch
+
+
+def smooth(x, alpha):
+    """x [T, ...] -> the zero-phase exponential average along dim 0 (alpha >= 1: unchanged)."""
+    alpha = float(alpha)
+    if alpha >= 1.0 or x.shape[0] < 2:
+        return x.clone()
+    fwd, bwd = torch.empty_like(x), torch.empty_like(x)
+    fwd[0], bwd[-1] = x[0], x[-1]
+    for t in range(1, x.shape[0]):
+        fwd[t] = alpha * x[t] + (1.0 - alpha) * fwd[t - 1]
+        bwd[-1 - t] = alpha * x[-1 - t] + (1.0 - alpha) * bwd[-t]
+    return 0.5 * (fwd + bwd)
+
+
+def current_outputs(model, windows, batch=256):
+    """translation.current_outputs for a whole take, its poses through the zero-phase filter
+    instead of the causal one: (local [W, J, 3, 3], contact [W, 2], velocity [W, 3], source)."""
+    from .rotations import matrix_from_sixd, sixd_from_matrix
+    from .translation import root_outputs
+    locs, cons, vels, source = [], [], [], None
+    with torch.no_grad():
+        for lo in range(0, windows.shape[0], batch):
+            local, contact, vel, source = root_outputs(model, windows[lo:lo + batch])
+            locs.append(local[:, 0])
+            cons.append(contact[:, 0])
+            vels.append(vel[:, 0])
+    local = torch.cat(locs)
+    local = matrix_from_sixd(smooth(sixd_from_matrix(local), getattr(model, "smooth", 1.0)))
+    return local, torch.cat(cons), torch.cat(vels), source

@@ -15,7 +15,7 @@ import math
 
 import torch
 
-from . import accfilter, contacts, data, fk, footlock, translation
+from . import accfilter, contacts, data, fk, footlock, stillness, translation
 from .constants import RATE
 
 SEGMENT = 120
@@ -38,6 +38,7 @@ def trajectories(model, clip, batch=256):
         return None
     windows = imu.unfold(0, data.WINDOW, 1).permute(0, 3, 1, 2)
     local, contact, vel, source = translation.current_outputs(model, windows, batch)
+    vel = stillness.zero_at_rest(windows, vel)   # as live and bake --range: at rest, no drift
     first = data.WINDOW - 1
     true = clip["root"][first:, :3, 3].double()
     true_rot = clip["root"][first:, :3, :3].double()

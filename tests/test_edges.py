@@ -445,3 +445,68 @@ def test_bake_range_lines_up_in_time(capsys, mocap, tmp_path, case):
     assert abs(best) / fps <= 1 / 60 + 1e-9, (case, best, at_best, at_zero)
     action = bpy.data.actions[summary["source_action"]]
     assert summary["last_frame"] <= action.frame_range[1]   # no key past the source's end
+
+
+# --- item 2: a still pose stays put ------------------------------------------------------------------
+
+def _still_bvh(mocap, path, seconds):
+    """A real standing pose (the first frame of CC3 002_01, 60 fps) held for ``seconds``."""
+    head, motion = (mocap / "cmu_iclone_cc3" / "002_01.bvh").read_text().split("MOTION", 1)
+    row = motion.strip().split("\n")[2]
+    frames = int(seconds * 60)
+    path.write_text(f"{head}MOTION\nFrames: {frames}\nFrame Time: 0.016667\n" + "\n".join([row] * frames) + "\n")
+    return path
+
+
+def test_a_still_pose_stays_put_baked(capsys, mocap, tmp_path):
+    """Found: the velocity head walked a held standing pose 1.07 m in 10 s (bake --range)."""
+    import json
+    from dualpose.addon.blender import sampling
+    out = tmp_path / "still.blend"
+    rc, stdout, err = cli(capsys, "bake", "--bvh", _still_bvh(mocap, tmp_path / "still.bvh", 11), "--range",
+                          "--out", out, "--json")
+    assert rc == 0, err[-1500:]
+    summary = json.loads(stdout.strip().splitlines()[-1])
+    assert summary["root_motion"] == "heads" and summary["last_frame"] - summary["first_frame"] >= 600
+    bpy.ops.wm.open_mainfile(filepath=str(out))
+    obj = next(o for o in bpy.data.objects if o.type == "ARMATURE")
+    frames = list(range(int(summary["first_frame"]), int(summary["last_frame"]) + 1))
+    hips = sampling.sample_fast(obj, obj.animation_data.action, ["CC_Base_Hip"], frames)[:, 0, :3, 3]
+    drift = (hips - hips[0]).norm(dim=-1).max()
+    assert drift <= 0.020, float(drift)   # metres, over 10 s
+
+
+@pytest.mark.slow
+def test_a_still_pose_stays_put_live(mocap, tmp_path):
+    """The same pose streamed as hub-bin bytes over a pty into `dualpose live` (the bundled model,
+    root motion in world mode): the shown pelvis moves at most 20 mm over the last 10 s."""
+    import json
+    import subprocess
+    import sys
+    import torch
+    from dualpose.addon.core import take as takefile
+    dualpose = pathlib.Path(sys.executable).parent / "dualpose"
+    prefix, take = tmp_path / "imu", tmp_path / "still.take"
+    live = subprocess.Popen([str(dualpose), "live", "--port", f"{prefix}0", "--protocol", "hub-bin", "--wait", "90",
+                             "--seconds", "16", "--take", str(take), "--json"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # 5 s of T-pose (the calibration), then 20 s of the pose, played once (a loop would put the
+    # T-pose frame back in: a real change of pose)
+    replay = subprocess.Popen([str(dualpose), "replay", "--bvh", str(_still_bvh(mocap, tmp_path / "still.bvh", 20)),
+                               "--protocol", "hub-bin", "--hold", "5", "--link", str(prefix)],
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        lout, lerr = live.communicate(timeout=240)
+    finally:
+        replay.terminate()
+        replay.communicate(timeout=60)
+        live.kill()
+    assert live.returncode == 0, lerr[-2000:]
+    assert json.loads(lout.strip().splitlines()[-1])["calibrated"]
+    tk = takefile.load(take)
+    shown = tk["posed"] & torch.isfinite(tk["root"]).all(-1)
+    times, root = tk["time"][shown], tk["root"][shown]
+    last = times >= times[-1] - 10.0
+    assert float(times[-1] - times[last][0]) > 9.5 and int(last.sum()) > 500
+    drift = (root[last] - root[last][0]).norm(dim=-1).max()
+    assert drift <= 0.020, float(drift)   # metres, over the last 10 s

@@ -102,8 +102,9 @@ def range_outputs(model, windows):
     """(local [W, J, 3, 3] with the planted feet locked, fused path [W, 3], source) of every
     window's current frame, through the output filter without its lag (model/zerophase.py: the
     whole take is known, nothing need be causal)."""
-    from ...model import footlock, zerophase
+    from ...model import footlock, stillness, zerophase
     local, contact, vel, source = zerophase.current_outputs(model, windows)
+    vel = stillness.zero_at_rest(windows, vel)   # every sensor at rest: the root stays put
     path, shown = footlock.fuse_and_lock(local, contact, vel, source)
     return shown, path, source
 

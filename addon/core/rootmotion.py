@@ -7,7 +7,7 @@ checkpoints or the direct predictor, the fallback plants the lower foot (velocit
 ``reset`` puts the root back on the origin; a calibration does the same. In world mode the
 shown pose's planted feet are held where they landed (model/footlock.py).
 """
-from ...model import footlock, translation
+from ...model import footlock, stillness, translation
 
 MODES = ("world", "in_place")
 
@@ -20,6 +20,11 @@ class RootMotion:
         self.mode = "world"
         self.set_mode(mode)
         self.source = None   # "heads" or "fallback", once a frame was fused
+        self.rest = stillness.Stillness()   # every sensor at rest: the velocity is zero (ZUPT)
+
+    def observe(self, frame):
+        """Each tick's IMU frame [N, 15], shown or not: the at-rest detector's input."""
+        self.rest.observe(frame)
 
     def set_mode(self, mode):
         if mode not in MODES:
@@ -38,13 +43,14 @@ class RootMotion:
         if self.mode != "world":
             return None, local
         out = getattr(predictor, "root_out", None)
+        velocity = None if out is None else (out[1][0].new_zeros(3) if self.rest.still else out[1][0])
         if out is not None and self.tracker.position is not None:
             self.source = "heads"
-            return self.live.step(local, out[0][0], out[1][0], translation.foot_weight(self.source), frames)
+            return self.live.step(local, out[0][0], velocity, translation.foot_weight(self.source), frames)
         pose = local.double()
         feet = translation.feet_relative(pose)
         if out is not None:
-            contact, velocity = out[0][0], out[1][0]
+            contact = out[0][0]
             self.source = "heads"
         else:
             contact, velocity = translation.fallback(pose, feet)

@@ -254,6 +254,7 @@ class LiveSession:
             self._say(tick.time, "gap", f"sensor gap over: {min(self._gap, self.future)} frames filled by prediction"
                       + (f", {self._gap - self.future} not filled" if self._gap > self.future else ""))
             self._gap = 0
+        self.root_motion.observe(frame)   # at rest or not (skipped frames count too)
         if skip:  # a backlog: the frame enters the window, the network runs on a newer tick
             self.predictor.append(frame)
             self.stats.late += 1

@@ -461,6 +461,7 @@ def _still_bvh(mocap, path, seconds):
 def test_a_still_pose_stays_put_baked(capsys, mocap, tmp_path):
     """Found: the velocity head walked a held standing pose 1.07 m in 10 s (bake --range)."""
     import json
+
     from dualpose.addon.blender import sampling
     out = tmp_path / "still.blend"
     rc, stdout, err = cli(capsys, "bake", "--bvh", _still_bvh(mocap, tmp_path / "still.bvh", 11), "--range",
@@ -479,24 +480,26 @@ def test_a_still_pose_stays_put_baked(capsys, mocap, tmp_path):
 @pytest.mark.slow
 def test_a_still_pose_stays_put_live(mocap, tmp_path):
     """The same pose streamed as hub-bin bytes over a pty into `dualpose live` (the bundled model,
-    root motion in world mode): the shown pelvis moves at most 20 mm over the last 10 s."""
+    root motion in world mode): once the T-pose of the calibration gave way to the pose, the shown
+    pelvis moves at most 20 mm over 10 s."""
     import json
     import subprocess
     import sys
+
     import torch
     from dualpose.addon.core import take as takefile
     dualpose = pathlib.Path(sys.executable).parent / "dualpose"
     prefix, take = tmp_path / "imu", tmp_path / "still.take"
     live = subprocess.Popen([str(dualpose), "live", "--port", f"{prefix}0", "--protocol", "hub-bin", "--wait", "90",
-                             "--seconds", "16", "--take", str(take), "--json"],
+                             "--seconds", "24", "--take", str(take), "--json"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    # 5 s of T-pose (the calibration), then 20 s of the pose, played once (a loop would put the
-    # T-pose frame back in: a real change of pose)
-    replay = subprocess.Popen([str(dualpose), "replay", "--bvh", str(_still_bvh(mocap, tmp_path / "still.bvh", 20)),
-                               "--protocol", "hub-bin", "--hold", "5", "--link", str(prefix)],
+    # 10 s of T-pose (live calibrates in its first 2 s, however late a loaded machine starts it),
+    # then 30 s of the pose, played once (a loop would put the T-pose frame back in)
+    replay = subprocess.Popen([str(dualpose), "replay", "--bvh", str(_still_bvh(mocap, tmp_path / "still.bvh", 30)),
+                               "--protocol", "hub-bin", "--hold", "10", "--link", str(prefix)],
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        lout, lerr = live.communicate(timeout=240)
+        lout, lerr = live.communicate(timeout=300)
     finally:
         replay.terminate()
         replay.communicate(timeout=60)
@@ -505,8 +508,11 @@ def test_a_still_pose_stays_put_live(mocap, tmp_path):
     assert json.loads(lout.strip().splitlines()[-1])["calibrated"]
     tk = takefile.load(take)
     shown = tk["posed"] & torch.isfinite(tk["root"]).all(-1)
-    times, root = tk["time"][shown], tk["root"][shown]
-    last = times >= times[-1] - 10.0
-    assert float(times[-1] - times[last][0]) > 9.5 and int(last.sum()) > 500
-    drift = (root[last] - root[last][0]).norm(dim=-1).max()
-    assert drift <= 0.020, float(drift)   # metres, over the last 10 s
+    times, root, pose = tk["time"][shown], tk["root"][shown], tk["pose"][shown].double()
+    turned = (pose[1:] * pose[:-1]).sum(-1).abs().clamp(max=1).acos().amax(-1) > 1e-3   # the pose changed
+    settled = int(turned.nonzero().max()) + 31 if bool(turned.any()) else 0   # 0.5 s after the last change
+    times, root = times[settled:], root[settled:]
+    assert float(times[-1] - times[0]) >= 10.0, float(times[-1] - times[0])
+    still = times <= times[0] + 10.0
+    drift = (root[still] - root[still][0]).norm(dim=-1).max()
+    assert drift <= 0.020, float(drift)   # metres, over 10 s

@@ -260,3 +260,18 @@ def test_width_options_are_recorded_and_a_kept_branch_keeps_its_width(clips_dir,
     model, ckpt = checkpoint.load(wide)
     assert ckpt["config"]["hidden"] == 128 and ckpt["config"]["root_hidden"] == 64
     assert model.net.head.fc1.out_features == 128 and model.net.root_head.fc1.out_features == 64
+
+
+def test_eval_reports_each_motion_kind_and_their_macro_mean(clips_dir):
+    from dualpose.addon.core import paths
+    from dualpose.model import evaluate
+    model, _ = checkpoint.load(paths.bundled("dualpose.pt"))
+    clips = [dataset.load_clip(f) for f in data.clip_files([clips_dir])]
+    r = evaluate.evaluate(model, clips, runs=1)
+    kinds = {data.kind_of(c["source"]) for c in clips if c["imu"].shape[0] >= data.WINDOW + data.FUTURE}
+    assert set(r["kinds"]) == kinds and len(kinds) >= 2
+    assert sum(g["windows"] for g in r["kinds"].values()) == r["windows"]
+    # the macro figure weighs each kind once, whatever its windows
+    for key in ("reconstruction_mm", "prediction_mm", "jitter"):
+        assert r["macro"][key] == pytest.approx(sum(g[key] for g in r["kinds"].values()) / len(kinds))
+    assert all("translation_mm" in g and "foot_skate_mm_s" in g for g in r["kinds"].values())

@@ -116,7 +116,7 @@ class Emulator:
 
     def stop(self):
         self._stop.set()
-        if self._thread is not None:
+        if self._thread is not None and self._thread.is_alive():   # a signal may come between Thread() and start()
             self._thread.join(timeout=5)
         self._close()
 

@@ -37,7 +37,8 @@ class StreamingPredictor:
         self.elapsed = 0   # frames in since the last output (the aligned filter's shift)
         self.filter = OutputFilter.of(self.model)
         # the model's input filter on accelerations, sample by sample as offline over a clip
-        self.acc = accfilter.Stream(self.model.acc_lowpass) if self.model.acc_lowpass else None
+        hz = getattr(self.model, "acc_lowpass", 0.0)   # a bare network has no input steps
+        self.acc = accfilter.Stream(hz) if hz else None
 
     def _check(self, frame):
         if tuple(frame.shape) != tuple(self.buffer.shape[1:]):

@@ -193,7 +193,7 @@ def test_small_net_learns():
 
 def test_config_and_costs():
     config = model_config(arch="seq", layers=6)
-    assert all(v is None or isinstance(v, (int, str)) for v in config.values())   # primitives: a checkpoint
+    assert all(v is None or isinstance(v, (int, float, str)) for v in config.values())   # primitives: a checkpoint
     net = build_model(config)
     assert len(net.blocks) == 6
     cost = count_flops(net, 6)

@@ -366,5 +366,6 @@ def learning_curve(rows, path, targets=(45.0, 55.0)):
         items.append((f"{label}: {a:.0f}·min^-{b:.2f}", color, "marker"))
     for t in targets:
         ax.hline(t, GREY, 1, label=f"{t:g} mm")
+        svg.text(ax.box[2] - 6, ax.y(t) - 5, f"{t:g} mm", 12, "end", fill=GREY, class_="ref-label")
     legend(svg, items, 962, 78)
     return svg.save(path), fits, reach

@@ -455,7 +455,11 @@ def test_emulator_unplug_and_replug():
                 end = time.monotonic() + 60
                 while time.monotonic() < end:
                     got += parser.feed(port.read(4096))
-        # 200 Hz, unplugged at 0.1 s: frames 0..19 are sent; a reader gets a prefix of them.
+        # 200 Hz, unplugged at 0.1 s: frames 0..19 are sent; a reader gets a prefix of them. The
+        # port closes before the emulator logs the unplug: wait for the log on a loaded machine.
+        deadline = time.monotonic() + 60
+        while "unplugged" not in {st for _, _, st in emu.sent[0]} and time.monotonic() < deadline:
+            time.sleep(0.01)
         log = [(i, st) for _, i, st in emu.sent[0]]
         before = [i for i, st in log[:[st for _, st in log].index("unplugged")] if st == "ok"]
         assert before == list(range(20)) and [g.seq for g in got] == before[:len(got)]

@@ -270,6 +270,7 @@ def test_full_disk_keeps_the_old_file_and_names_the_disk(full_disk, tmp_path):
     assert [p.name for p in full_disk.iterdir()] == ["model.pt"]
 
 
+@pytest.mark.slow   # subprocesses and signals, 6-17 s: the fast tier stays under 3 minutes
 def test_file_size_limit_is_a_clear_error(tmp_path):
     """The same path without root: RLIMIT_FSIZE in a child process (EFBIG)."""
     code = f"""
@@ -352,6 +353,7 @@ def two_subjects(tmp_path_factory, mocap):
     return clips
 
 
+@pytest.mark.slow   # subprocesses and signals, 6-17 s: the fast tier stays under 3 minutes
 def test_training_stops_on_a_non_finite_loss(tmp_path, two_subjects):
     """Found: `train --rot-weight nan` saved a checkpoint that was mostly NaN."""
     from dualpose.model import train

@@ -217,6 +217,7 @@ def test_clip_names_keep_unicode_letters(capsys, mocap, tmp_path):
 
 # --- item 9: Blender's chatter off stdout, shown with --verbose ---------------------------------------
 
+@pytest.mark.slow   # subprocesses and signals, 6-17 s: the fast tier stays under 3 minutes
 def test_blender_chatter_is_caught_and_shown_with_verbose(mocap, tmp_path):
     """Found: eval --bvh on 27 clips printed hundreds of importer lines before its table. The real
     program in a subprocess: the BVH importer's Python prints and Blender's C-level save message."""
@@ -300,6 +301,7 @@ def test_a_take_that_cannot_be_saved_names_its_journal(capsys, tmp_path):
            *_live_argv(take, "--seconds", 2, "--record", tmp_path / "r.blend"))
 
 
+@pytest.mark.slow   # subprocesses and signals, 6-17 s: the fast tier stays under 3 minutes
 def test_sigterm_stops_a_recording_like_ctrl_c(tmp_path):
     """Found: SIGTERM exited 143 with no message, and only the take's journal remained."""
     import signal
@@ -360,6 +362,7 @@ def test_bake_and_replay_read_a_journal_given_directly(capsys, mocap, tmp_path):
     assert rc == 0, err[-1500:]
 
 
+@pytest.mark.slow   # subprocesses and signals, 6-17 s: the fast tier stays under 3 minutes
 def test_replay_link_removes_its_links_on_sigterm(tmp_path):
     """Found: a replay stopped by a signal left PREFIX0... behind."""
     import signal

@@ -20,6 +20,9 @@ def add_parser(sub):
     p.add_argument("--direct", action="store_true", help="live: no network (sensors drive their segments)")
     p.add_argument("--no-worker", action="store_true",
                    help="live: inference on the main thread, as before the worker (for comparison)")
+    p.add_argument("--acc-lowpass", type=float_in(0.0, 29.9), metavar="HZ",
+                   help="fidelity: also each signal through this input low-pass, as a network trained with "
+                   "`train --acc-lowpass HZ` sees it (default: the bundled model's, none today)")
     p.add_argument("--runs", type=int_in(1), help="timed runs for infer and bake (default 200), back-to-back "
                    "rounds for tick (default 600)")
     add_json_flag(p)
@@ -50,7 +53,8 @@ def run(args):
         out["bake"] = bake.bench_bake(args.model, runs=args.runs or 200)
     if args.what in ("fidelity", "all"):
         from ..bench import fidelity
-        out["fidelity"] = fidelity.bench_fidelity([existing_file(p) for p in args.bvh] if args.bvh else None)
+        out["fidelity"] = fidelity.bench_fidelity([existing_file(p) for p in args.bvh] if args.bvh else None,
+                                                  acc_lowpass=args.acc_lowpass)
     if not args.json:
         _print(out)
     return out

@@ -19,7 +19,7 @@ import math
 
 import torch
 
-from . import skeleton, translation
+from . import mat9, skeleton, translation
 from .constants import EPS
 from .translation import HIGH, LOW, smoothstep
 
@@ -164,45 +164,27 @@ class LiveRoot:
         return tr.position.clone(), shown
 
 
-def _cross(a, b):
-    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
-
-
-def _dot(a, b):
-    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-
-
-def _rot_floats(axis, angle):
-    """_rotation on floats: Rodrigues about a unit axis, a 9-tuple."""
-    x, y, z = axis
-    c, s = math.cos(angle), math.sin(angle)
-    v = 1 - c
-    return (c + v * x * x, -s * z + v * x * y, s * y + v * x * z,
-            s * z + v * y * x, c + v * y * y, -s * x + v * y * z,
-            -s * y + v * z * x, s * x + v * z * y, c + v * z * z)
-
-
 def _turn_floats(a, b):
-    axis = _cross(a, b)
-    sin = _dot(axis, axis) ** 0.5
-    angle = math.atan2(sin, _dot(a, b)) if sin > EPS else 0.0
+    axis = mat9.cross(a, b)
+    sin = mat9.dot(axis, axis) ** 0.5
+    angle = math.atan2(sin, mat9.dot(a, b)) if sin > EPS else 0.0
     k = max(sin, EPS)
-    return _rot_floats((axis[0] / k, axis[1] / k, axis[2] / k), angle)
+    return mat9.rodrigues((axis[0] / k, axis[1] / k, axis[2] / k), angle)
 
 
 def _two_bone_floats(hip, thigh, shank, u0, v0, target):
     """two_bone on floats (one leg)."""
-    mv, mm = translation.mat_vec, translation.mat_mul
+    mv, mm = mat9.vec, mat9.mul
     u, v = mv(thigh, u0), mv(shank, v0)
-    l1, l2 = _dot(u, u) ** 0.5, _dot(v, v) ** 0.5
+    l1, l2 = mat9.dot(u, u) ** 0.5, mat9.dot(v, v) ** 0.5
     to = (target[0] - hip[0], target[1] - hip[1], target[2] - hip[2])
-    d = min(max(_dot(to, to) ** 0.5, abs(l1 - l2) + EPS), l1 + l2 - EPS)
+    d = min(max(mat9.dot(to, to) ** 0.5, abs(l1 - l2) + EPS), l1 + l2 - EPS)
     want = math.acos(min(max((d * d - l1 * l1 - l2 * l2) / (2 * l1 * l2), -1.0), 1.0))
-    now = math.acos(min(max(_dot(u, v) / (l1 * l2), -1.0), 1.0))
-    hinge = _cross(u, v)
-    size = _dot(hinge, hinge) ** 0.5
+    now = math.acos(min(max(mat9.dot(u, v) / (l1 * l2), -1.0), 1.0))
+    hinge = mat9.cross(u, v)
+    size = mat9.dot(hinge, hinge) ** 0.5
     hinge = (hinge[0] / size, hinge[1] / size, hinge[2] / size) if size > EPS else (thigh[0], thigh[3], thigh[6])
-    bend = _rot_floats(hinge, want - now)
+    bend = mat9.rodrigues(hinge, want - now)
     bv = mv(bend, v)
     swing = _turn_floats((u[0] + bv[0], u[1] + bv[1], u[2] + bv[2]), to)
     return mm(swing, thigh), mm(mm(swing, bend), shank)
@@ -219,8 +201,8 @@ def lock_floats(local, rows, legs, root, contact, planted, targets, offsets, low
         s = translation._smooth(x)
         thigh, shank, foot, hip_rel = legs[f]
         hip = (root[0] + hip_rel[0], root[1] + hip_rel[1], root[2] + hip_rel[2])
-        ankle = translation._add(translation._add(hip, translation.mat_vec(thigh, offsets[k[f]])),
-                                 translation.mat_vec(shank, offsets[a[f]]))
+        ankle = mat9.add(mat9.add(hip, mat9.vec(thigh, offsets[k[f]])),
+                                 mat9.vec(shank, offsets[a[f]]))
         target = list(targets[f])
         if s > 0 and not planted[f]:
             target = list(ankle)
@@ -229,8 +211,8 @@ def lock_floats(local, rows, legs, root, contact, planted, targets, offsets, low
         if s > 0:
             goal = tuple(ankle[i] + s * (target[i] - ankle[i]) for i in range(3))
             thigh, shank = _two_bone_floats(hip, thigh, shank, offsets[k[f]], offsets[a[f]], goal)
-            fixed += [translation.mat_tmul(pelvis, thigh), translation.mat_tmul(thigh, shank),
-                      translation.mat_tmul(shank, foot)]
+            fixed += [mat9.tmul(pelvis, thigh), mat9.tmul(thigh, shank),
+                      mat9.tmul(shank, foot)]
             joints += [h[f], k[f], a[f]]
     if not joints:
         return local, planted_now, new_targets

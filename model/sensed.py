@@ -17,7 +17,7 @@ import math
 import torch
 import torch.nn.functional as fn
 
-from . import skeleton
+from . import mat9, skeleton
 from .config import SENSED_MODES
 from .constants import FUTURE
 from .rotations import fractions, matrix_from_sixd, sixd_from_matrix
@@ -153,21 +153,6 @@ def impose_sixd(out6, window, sites, mode="carry", spread=False):
 
 # --- the live form: the same step at batch 1, the current frame on Python floats ---------------
 
-def _mm(a, b):
-    a0, a1, a2, a3, a4, a5, a6, a7, a8 = a
-    b0, b1, b2, b3, b4, b5, b6, b7, b8 = b
-    return (a0 * b0 + a1 * b3 + a2 * b6, a0 * b1 + a1 * b4 + a2 * b7, a0 * b2 + a1 * b5 + a2 * b8,
-            a3 * b0 + a4 * b3 + a5 * b6, a3 * b1 + a4 * b4 + a5 * b7, a3 * b2 + a4 * b5 + a5 * b8,
-            a6 * b0 + a7 * b3 + a8 * b6, a6 * b1 + a7 * b4 + a8 * b7, a6 * b2 + a7 * b5 + a8 * b8)
-
-
-def _t(a):
-    return (a[0], a[3], a[6], a[1], a[4], a[7], a[2], a[5], a[8])
-
-
-_EYE = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
-
-
 def _axis_angle(m):
     """(unit axis or None, angle) of a 9-tuple rotation, as ``fractions`` reads it."""
     v = (m[7] - m[5], m[2] - m[6], m[3] - m[1])
@@ -179,14 +164,7 @@ def _axis_angle(m):
 def _frac(m, t):
     """fractions(m, t) for one rotation and one fraction."""
     axis, angle = _axis_angle(m)
-    if axis is None:
-        return _EYE
-    x, y, z = axis
-    c, s = math.cos(angle * t), math.sin(angle * t)
-    v = 1 - c
-    return (c + v * x * x, -s * z + v * x * y, s * y + v * x * z,
-            s * z + v * y * x, c + v * y * y, -s * x + v * y * z,
-            -s * y + v * z * x, s * x + v * z * y, c + v * z * z)
+    return mat9.EYE if axis is None else mat9.rodrigues(axis, angle * t)
 
 
 def _gram(d):
@@ -205,7 +183,7 @@ def _globals_f(rows, joints, known):
     glob = {}
     for j in _ancestors(joints):
         p = skeleton.PARENTS[j]
-        glob[j] = known[j] if j in known else rows[j] if p < 0 else _mm(glob[p], rows[j])
+        glob[j] = known[j] if j in known else rows[j] if p < 0 else mat9.mul(glob[p], rows[j])
     return glob
 
 
@@ -225,11 +203,11 @@ def correct_floats(rows, measured, joints, spread):
             glob = _globals_f(rows, sorted(chains), known)
             for j in sorted(chains):
                 target = measured[by_joint[j]]
-                correction = _mm(target, _t(glob[j]))
-                turned = {a: _mm(_frac(correction, share), glob[a]) for a, share in chains[j]}
+                correction = mat9.mul(target, mat9.t(glob[j]))
+                turned = {a: mat9.mul(_frac(correction, share), glob[a]) for a, share in chains[j]}
                 turned[j] = target
                 for k in sorted(turned):
-                    rows[k] = _mm(_t(turned.get(skeleton.PARENTS[k], glob.get(skeleton.PARENTS[k]))), turned[k])
+                    rows[k] = mat9.tmul(turned.get(skeleton.PARENTS[k], glob.get(skeleton.PARENTS[k])), turned[k])
                 known.update(turned)
     changed = sorted(known)
     rest = [j for j in joints if j not in changed]
@@ -238,7 +216,7 @@ def correct_floats(rows, measured, joints, spread):
         glob = _globals_f(rows, rest, fixed)
         for j in rest:
             p = skeleton.PARENTS[j]
-            rows[j] = fixed[j] if p < 0 else _mm(_t(glob[p]), fixed[j])
+            rows[j] = fixed[j] if p < 0 else mat9.tmul(glob[p], fixed[j])
     return rows, sorted(set(changed) | set(joints))
 
 
@@ -277,8 +255,8 @@ class LiveSensed:
         self.mode, self.spread = mode, spread
         self.joints = sensed_joints(sites)
         self.need = _ancestors(self.joints)
-        rows = {j: _EYE for j in self.need}
-        self.changed = correct_floats(rows, [_EYE] * len(self.joints), self.joints, spread)[1]
+        rows = {j: mat9.EYE for j in self.need}
+        self.changed = correct_floats(rows, [mat9.EYE] * len(self.joints), self.joints, spread)[1]
         self.idx = torch.tensor(self.changed)
         t = torch.arange(1, future + 1, dtype=torch.float32)
         self.weights = torch.exp(-t / DECAY_FRAMES) if mode == "decay" else torch.ones(future)
@@ -302,7 +280,7 @@ class LiveSensed:
         for j in self.changed:
             m = rows[j]
             fixed6.append((m[0], m[3], m[6], m[1], m[4], m[7]))
-            axis, angle = _axis_angle(_mm(m, _t(cur[j])))
+            axis, angle = _axis_angle(mat9.mul(m, mat9.t(cur[j])))
             delta.append((0.0, 0.0, 0.0) if axis is None else (axis[0] * angle, axis[1] * angle, axis[2] * angle))
         fixed6 = torch.tensor(fixed6, dtype=out6.dtype)
         if self.mode not in ("carry", "decay") or out6.shape[0] < 2:

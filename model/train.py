@@ -127,13 +127,13 @@ def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64,
     net = model
     if world > 1:
         net = torch.nn.parallel.DistributedDataParallel(model)
+    licences = sorted({str(c["source"].get("licence")) for c in clips})
     meta = {
         "data": [str(d) for d in data_dirs], "clips_train": [str(files[i]) for i in train_ids],
         "clips_val": [str(files[i]) for i in val_ids], "commit": git_commit(), "seed": seed,
         "train_windows": len(train_set), "val_windows": len(val_set),
-        "licences": sorted({str(c["source"].get("licence")) for c in clips}),
-        "attribution": [dataset.ATTRIBUTION[k] for k in sorted({str(c["source"].get("licence")) for c in clips})
-                        if k in dataset.ATTRIBUTION],
+        "licences": licences,
+        "attribution": [dataset.ATTRIBUTION[k] for k in licences if k in dataset.ATTRIBUTION],
         "rot_weight": rot_weight, "heading": heading, "root": bool(root), "synthesis": synthesis,
         "skipped": skipped,
         "short_clips_padded": sum(1 for c in clips if c["imu"].shape[0] < data.WINDOW + data.FUTURE),

@@ -24,7 +24,7 @@ import math
 
 import torch
 
-from . import contacts, fk, skeleton
+from . import contacts, fk, mat9, skeleton
 from .constants import EPS, RATE
 
 LOW, HIGH = 0.5, 0.9   # contact probability where the foot term starts / fully takes over
@@ -216,29 +216,6 @@ def mirror_labels(contact, velocity):
 _CHAIN = (0, 1, 4, 7, 2, 5, 8)   # pelvis, then hip, knee, ankle of each leg: the feet's FK chains
 
 
-def mat_mul(a, b):
-    """3x3 row-major 9-tuples: a @ b."""
-    a0, a1, a2, a3, a4, a5, a6, a7, a8 = a
-    b0, b1, b2, b3, b4, b5, b6, b7, b8 = b
-    return (a0 * b0 + a1 * b3 + a2 * b6, a0 * b1 + a1 * b4 + a2 * b7, a0 * b2 + a1 * b5 + a2 * b8,
-            a3 * b0 + a4 * b3 + a5 * b6, a3 * b1 + a4 * b4 + a5 * b7, a3 * b2 + a4 * b5 + a5 * b8,
-            a6 * b0 + a7 * b3 + a8 * b6, a6 * b1 + a7 * b4 + a8 * b7, a6 * b2 + a7 * b5 + a8 * b8)
-
-
-def mat_tmul(a, b):
-    """aᵀ @ b."""
-    a0, a1, a2, a3, a4, a5, a6, a7, a8 = a
-    b0, b1, b2, b3, b4, b5, b6, b7, b8 = b
-    return (a0 * b0 + a3 * b3 + a6 * b6, a0 * b1 + a3 * b4 + a6 * b7, a0 * b2 + a3 * b5 + a6 * b8,
-            a1 * b0 + a4 * b3 + a7 * b6, a1 * b1 + a4 * b4 + a7 * b7, a1 * b2 + a4 * b5 + a7 * b8,
-            a2 * b0 + a5 * b3 + a8 * b6, a2 * b1 + a5 * b4 + a8 * b7, a2 * b2 + a5 * b5 + a8 * b8)
-
-
-def mat_vec(a, v):
-    x, y, z = v
-    return (a[0] * x + a[1] * y + a[2] * z, a[3] * x + a[4] * y + a[5] * z, a[6] * x + a[7] * y + a[8] * z)
-
-
 def chain_floats(local):
     """The FK chains' locals of local [J, 3, 3] as {joint: 9-tuple} (one tolist, not 7 indexings)."""
     rows = local[list(_CHAIN)].reshape(len(_CHAIN), 9).tolist()
@@ -251,20 +228,16 @@ def feet_floats(rows, offsets):
     pelvis = rows[0]
     feet, legs = [], []
     for hip, knee, ankle in ((1, 4, 7), (2, 5, 8)):
-        thigh = mat_mul(pelvis, rows[hip])
-        shank = mat_mul(thigh, rows[knee])
-        hip_p = mat_vec(pelvis, offsets[hip])
-        knee_p = _add(hip_p, mat_vec(thigh, offsets[knee]))
-        ankle_p = _add(knee_p, mat_vec(shank, offsets[ankle]))
-        foot = mat_mul(shank, rows[ankle])
-        ball = _add(ankle_p, mat_vec(foot, offsets[ankle + 3]))   # the foot joint below the ankle
+        thigh = mat9.mul(pelvis, rows[hip])
+        shank = mat9.mul(thigh, rows[knee])
+        hip_p = mat9.vec(pelvis, offsets[hip])
+        knee_p = mat9.add(hip_p, mat9.vec(thigh, offsets[knee]))
+        ankle_p = mat9.add(knee_p, mat9.vec(shank, offsets[ankle]))
+        foot = mat9.mul(shank, rows[ankle])
+        ball = mat9.add(ankle_p, mat9.vec(foot, offsets[ankle + 3]))   # the foot joint below the ankle
         feet.append((ankle_p, ball))
         legs.append((thigh, shank, foot, hip_p))
     return feet, legs
-
-
-def _add(a, b):
-    return (a[0] + b[0], a[1] + b[1], a[2] + b[2])
 
 
 def _smooth(x):

@@ -1,7 +1,6 @@
 """Bad files, bad values, bad paths, a full disk and huge values, as a hostile user gives them
 (issue 13). Each CLI case checks the exit code (2 usage, 1 runtime), one stderr line naming the
 problem, no traceback, existing files unchanged and no non-finite value in any output."""
-import hashlib
 import json
 import math
 import os
@@ -11,6 +10,7 @@ import sys
 
 import pytest
 import torch
+from cli_helpers import cli, digest, failed
 from dualpose.addon.core import frames, protocols
 from dualpose.addon.core.devices import hub
 from dualpose.model import checkpoint, dataset, files, networks, skeleton
@@ -20,36 +20,7 @@ from dualpose.model.posemodel import PoseModel
 CMU = "cmu_cgspeed_mb/02_01.bvh"
 
 
-@pytest.fixture(scope="module", autouse=True)
-def registered():
-    import dualpose
-    dualpose.register()
-    yield
-    dualpose.unregister()
-
-
-def cli(capsys, *argv):
-    from dualpose.addon.cli import main
-    capsys.readouterr()
-    rc = main([str(a) for a in argv])
-    out, err = capsys.readouterr()
-    return rc, out, err
-
-
-def failed(capsys, code, words, *argv):
-    """Run the CLI; assert the exit code and one error line containing every word."""
-    rc, out, err = cli(capsys, *argv)
-    lines = [ln for ln in err.splitlines() if ln.strip() and "zero length" not in ln]
-    errors = [ln for ln in lines if "error:" in ln]
-    assert rc == code, (rc, out[-500:], err[-1500:])
-    assert "Traceback" not in err + out and len(errors) == 1, err[-1500:]
-    for w in words:
-        assert w.lower() in errors[0].lower(), errors[0]
-    return errors[0]
-
-
-def digest(path):
-    return hashlib.sha256(pathlib.Path(path).read_bytes()).hexdigest()
+pytestmark = pytest.mark.usefixtures("registered")
 
 
 def _model(tmp_path, name="m.pt", fill=None, **config):

@@ -1,46 +1,18 @@
 """Edges a user meets (issue 23): outputs that are inputs, files replaced, messages that name
 the cause. Each case runs the real CLI on real files in headless Blender."""
-import hashlib
 import pathlib
 import shutil
 
 import bpy
 import pytest
+from cli_helpers import cli, digest, failed
 
 CMU = "cmu_cgspeed_mb/02_01.bvh"
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 BUNDLED = ROOT / "addon" / "data"
 
 
-@pytest.fixture(scope="module", autouse=True)
-def registered():
-    import dualpose
-    dualpose.register()
-    yield
-    dualpose.unregister()
-
-
-def cli(capsys, *argv):
-    from dualpose.addon.cli import main
-    capsys.readouterr()
-    rc = main([str(a) for a in argv])
-    out, err = capsys.readouterr()
-    return rc, out, err
-
-
-def failed(capsys, code, words, *argv):
-    """Run the CLI; assert the exit code and one error line holding every word."""
-    rc, out, err = cli(capsys, *argv)
-    errors = [ln for ln in err.splitlines() if "error:" in ln]
-    assert rc == code, (rc, out[-500:], err[-1500:])
-    assert "Traceback" not in err + out and len(errors) == 1, err[-1500:]
-    for w in words:
-        assert w.lower() in errors[0].lower(), errors[0]
-    return errors[0]
-
-
-def digest(path):
-    return hashlib.sha256(pathlib.Path(path).read_bytes()).hexdigest()
+pytestmark = pytest.mark.usefixtures("registered")
 
 
 # --- item 3: no output path is an input ----------------------------------------------------------

@@ -92,3 +92,13 @@ def test_bench_tick_smoke(capsys):
     assert 0 < out["step_ms"]["median"] <= out["step_ms"]["p99"]
     assert 0 < out["core_share"] <= 1
     assert tick["paced"]["ticks"] == 30 and tick["matmul_peak_gflops"] > 0 and tick["traced"]
+
+
+def test_bench_tick_text(capsys):
+    """Without --json the report prints as text: one [tick] section with a line per stage."""
+    from dualpose.addon.cli import main
+    capsys.readouterr()
+    assert main(["bench", "tick", "--runs", "5", "--seconds", "0.1"]) == 0
+    text = capsys.readouterr().out
+    assert text.count("[tick]") == 1 and "[core_share]" not in text
+    assert "stage=hand-over" in text and "core_share:" in text

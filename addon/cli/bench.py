@@ -41,7 +41,7 @@ def run(args):
     if args.what in ("tick", "all"):
         from ..bench import tick
         out["tick"] = tick.bench_tick(runs=args.runs or 600, seconds=args.seconds or 5.0, model=args.model)
-        if args.what == "tick":   # its headline figures at the top level too (issue 24)
+        if args.what == "tick" and args.json:   # its headline figures at the top level too (issue 24)
             out.update({k: out["tick"][k] for k in ("step_ms", "core_share", "stages")})
     if args.what in ("live", "all"):
         from ..bench import live

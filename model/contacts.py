@@ -15,13 +15,14 @@ that fast (a run's swing takes some 400 ms), so such gaps between two contacts a
 
 The root velocity is the pelvis joint's backward difference (p_t - p_{t-1}) * fps in
 the heading frame of frame t: the yaw-only rotation of the canonical pelvis
-(``data.heading``), so a walk forward reads the same whichever way the walker faces.
+(``heading.heading``), so a walk forward reads the same whichever way the walker faces.
 Integrating it back needs that frame's heading, which the pose gives.
 """
 import torch
 
-from . import data, skeleton
+from . import skeleton
 from .constants import RATE
+from .heading import heading
 
 SPEED = 0.4           # m/s: a planted foot moves less than this (a swinging one 1-5 m/s)
 HEIGHT = 0.08         # m above the point's floor level
@@ -105,13 +106,13 @@ def root_velocity(root_pos, root_rot, fps=RATE):
     v[1:] = (p[1:] - p[:-1]) * fps
     if p.shape[0] > 1:
         v[0] = v[1]
-    h = data.heading(root_rot.to(torch.float64))
+    h = heading(root_rot.to(torch.float64))
     return (h.transpose(-1, -2) @ v.unsqueeze(-1)).squeeze(-1)
 
 
 def world_velocity(v_heading, root_rot):
     """The inverse of ``root_velocity``'s rotation: heading-frame [.., 3] -> world."""
-    h = data.heading(root_rot.to(v_heading.dtype))
+    h = heading(root_rot.to(v_heading.dtype))
     return (h @ v_heading.unsqueeze(-1)).squeeze(-1)
 
 

@@ -33,8 +33,9 @@ import warnings
 import torch
 import torch.nn.functional as fn
 
-from . import data, networks
+from . import networks
 from .dataset import ACC, ROT
+from .heading import heading
 
 IMU_MODES = ("fp32", "bf16", "int8")
 
@@ -259,7 +260,7 @@ class FrameCache:
     first block's folded sequential projection (z + PE) [A|V] likewise, plus a constant PE part.
 
     ``exact(model)`` says whether the model's own ``normalise`` is this one (the heading
-    normalisation of data.to_heading_frame followed by (x - mean) / std); the streaming
+    normalisation of heading.to_heading_frame followed by (x - mean) / std); the streaming
     predictor falls back to a full normalise per tick when it is not.
     """
 
@@ -306,7 +307,7 @@ class FrameCache:
         """(c, s, 1) of a raw frame's pelvis heading (its newest frame), and H [3, 3]."""
         if not self.heading:
             return torch.tensor([0.0, 0.0, 1.0]), None
-        h = data.heading(frame[self.pelvis, ROT].float().reshape(3, 3))
+        h = heading(frame[self.pelvis, ROT].float().reshape(3, 3))
         return torch.stack((h[0, 0], h[1, 0], h[2, 2])), h
 
     @staticmethod
@@ -332,33 +333,3 @@ def _pose_normalise():
 
 
 _POSE_NORMALISE = _pose_normalise()
-
-
-def traced(fn, examples):
-    """fn traced once (torch.jit.trace) for the shapes of ``examples`` (a list of argument
-    tuples), or fn itself where the trace fails or differs from it on any example: (callable,
-    traced or not). At batch 1 most of a call is Python dispatching small ops; the trace runs
-    the same ops from one graph (docs/benchmarks.md). Every branch in these forms depends on
-    shapes and the checkpoint's settings, fixed for a predictor, never on values."""
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")   # trace is marked deprecated; shape tests warn as constants
-        try:
-            graph = torch.jit.trace(fn, examples[0], check_trace=False)
-            for args in examples + examples[:1]:   # the last call runs the optimised graph
-                for a, b in zip(fn(*args), graph(*args), strict=True):
-                    if not torch.allclose(a, b, atol=1e-5, rtol=1e-5):
-                        return fn, False
-        except Exception:   # an optimisation only: any failure (or a torch without jit) runs fn itself
-            return fn, False
-    return graph, True
-
-
-_ONCE = {}
-
-
-def traced_once(fn, example):
-    """``traced(fn, [example()])``, built on first use and kept for the process: the small pure
-    kernels live runs every tick (build it where the tracker is made, not on a live tick)."""
-    if fn not in _ONCE:
-        _ONCE[fn] = traced(fn, [example()])[0]
-    return _ONCE[fn]

@@ -74,7 +74,7 @@ class FootLock:
     def __init__(self, low=LOW, high=HIGH):
         self.bounds = torch.tensor([low, high], dtype=torch.float64)
         self.offsets = torch.tensor(skeleton.OFFSETS, dtype=torch.float64)
-        from .fastnet import traced_once
+        from .tracing import traced_once
         self.legs = traced_once(lock_legs, _legs_example)   # live and bake run it every frame
         self.reset()
 

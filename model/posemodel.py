@@ -7,13 +7,14 @@ share one call.
 import torch
 from torch import nn
 
-from . import data, hinge, imu, networks, sensed, smoothing
+from . import hinge, imu, networks, sensed, smoothing
+from .heading import to_heading_frame, to_root_frame
 
 
 class PoseModel(nn.Module):
     def __init__(self, config, sites, mean=None, std=None, heading=True):
         super().__init__()
-        # heading: True (inputs in the pelvis heading), "root" (root-relative, data.to_root_frame), False.
+        # heading: True (inputs in the pelvis heading), "root" (root-relative, heading.to_root_frame), False.
         self.config, self.sites = dict(config), list(sites)
         self.use_heading = heading if heading == "root" else bool(heading)
         self.net = networks.build_model(config)
@@ -34,9 +35,9 @@ class PoseModel(nn.Module):
     def normalise(self, x):
         h = None
         if self.use_heading == "root":
-            x, h = data.to_root_frame(x, self.pelvis)
+            x, h = to_root_frame(x, self.pelvis)
         elif self.use_heading:
-            x, h = data.to_heading_frame(x, self.pelvis)
+            x, h = to_heading_frame(x, self.pelvis)
         return (x - self.mean) / self.std, h
 
     @property
@@ -81,8 +82,8 @@ def feature_stats(windows, sites, heading=True, sample=4096, seed=0):
     x = windows.batch(ids)[0]
     pelvis = sites.index("pelvis") if "pelvis" in sites else 0
     if heading == "root":
-        x, _ = data.to_root_frame(x, pelvis)
+        x, _ = to_root_frame(x, pelvis)
     elif heading:
-        x, _ = data.to_heading_frame(x, pelvis)
+        x, _ = to_heading_frame(x, pelvis)
     flat = x.reshape(-1, x.shape[2], x.shape[3])
     return flat.mean(0), flat.std(0).clamp(min=1e-3)

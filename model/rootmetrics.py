@@ -15,16 +15,17 @@ import math
 
 import torch
 
-from . import accfilter, contacts, data, fk, footlock, stillness, translation
-from .constants import RATE
+from . import accfilter, contacts, fk, footlock, stillness, translation
+from .constants import RATE, WINDOW
+from .heading import heading
 
 SEGMENT = 120
 STRIDE = 30   # segments start every 0.5 s (overlapping): short mocap walks still give several
 
 
 def _yaw(rot):
-    """Heading angle (rad) of root rotations [..., 3, 3] (data.heading's yaw)."""
-    h = data.heading(rot)
+    """Heading angle (rad) of root rotations [..., 3, 3] (heading.heading's yaw)."""
+    h = heading(rot)
     return torch.atan2(h[..., 1, 0], h[..., 0, 0])
 
 
@@ -34,12 +35,12 @@ def trajectories(model, clip, batch=256):
     [T', 3], estimated / true foot midpoints [T', 2, 3], contact probabilities and labels."""
     order = [clip["sites"].index(s) for s in model.sites]
     imu = accfilter.inputs(clip["imu"][:, order].float(), model.acc_lowpass)
-    if imu.shape[0] < data.WINDOW:
+    if imu.shape[0] < WINDOW:
         return None
-    windows = imu.unfold(0, data.WINDOW, 1).permute(0, 3, 1, 2)
+    windows = imu.unfold(0, WINDOW, 1).permute(0, 3, 1, 2)
     local, contact, vel, source = translation.current_outputs(model, windows, batch)
     vel = stillness.zero_at_rest(windows, vel)   # as live and bake --range: at rest, no drift
-    first = data.WINDOW - 1
+    first = WINDOW - 1
     true = clip["root"][first:, :3, 3].double()
     true_rot = clip["root"][first:, :3, :3].double()
     est, shown = footlock.fuse_and_lock(local, contact, vel, source, origin=tuple(true[0, :2].tolist()))

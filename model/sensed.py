@@ -260,7 +260,7 @@ class LiveSensed:
         self.idx = torch.tensor(self.changed)
         t = torch.arange(1, future + 1, dtype=torch.float32)
         self.weights = torch.exp(-t / DECAY_FRAMES) if mode == "decay" else torch.ones(future)
-        from .fastnet import traced
+        from .tracing import traced
         k = len(self.changed)
         g = torch.Generator().manual_seed(0)
         example = (torch.randn(1 + future, len(skeleton.PARENTS), 6, generator=g), torch.randn(k, 6, generator=g),

@@ -80,14 +80,15 @@ class FastStreamingPredictor(StreamingPredictor):
     (fastnet.FastPoseModel) and incremental input: each frame is normalised, split by
     heading and projected through the first block's sequential weights once, when it
     arrives (fastnet.FrameCache); per tick only the window-wide work remains, and that runs
-    as one traced graph (fastnet.traced; ``traced`` says whether it does).
+    as one traced graph (tracing.traced; ``traced`` says whether it does).
 
     Falls back to normalising the whole window per tick (still the folded network, not
     traced) when the model's normalisation is not the heading one FrameCache reproduces.
     """
 
     def __init__(self, model, frames=None, imu="fp32", trace=True):
-        from .fastnet import FastPoseModel, FrameCache, traced
+        from .fastnet import FastPoseModel, FrameCache
+        from .tracing import traced
         super().__init__(model, frames or model.frames)
         self.fast = FastPoseModel(model, imu=imu)
         self.future = self.fast.future
@@ -163,8 +164,8 @@ class LiveSteps:
 
     def __init__(self, model, future):
         from . import hinge, sensed
-        from .fastnet import traced
         from .smoothing import anchor_weights
+        from .tracing import traced
         self.sensed = sensed.LiveSensed(model.sites, model.sensed, model.spread, future) \
             if model.sensed != "off" else None
         self.anchor = anchor_weights(1 + future, model.anchor) if model.anchor else None

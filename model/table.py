@@ -3,6 +3,7 @@ evaluated the same way, on validation subjects it never saw."""
 import pathlib
 
 from . import checkpoint, data, dataset, evaluate, train
+from .constants import FUTURE, WINDOW
 
 PAPER = {  # Table 1: error mm, std mm, inference ms (V100)
     ("birnn", 2): (78.20, 37.92, 2.23),
@@ -34,7 +35,7 @@ def run(data_dirs, out_dir, quick=False, scarcity=True, progress=None, runs=200)
                               **settings)   # the paper's networks as they are: no heads, no output steps
         model, ckpt = checkpoint.load(path)
         clips = [dataset.load_clip(f) for f in ckpt["meta"]["clips_val"]]
-        clips = [c for c in clips if c["imu"].shape[0] >= data.WINDOW + data.FUTURE]
+        clips = [c for c in clips if c["imu"].shape[0] >= WINDOW + FUTURE]
         report = evaluate.evaluate(model, clips, runs=runs if not quick else 20, groups=False)
         paper = PAPER.get((arch, layers)) if sensors == 6 else None
         rows.append({"model": name, "arch": arch, "layers": layers, "sensors": sensors,

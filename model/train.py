@@ -14,6 +14,7 @@ import torch
 
 from . import augment, checkpoint, data, dataset, files, fk, imu, mirror, networks, skeleton, translation
 from .config import ANCHOR_FRAMES, SMOOTH
+from .constants import FUTURE, WINDOW
 from .errors import DualPoseError
 from .posemodel import PoseModel, feature_stats
 from .rotations import matrix_from_sixd
@@ -74,9 +75,9 @@ def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64,
     loaded = [(f, dataset.load_clip(f)) for f in files]
     # Short clips train with a padded history; shorter still, they are skipped and reported.
     skipped = [{"clip": str(f), "frames": c["imu"].shape[0],
-                "why": f"shorter than {data.MIN_HISTORY + data.FUTURE} frames at 60 Hz"}
-               for f, c in loaded if c["imu"].shape[0] < data.MIN_HISTORY + data.FUTURE]
-    kept = [(f, c) for f, c in loaded if c["imu"].shape[0] >= data.MIN_HISTORY + data.FUTURE]
+                "why": f"shorter than {data.MIN_HISTORY + FUTURE} frames at 60 Hz"}
+               for f, c in loaded if c["imu"].shape[0] < data.MIN_HISTORY + FUTURE]
+    kept = [(f, c) for f, c in loaded if c["imu"].shape[0] >= data.MIN_HISTORY + FUTURE]
     files, clips = [f for f, _ in kept], [c for _, c in kept]   # one list: ids index both
     data.check_sites(clips, sites)
     synthesis = _one_recipe(clips)
@@ -87,7 +88,7 @@ def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64,
     val_set = data.Windows([clips[i] for i in val_ids], sites, stride=5, acc_lowpass=acc_lowpass)
     if len(train_set) == 0 or len(val_set) == 0:
         raise DualPoseError("too little data: training and validation each need clips of at least "
-                            f"{data.WINDOW + data.FUTURE} frames at 60 Hz")
+                            f"{WINDOW + FUTURE} frames at 60 Hz")
     mean, std = feature_stats(train_set, sites, heading=heading)
     root = ("imu" if root is True else root) or False
     width = {k: v for k, v in (("hidden", hidden), ("ffn", ffn)) if v is not None}
@@ -136,7 +137,7 @@ def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64,
         "attribution": [dataset.ATTRIBUTION[k] for k in licences if k in dataset.ATTRIBUTION],
         "rot_weight": rot_weight, "heading": heading, "root": bool(root), "synthesis": synthesis,
         "skipped": skipped,
-        "short_clips_padded": sum(1 for c in clips if c["imu"].shape[0] < data.WINDOW + data.FUTURE),
+        "short_clips_padded": sum(1 for c in clips if c["imu"].shape[0] < WINDOW + FUTURE),
         "augmentation": {"mirror": mirrored, "noise": augment.DEFAULTS if noise else None,
                          "time_warp": list(time_warp), "body_scale": body_scale},
         "sensed_weight": sensed_weight, "through_output": through_output,

@@ -62,7 +62,7 @@ class RootTracker:
     def __init__(self, origin=(0.0, 0.0), floor=0.0, fps=RATE, low=LOW, high=HIGH, foot=None):
         self.fps, self.low, self.high = float(fps), low, high
         self.foot = FOOT if foot is None else float(foot)
-        from .fastnet import traced_once
+        from .tracing import traced_once
         self._advance = traced_once(advance, _advance_example)   # live runs it every tick
         self.reset(origin, floor)
 
@@ -102,7 +102,7 @@ def advance(position, before, travel, feet, contact, velocity, root_rot, scalars
     """RootTracker.step after its first frame (pure): (position [3], travel [2, 2]) from the last
     ones, the foot points before and now [2, 2, 3], contact [2], velocity [3] (heading frame),
     root_rot [3, 3] and scalars (foot weight, TURN average's share a, the step's seconds,
-    floor, LOW, HIGH). Branch-free, so it runs as one traced graph (fastnet.traced)."""
+    floor, LOW, HIGH). Branch-free, so it runs as one traced graph (tracing.traced)."""
     foot, a, dt, floor, low, high = scalars
     contact = contact.clamp(0.0, 1.0)
     ground = floor - feet[..., 2].amin()                # pelvis height with the lowest foot on the floor

@@ -159,13 +159,13 @@ def test_anchor_moves_the_first_forecast_frames_toward_the_current_one():
 
 
 def test_root_relative_inputs_put_each_sensor_in_the_pelvis_frame():
-    from dualpose.model import data
+    from dualpose.model import heading
     g = torch.Generator().manual_seed(7)
     rot = matrix_from_axis_angle(torch.randn(2, 5, 6, 3, generator=g, dtype=torch.float64))
     acc = torch.randn(2, 5, 6, 3, generator=g, dtype=torch.float64)
     x = torch.cat((rot.reshape(2, 5, 6, 9), acc, torch.randn(2, 5, 6, 3, generator=g, dtype=torch.float64)), -1)
-    y, h = data.to_root_frame(x, 0)
-    heading_only, h2 = data.to_heading_frame(x, 0)
+    y, h = heading.to_root_frame(x, 0)
+    heading_only, h2 = heading.to_heading_frame(x, 0)
     assert torch.equal(h, h2) and torch.allclose(y[:, :, 0], heading_only[:, :, 0])   # pelvis: heading frame
     want = rot[:, :, :1].transpose(-1, -2) @ rot[:, :, 1:]                           # R_pelvis^T R_i
     assert torch.allclose(y[:, :, 1:, :9].reshape(2, 5, 5, 3, 3), want, atol=1e-9)

@@ -329,7 +329,7 @@ def test_foot_lock_rotations_equal_the_quaternion_path():
 
 
 def test_live_kernels_run_traced_and_equal_their_eager_form():
-    """The tracker's step and the foot lock's legs run as traced graphs (fastnet.traced_once);
+    """The tracker's step and the foot lock's legs run as traced graphs (tracing.traced_once);
     over a random clip that plants, lifts and re-plants both feet the traced graphs give the
     eager functions' values (no value-dependent branch was frozen by the trace)."""
     from dualpose.model import footlock

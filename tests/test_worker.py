@@ -357,9 +357,9 @@ def test_fast_network_equals_the_plain_module_on_the_bundled_checkpoint():
 
 
 def test_a_trace_that_would_freeze_a_value_dependent_branch_is_not_used():
-    """fastnet.traced checks the graph against the function on every example: a branch on a
+    """tracing.traced checks the graph against the function on every example: a branch on a
     value (frozen by the trace) differs on one of them, so the function itself is kept."""
-    from dualpose.model.fastnet import traced
+    from dualpose.model.tracing import traced
 
     def branchy(x):
         return (x * 2,) if bool(x.sum() > 0) else (x + 1,)

@@ -10,7 +10,8 @@ import time
 import bpy
 import torch
 
-from ...model import accfilter, data, resample, translation
+from ...model import accfilter, resample, translation
+from ...model.constants import FUTURE, WINDOW
 from ...model.errors import DualPoseError
 from ...model.rotations import matrix_from_sixd
 from . import animdata, rig, rootkeys, sensors, synth
@@ -46,7 +47,7 @@ def history(obj, action, frame, binding=None, recipe=None):
     first, last = rig.frame_range(obj, action)[0], rig.frame_range(obj, action)[-1]
     if not first <= frame <= last:
         raise DualPoseError(f"frame {frame} is outside the action ({first}..{last}): bake inside it")
-    lo = max(first, int(frame - step * (data.WINDOW + 2)) - 1)
+    lo = max(first, int(frame - step * (WINDOW + 2)) - 1)
     # One 60 Hz sample past the frame's own, so that its finite differences exist.
     clip = synth.synthesize(obj, action=action, frames=range(lo, int(frame + step) + 2),
                             drop_leading=None if lo == first else 0, binding=binding, recipe=recipe)
@@ -56,14 +57,14 @@ def history(obj, action, frame, binding=None, recipe=None):
 def _window(clip, index, acc_lowpass=0.0):
     """The IMU window [1, S, N, F] ending at ``index`` as the network sees it (the input filter run
     from the clip's start), or why there is none."""
-    if index < data.WINDOW - 1:
-        need = data.WINDOW
+    if index < WINDOW - 1:
+        need = WINDOW
         raise DualPoseError(f"frame has only {max(index + 1, 0)} IMU frames of history; the model needs {need} "
                             f"(about {need / resample.RATE:.2f} s): bake at a later frame")
     if index >= clip["imu"].shape[0]:
         raise DualPoseError("the frame has no IMU sample after it (the IMU needs the next frame too): "
                             "bake at an earlier frame")
-    return accfilter.inputs(clip["imu"][:index + 1], acc_lowpass)[-data.WINDOW:].unsqueeze(0)
+    return accfilter.inputs(clip["imu"][:index + 1], acc_lowpass)[-WINDOW:].unsqueeze(0)
 
 
 def predict(model, clip, index):
@@ -143,8 +144,8 @@ def bake(obj, model, frame, count=30, mode="new-action", interpolation="LINEAR")
     check_writable(obj)
     if mode not in MODES:
         raise DualPoseError(f"--mode must be one of {', '.join(MODES)}")
-    if not 1 <= count <= data.FUTURE:
-        raise DualPoseError(f"--frames must be 1..{data.FUTURE}, not {count}")
+    if not 1 <= count <= FUTURE:
+        raise DualPoseError(f"--frames must be 1..{FUTURE}, not {count}")
     if not obj.dualpose.sensors:
         sensors.place(obj, len(model.sites))
     source = use_source_action(obj, mode)
@@ -178,14 +179,14 @@ def reconstruct(obj, model, take_imu, start_frame=1, mode="new-action", interpol
     and the fused root path from ``anchor`` (world, scene units; default: the rig's rest pelvis)."""
     rig.require_armature(obj)
     check_writable(obj)
-    if take_imu.shape[0] < data.WINDOW:
-        raise DualPoseError(f"the take has {take_imu.shape[0]} frames; reconstruction needs at least {data.WINDOW}")
-    windows = accfilter.inputs(take_imu, model.acc_lowpass).unfold(0, data.WINDOW, 1).permute(0, 3, 1, 2)
+    if take_imu.shape[0] < WINDOW:
+        raise DualPoseError(f"the take has {take_imu.shape[0]} frames; reconstruction needs at least {WINDOW}")
+    windows = accfilter.inputs(take_imu, model.acc_lowpass).unfold(0, WINDOW, 1).permute(0, 3, 1, 2)
     local, path, root_source = rootkeys.range_outputs(model, windows)
     check_finite(local)
     applier = Applier(obj)
     action = _target_action(obj, mode)
-    frames = [start_frame + step * (data.WINDOW - 1 + i) for i in range(local.shape[0])]
+    frames = [start_frame + step * (WINDOW - 1 + i) for i in range(local.shape[0])]
     key_pose(obj, action, applier, local, frames, None, interpolation)
     if anchor is None:
         anchor = rootkeys.RootKeys(obj, applier).rest_pelvis
@@ -207,7 +208,7 @@ def reconstruct_range(obj, model, take_path=None, mode="new-action", interpolati
     clip = synth.synthesize(obj, action=source, recipe=model.synthesis)
     step = clip["source"]["fps"] / resample.RATE
     start = imu_frame(clip, rig.frame_range(obj, source)[0], 0)   # the scene frame of IMU sample 0
-    first = clip["root"][data.WINDOW - 1, :3, 3].double() / rig.unit_scale(obj)   # the action's own pelvis there
+    first = clip["root"][WINDOW - 1, :3, 3].double() / rig.unit_scale(obj)   # the action's own pelvis there
     summary = reconstruct(obj, model, clip["imu"], start, mode, interpolation, step, anchor=first)
     return dict(summary, source_action=source.name)
 

@@ -16,7 +16,8 @@ import bpy
 import torch
 from mathutils import Vector
 
-from ...model import data, evaluate, fk, resample, translation
+from ...model import evaluate, fk, resample, translation
+from ...model.constants import FUTURE, WINDOW
 from ..core import paths, portmap
 from ..core.sim import emulate
 from . import avatar, live, rig, rootkeys, sensors, sources
@@ -103,7 +104,7 @@ def _forecast(model, imu, rotations):
     """The 30 frames predicted from the last 50 streamed frames as ``bake`` keys them (planted
     feet locked, root path [31, 3] fused from now), and their mm error against the truth."""
     with torch.inference_mode():
-        local, contact, vel, source = translation.root_outputs(model, imu[-data.WINDOW:].unsqueeze(0))
+        local, contact, vel, source = translation.root_outputs(model, imu[-WINDOW:].unsqueeze(0))
     path, shown = rootkeys.future_path(local[0], contact[0], vel[0], torch.zeros(3), source)
     pred = fk.canonical_fk(shown[1:])[0]
     true = fk.canonical_fk(rotations.double())[0]
@@ -183,7 +184,7 @@ def run(out_dir, bvh=None, model_path=None, progress=print):
     model_path = str(sources.resolve(model_path))
     model = sources.load_model(model_path)
     clip = sources.clip_from_bvh(bvh, recipe=model.synthesis) if bvh else bundled_take()
-    stream = {k: clip[k][:-data.FUTURE] for k in ("imu", "rotations")}   # the last 30 frames are the truth
+    stream = {k: clip[k][:-FUTURE] for k in ("imu", "rotations")}   # the last 30 frames are the truth
     stream["sites"] = clip["sites"]
     bpy.ops.wm.read_factory_settings(use_empty=True)
     scene = bpy.context.scene
@@ -199,9 +200,9 @@ def run(out_dir, bvh=None, model_path=None, progress=print):
     last = int(action.frame_range[1])
     progress(f"recorded {loop.take['posed'].sum().item()} live frames into '{action.name}'; baking 30 predicted")
     received = loop.take["imu"][loop.take["posed"]]
-    local, future, bake_mm = _forecast(model, received, clip["rotations"][-data.FUTURE:])
+    local, future, bake_mm = _forecast(model, received, clip["rotations"][-FUTURE:])
     applier = Applier(person)
-    frames = [last + i + 1 for i in range(data.FUTURE)]
+    frames = [last + i + 1 for i in range(FUTURE)]
     key_pose(person, action, applier, local, frames)
     anchor = _pelvis_paths([person], [last])[0][0]   # the forecast's root goes on from the live take's
     rootkeys.key_path(person, action, applier, future, anchor, frames, skip=1)

@@ -71,7 +71,7 @@ def streams_picture():
 def table_pictures():
     """Table 1 and the scarcity chart from the table in docs/benchmarks.md (one row per model)."""
     from dualpose.addon.core import charts
-    from dualpose.model import table
+    from dualpose.model.training import table
 
     def num(cell):
         return None if cell in ("–", "-", "") else float(cell)

@@ -5,10 +5,12 @@ import math
 
 import pytest
 import torch
-from dualpose.model import accfilter, data, networks, skeleton
-from dualpose.model.posemodel import PoseModel
-from dualpose.model.rotations import quat_to_matrix
-from dualpose.model.streaming import FastStreamingPredictor, StreamingPredictor
+from dualpose.model.base import accfilter, skeleton
+from dualpose.model.base.rotations import quat_to_matrix
+from dualpose.model.network import networks
+from dualpose.model.network.posemodel import PoseModel
+from dualpose.model.network.streaming import FastStreamingPredictor, StreamingPredictor
+from dualpose.model.training import data
 
 
 def _gain(hz, f, fs=60.0):

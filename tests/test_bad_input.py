@@ -13,9 +13,10 @@ import torch
 from cli_helpers import cli, digest, failed
 from dualpose.addon.core import frames, protocols
 from dualpose.addon.core.devices import hub
-from dualpose.model import checkpoint, dataset, files, networks, skeleton
-from dualpose.model.errors import DualPoseError
-from dualpose.model.posemodel import PoseModel
+from dualpose.model.base import dataset, files, skeleton
+from dualpose.model.base.errors import DualPoseError
+from dualpose.model.network import checkpoint, networks
+from dualpose.model.network.posemodel import PoseModel
 
 CMU = "cmu_cgspeed_mb/02_01.bvh"
 
@@ -327,7 +328,7 @@ def two_subjects(tmp_path_factory, mocap):
 @pytest.mark.slow   # subprocesses and signals, 6-17 s: the fast tier stays under 3 minutes
 def test_training_stops_on_a_non_finite_loss(tmp_path, two_subjects):
     """Found: `train --rot-weight nan` saved a checkpoint that was mostly NaN."""
-    from dualpose.model import train
+    from dualpose.model.training import train
     out = tmp_path / "nan.pt"
     with pytest.raises(DualPoseError, match="diverged"):
         train.train([str(two_subjects)], str(out), layers=1, epochs=1, batch=8, epoch_windows=64,
@@ -337,7 +338,7 @@ def test_training_stops_on_a_non_finite_loss(tmp_path, two_subjects):
 
 def test_checkpoint_records_the_split_it_used(tmp_path, two_subjects):
     """Found: clips_val named skipped clips and omitted used ones (filtered ids, unfiltered list)."""
-    from dualpose.model import train
+    from dualpose.model.training import train
     out = tmp_path / "m.pt"
     train.train([str(two_subjects)], str(out), layers=1, epochs=1, batch=8, epoch_windows=64,
                 mirrored=False, noise=False, val_subjects=["cmu2"], lr=3e-4)
@@ -374,7 +375,7 @@ def test_absent_joints_are_where_the_canonical_skeleton_puts_them(scene, mocap):
     from dualpose.addon.blender import mocap as mocap_io
     from dualpose.addon.blender import sensors, synth
     from dualpose.addon.blender.binding import Binding
-    from dualpose.model import fk
+    from dualpose.model.base import fk
     obj, fps = mocap_io.import_bvh(mocap / "cmu_daz_przestr/09_03.bvh")
     sensors.place(obj, 6)
     absent = [j for j, ok in enumerate(Binding(obj).mapped) if not ok]

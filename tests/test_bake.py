@@ -10,10 +10,11 @@ import torch
 from dualpose.addon.blender import animdata, bake, sensors
 from dualpose.addon.blender import mocap as mocap_io
 from dualpose.addon.blender.binding import Binding
-from dualpose.model import checkpoint, networks, retarget, skeleton
-from dualpose.model.errors import DualPoseError
-from dualpose.model.posemodel import PoseModel
-from dualpose.model.rotations import matrix_from_sixd
+from dualpose.model.base import retarget, skeleton
+from dualpose.model.base.errors import DualPoseError
+from dualpose.model.base.rotations import matrix_from_sixd
+from dualpose.model.network import checkpoint, networks
+from dualpose.model.network.posemodel import PoseModel
 
 pytestmark = pytest.mark.usefixtures("registered")
 
@@ -304,7 +305,7 @@ def test_bake_range_root_keys_follow_the_fused_path(cmu, heads, tmp_path):
     (scaled from the canonical leg to the rig's); a pose-only one standing in the rest pose (the
     fallback: the lower foot planted, velocity zero) keeps it where the action's pelvis was."""
     from dualpose.addon.blender import synth
-    from dualpose.model import data
+    from dualpose.model.training import data
     model, _ = checkpoint.load(_steady_model(tmp_path / "steady.pt", heads))
     assert model.has_root == heads
     clip = synth.synthesize(cmu, action=cmu.animation_data.action, recipe=model.synthesis)

@@ -3,7 +3,8 @@ import json
 import subprocess
 
 import pytest
-from dualpose.model import bonemap, skeleton
+from dualpose.model.base import skeleton
+from dualpose.model.synthesis import bonemap
 
 
 def import_bones(path):

@@ -5,7 +5,7 @@ import xml.etree.ElementTree as ET
 import pytest
 import torch
 from dualpose.addon.core import charts
-from dualpose.model import rotations
+from dualpose.model.base import rotations
 
 NS = "{http://www.w3.org/2000/svg}"
 

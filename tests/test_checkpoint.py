@@ -3,10 +3,11 @@ import pickle
 
 import pytest
 import torch
-from dualpose.model import checkpoint, networks, skeleton
-from dualpose.model.errors import DualPoseError
-from dualpose.model.posemodel import PoseModel
-from dualpose.model.streaming import StreamingPredictor
+from dualpose.model.base import skeleton
+from dualpose.model.base.errors import DualPoseError
+from dualpose.model.network import checkpoint, networks
+from dualpose.model.network.posemodel import PoseModel
+from dualpose.model.network.streaming import StreamingPredictor
 
 
 def make(sensors=6, arch="dual", layers=1):
@@ -118,7 +119,7 @@ def test_heading_normalisation_makes_output_yaw_equivariant():
     rot = h @ x[..., :9].reshape(1, 50, 6, 3, 3)
     acc = (h @ x[..., 9:12].unsqueeze(-1)).squeeze(-1)
     turned = torch.cat((rot.reshape(1, 50, 6, 9), acc, x[..., 12:]), -1)
-    from dualpose.model.rotations import matrix_from_sixd
+    from dualpose.model.base.rotations import matrix_from_sixd
     with torch.no_grad():
         a, b = matrix_from_sixd(model(x)), matrix_from_sixd(model(turned))
     assert torch.allclose(h @ a[:, :, 0], b[:, :, 0], atol=1e-4)     # root turns with the body

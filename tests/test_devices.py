@@ -72,7 +72,7 @@ def test_witmotion_manual_example_angles():
 
 def test_witmotion_angles_match_rotation_matrices():
     import torch
-    from dualpose.model import rotations
+    from dualpose.model.base import rotations
     q = witmotion.euler_zyx_to_quat(12.0, -34.0, 56.0)
     m = rotations.quat_to_matrix(torch.tensor(q, dtype=torch.float64))
     # Blender's 'XYZ' applies X first: R = Rz Ry Rx, the same as ZYX roll/pitch/yaw.

@@ -305,7 +305,7 @@ def _journal_only(path):
     import torch
     from dualpose.addon.core import take as takefile
     from dualpose.addon.core.protocols import RawSample
-    from dualpose.model.rotations import matrix_to_quat
+    from dualpose.model.base.rotations import matrix_to_quat
     clip = torch.load(BUNDLED / "demo_take.pt", weights_only=True)
     imu = clip["imu"].float()
     w = takefile.TakeWriter(path, clip["sites"], "hub-bin", flush_every=0.0)

@@ -2,7 +2,9 @@
 import math
 
 import torch
-from dualpose.model import augment, dataset, imu, resample, rotations
+from dualpose.model.base import dataset, rotations
+from dualpose.model.synthesis import imu, resample
+from dualpose.model.training import augment
 
 
 def spin(omega, fps, frames, axis=2):
@@ -111,8 +113,9 @@ def test_time_warp_scales_derivatives_by_hand():
 
 
 def test_mirroring_is_consistent_with_the_equations_and_fk():
-    from dualpose.model import fk, mirror, skeleton
-    from dualpose.model import imu as imu_eq
+    from dualpose.model.base import fk, skeleton
+    from dualpose.model.synthesis import imu as imu_eq
+    from dualpose.model.training import mirror
     torch.manual_seed(0)
     # A random smooth motion of two sensors: mirroring the trajectories then applying
     # Eqs. 1-3 equals mirroring the features.

@@ -29,7 +29,7 @@ def pure_modules():
 
 def test_pure_modules_import_with_blender_blocked():
     names = pure_modules()
-    assert "dualpose.addon.core.session" in names and "dualpose.model.networks" in names
+    assert "dualpose.addon.core.session" in names and "dualpose.model.network.networks" in names
     code = (
         "import importlib, sys\n"
         "class Block:\n"
@@ -44,6 +44,49 @@ def test_pure_modules_import_with_blender_blocked():
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=180)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert proc.stdout.startswith("ok")
+
+
+# model/'s packages, lowest first: each may import only the packages before it (and itself).
+MODEL_STAGES = ("base", "output", "root", "synthesis", "network", "training")
+
+
+def model_imports():
+    """{(importing package, imported package): [where]} over every import in model/, lazy ones
+    included, read from the source (relative and absolute forms alike)."""
+    import ast
+    edges = {}
+    for path in sorted((ROOT / "model").rglob("*.py")):
+        parts = path.relative_to(ROOT).with_suffix("").parts
+        package = ["dualpose", *parts[:-1]]
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom):
+                base = package[:len(package) - node.level + 1] if node.level else []
+                targets = [base + (node.module.split(".") if node.module else [])]
+            elif isinstance(node, ast.Import):
+                targets = [a.name.split(".") for a in node.names]
+            else:
+                continue
+            for target in targets:
+                if target[:2] == ["dualpose", "model"] and len(parts) > 2:
+                    inner = target[2] if len(target) > 2 else None
+                    if inner is None:   # from dualpose.model import <package>
+                        inner = [a.name for a in node.names]
+                    for pkg in [inner] if isinstance(inner, str) else inner:
+                        edges.setdefault((parts[1], pkg), []).append(f"{path.relative_to(ROOT)}:{node.lineno}")
+    return edges
+
+
+def test_model_packages_import_only_the_stages_below():
+    """No circle between model/'s packages: base < output < root < synthesis < network < training,
+    and each imports only earlier ones. Every module sits in one of those packages."""
+    flat = [p.name for p in (ROOT / "model").glob("*.py") if p.name != "__init__.py"]
+    assert not flat, f"modules outside the stage packages: {flat}"
+    assert {p.name for p in (ROOT / "model").iterdir() if p.is_dir() and p.name != "__pycache__"} == set(MODEL_STAGES)
+    edges = model_imports()
+    assert ("network", "output") in edges and ("training", "root") in edges   # the reader sees imports
+    wrong = {f"{a} imports {b}": where[:3] for (a, b), where in edges.items()
+             if b not in MODEL_STAGES or MODEL_STAGES.index(b) > MODEL_STAGES.index(a)}
+    assert not wrong, wrong
 
 
 def test_blender_imports_only_in_the_blender_layers():

@@ -34,10 +34,10 @@ from dualpose.addon.core.devices.emulator import Emulator
 from dualpose.addon.core.devices.ports import DeviceError
 from dualpose.addon.core.protocols import Packet, RawSample
 from dualpose.addon.core.sim import emulate
-from dualpose.model import retarget, skeleton
-from dualpose.model.direct import DirectPredictor
-from dualpose.model.errors import DualPoseError
-from dualpose.model.rotations import euler_to_matrix, matrix_to_quat, quat_to_matrix
+from dualpose.model.base import retarget, skeleton
+from dualpose.model.base.errors import DualPoseError
+from dualpose.model.base.rotations import euler_to_matrix, matrix_to_quat, quat_to_matrix
+from dualpose.model.network.direct import DirectPredictor
 
 SITES = list(skeleton.layout(6))
 SEG = [skeleton.INDEX[skeleton.SITE_SEGMENT[s]] for s in SITES]
@@ -336,7 +336,7 @@ def test_ahead_picks_the_predicted_frame():
             pass
 
         def push(self, frame):
-            from dualpose.model.rotations import sixd_from_matrix
+            from dualpose.model.base.rotations import sixd_from_matrix
             m = torch.stack([rot(z=k).float() for k in range(31)])
             out = torch.eye(3).expand(31, 22, 3, 3).clone()
             out[:, 0] = m
@@ -418,9 +418,9 @@ def test_permission_denied_gives_the_dialout_fix(monkeypatch):
 
 
 def test_model_with_another_layout_is_an_error(tmp_path):
-    from dualpose.model import checkpoint
-    from dualpose.model.networks import model_config
-    from dualpose.model.posemodel import PoseModel
+    from dualpose.model.network import checkpoint
+    from dualpose.model.network.networks import model_config
+    from dualpose.model.network.posemodel import PoseModel
     cfg = model_config(layers=1, hidden=16, basis=4)
     path = checkpoint.save(tmp_path / "m.pt", PoseModel(cfg, SITES))
     predictor, what, _ = live.predictor_for(SITES, path)
@@ -433,11 +433,12 @@ def test_model_with_another_layout_is_an_error(tmp_path):
 def test_an_untraced_predictor_says_so(tmp_path, monkeypatch):
     """Where the traced graph is not used (it did not match the eager code), live still runs, op
     by op, and its description says so: the user is told why it is slower."""
-    from dualpose.model import checkpoint, fastnet
-    from dualpose.model.networks import model_config
-    from dualpose.model.posemodel import PoseModel
+    from dualpose.model.base import tracing
+    from dualpose.model.network import checkpoint
+    from dualpose.model.network.networks import model_config
+    from dualpose.model.network.posemodel import PoseModel
     path = checkpoint.save(tmp_path / "m.pt", PoseModel(model_config(layers=1, hidden=16, basis=4), SITES))
-    monkeypatch.setattr(fastnet, "traced", lambda fn, examples: (fn, False))
+    monkeypatch.setattr(tracing, "traced", lambda fn, examples: (fn, False))
     predictor, what, _ = live.predictor_for(SITES, path)
     assert not predictor.traced and "run op by op" in what
     for _ in range(50):
@@ -808,7 +809,7 @@ class CountingPredictor:
 
     def push(self, frame):
         self.pushes += 1
-        from dualpose.model.rotations import sixd_from_matrix
+        from dualpose.model.base.rotations import sixd_from_matrix
         angles = torch.tensor([self.pushes + k for k in range(31)], dtype=torch.float64)
         return sixd_from_matrix(torch.stack([rot(z=float(a)) for a in angles])).unsqueeze(1).expand(31, 22, 6)
 

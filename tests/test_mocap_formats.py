@@ -5,7 +5,7 @@ import pytest
 from dualpose.addon.blender import mocap as mocap_io
 from dualpose.addon.blender import sensors, synth
 from dualpose.addon.core import asfamc, units
-from dualpose.model.errors import DualPoseError
+from dualpose.model.base.errors import DualPoseError
 
 pytestmark = pytest.mark.usefixtures("registered")
 

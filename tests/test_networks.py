@@ -3,8 +3,7 @@ import math
 
 import pytest
 import torch
-from dualpose.model.bench import benchmark_inference
-from dualpose.model.networks import (
+from dualpose.model.network.networks import (
     IDENTITY_6D,
     DualAttentionBlock,
     PoseNet,
@@ -12,7 +11,8 @@ from dualpose.model.networks import (
     count_flops,
     model_config,
 )
-from dualpose.model.streaming import StreamingPredictor
+from dualpose.model.network.streaming import StreamingPredictor
+from dualpose.model.training.bench import benchmark_inference
 
 
 def _randomise_norms(block):
@@ -162,7 +162,7 @@ def test_streaming_equals_offline():
 
 
 def test_dropout_trains_only():
-    from dualpose.model.networks import set_dropout
+    from dualpose.model.network.networks import set_dropout
     torch.manual_seed(7)
     net = build_model(model_config(layers=2, frames=10, future=4))
     x = torch.randn(2, 10, 6, 15)

@@ -6,8 +6,9 @@ import bpy
 import pytest
 import torch
 from dualpose.addon.blender import mocap as mocap_io
-from dualpose.model import checkpoint, networks, skeleton
-from dualpose.model.posemodel import PoseModel
+from dualpose.model.base import skeleton
+from dualpose.model.network import checkpoint, networks
+from dualpose.model.network.posemodel import PoseModel
 
 pytestmark = pytest.mark.usefixtures("registered")
 
@@ -54,7 +55,7 @@ def test_bake_and_show_prediction_operators(scene, mocap, tmp_path):
 def test_training_child_process_finishes_and_cancels(tmp_path, mocap, scene):
     from dualpose.addon.blender import sensors, synth
     from dualpose.addon.core.train_job import TrainJob
-    from dualpose.model import dataset
+    from dualpose.model.base import dataset
     for rel in ("cmu_cgspeed_mb/02_01.bvh", "cmu_daz_przestr/08_01.bvh", "cmu_daz_przestr/08_02.bvh"):
         bpy.ops.wm.read_factory_settings(use_empty=True)
         obj, fps = mocap_io.import_bvh(mocap / rel)

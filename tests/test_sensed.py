@@ -2,9 +2,10 @@
 import math
 
 import torch
-from dualpose.model import hinge, retarget, sensed, skeleton
-from dualpose.model.rotations import matrix_from_axis_angle, sixd_from_matrix
-from dualpose.model.smoothing import OutputFilter, anchor
+from dualpose.model.base import retarget, skeleton
+from dualpose.model.base.rotations import matrix_from_axis_angle, sixd_from_matrix
+from dualpose.model.output import hinge, sensed
+from dualpose.model.output.smoothing import OutputFilter, anchor
 
 SITES = list(skeleton.layout(6))
 
@@ -27,7 +28,7 @@ def test_sensed_segments_take_the_measured_rotation_and_the_rest_keep_their_loca
 
 
 def test_fractions_scale_the_angle_about_the_same_axis():
-    from dualpose.model.rotations import axis_angle_from_matrix, fractions
+    from dualpose.model.base.rotations import axis_angle_from_matrix, fractions
     # By hand: Rz(60)^0.5 = Rz(30), ^1 = itself, ^0 = I.
     got = fractions(_about(2, math.radians(60)), torch.tensor([0.5, 1.0, 0.0], dtype=torch.float64))
     for m, deg in zip(got, (30, 60, 0), strict=True):
@@ -115,7 +116,7 @@ def test_sixd_path_reads_the_window_last_frame():
     out = sixd_from_matrix(_random_local(1, 31, 5))
     assert torch.equal(sensed.impose_sixd(out, window, SITES, "off"), out)
     fixed = sensed.impose_sixd(out, window, SITES, "current")
-    from dualpose.model.rotations import matrix_from_sixd
+    from dualpose.model.base.rotations import matrix_from_sixd
     g = retarget.to_global(matrix_from_sixd(fixed)[:, 0])
     assert torch.allclose(g[:, skeleton.INDEX["left_elbow"]], glob[:, skeleton.INDEX["left_elbow"]], atol=1e-9)
 
@@ -159,7 +160,7 @@ def test_anchor_moves_the_first_forecast_frames_toward_the_current_one():
 
 
 def test_root_relative_inputs_put_each_sensor_in_the_pelvis_frame():
-    from dualpose.model import heading
+    from dualpose.model.base import heading
     g = torch.Generator().manual_seed(7)
     rot = matrix_from_axis_angle(torch.randn(2, 5, 6, 3, generator=g, dtype=torch.float64))
     acc = torch.randn(2, 5, 6, 3, generator=g, dtype=torch.float64)
@@ -178,8 +179,9 @@ def test_live_predictor_gives_eval_outputs_with_every_output_step(cmu_clip):
     """The live default (FastStreamingPredictor) fed a synthetic take frame by frame equals eval's
     path (PoseModel on each window, then the same causal filter), sensed post-step included."""
     from dualpose.addon.core import paths
-    from dualpose.model import checkpoint, data
-    from dualpose.model.streaming import FastStreamingPredictor
+    from dualpose.model.network import checkpoint
+    from dualpose.model.network.streaming import FastStreamingPredictor
+    from dualpose.model.training import data
     model, _ = checkpoint.load(paths.bundled("dualpose.pt"))
     model.sensed, model.smooth, model.anchor, model.knee_hinge = "current", 0.5, 6.0, True
     imu = cmu_clip["imu"][:, [cmu_clip["sites"].index(s) for s in model.sites]].float()
@@ -207,7 +209,7 @@ def test_live_predictor_gives_eval_outputs_with_every_output_step(cmu_clip):
 
 
 def test_decaying_correction_fades_over_the_forecast():
-    from dualpose.model.rotations import axis_angle_from_matrix
+    from dualpose.model.base.rotations import axis_angle_from_matrix
     pred, true = _random_local(1, 31, 8), _random_local(1, 31, 9)
     joints = sensed.sensed_joints(SITES)
     fixed = sensed.impose(pred, retarget.to_global(true[:, 0])[:, joints], joints, carry=True, decay=10.0)
@@ -225,7 +227,7 @@ def test_knee_hinge_on_sixd_changes_only_the_hips_and_knees():
     legs = [j for pair in hinge.KNEES for j in pair]
     others = [j for j in range(22) if j not in legs]
     assert torch.equal(out[..., others, :], x[..., others, :])
-    from dualpose.model.rotations import matrix_from_sixd
+    from dualpose.model.base.rotations import matrix_from_sixd
     assert torch.allclose(matrix_from_sixd(out), hinge.knees(local), atol=1e-9)
     # By hand: a knee bent 40 degrees about x and twisted 10 about z, under a thigh turned 20
     # about z. The twist is dropped: the nearest rotation about x to Rx(a) Rz(b) is Rx(a) (its

@@ -3,7 +3,7 @@ import collections
 
 import pytest
 import torch
-from dualpose.model import data
+from dualpose.model.training import data
 
 
 def src(name):

@@ -4,8 +4,8 @@ import pytest
 import torch
 from dualpose.addon.blender import mocap, rig, sampling, sensors, synth
 from dualpose.addon.blender.binding import Binding
-from dualpose.model import dataset, skeleton
-from dualpose.model.errors import DualPoseError
+from dualpose.model.base import dataset, skeleton
+from dualpose.model.base.errors import DualPoseError
 from mathutils import Matrix
 
 pytestmark = pytest.mark.usefixtures("registered")
@@ -193,7 +193,7 @@ def test_missing_sites_listed(scene, mocap):
 def test_canonical_segments_follow_the_rig(scene, mocap, rel):
     """Canonical FK of the ground-truth rotations points every limb segment where the rig's does,
     whatever the rig's rest pose (Bandai's rest has every bone along X)."""
-    from dualpose.model import fk
+    from dualpose.model.base import fk
     obj, fps = load(mocap, rel)
     sensors.place(obj, 6)
     clip = synth.synthesize(obj, fps=fps)
@@ -228,7 +228,8 @@ def test_bench_fidelity_smoke(scene, mocap):
 def test_bundled_model_matches_the_current_synthesis(scene, mocap):
     """A synthesis change (equations, stencil, a rig family's binding) must retrain the bundled model."""
     from dualpose.addon.blender import sources
-    from dualpose.model import checkpoint, imu
+    from dualpose.model.network import checkpoint
+    from dualpose.model.synthesis import imu
     ckpt = checkpoint.read(sources.bundled_path())
     meta = ckpt["meta"]
     assert meta.get("synthesis") == imu.RECIPE, "the bundled model was trained on another IMU recipe: retrain it"

@@ -9,8 +9,9 @@ import queue
 
 import pytest
 import torch
-from dualpose.model import sensed, skeleton
-from dualpose.model.rotations import sixd_from_matrix
+from dualpose.model.base import skeleton
+from dualpose.model.base.rotations import sixd_from_matrix
+from dualpose.model.output import sensed
 
 SITES = list(skeleton.layout(6))
 
@@ -32,7 +33,7 @@ def test_live_path_equals_eval_offline_path_on_a_replayed_take():
     from dualpose.addon.core.protocols import Packet, RawSample
     from dualpose.addon.core.session import LiveSession
     from dualpose.addon.core.worker import InferenceWorker
-    from dualpose.model import footlock, translation
+    from dualpose.model.root import footlock, translation
     predictor, _, _ = live.predictor_for(SITES)
     assert predictor.traced and predictor.steps is not None
     frames = []
@@ -66,7 +67,7 @@ def _outputs(seed, frames=31):
 @pytest.mark.parametrize("mode", ["current", "carry", "decay"])
 @pytest.mark.parametrize("spread", [False, True])
 def test_live_sensed_step_equals_impose_sixd(mode, spread):
-    from dualpose.model.rotations import quat_to_matrix
+    from dualpose.model.base.rotations import quat_to_matrix
     live = sensed.LiveSensed(SITES, mode, spread)
     for seed in range(3):
         out6, window = _outputs(seed)

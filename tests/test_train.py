@@ -8,8 +8,10 @@ import sys
 
 import pytest
 import torch
-from dualpose.model import checkpoint, data, dataset, train
-from dualpose.model.posemodel import PoseModel, feature_stats
+from dualpose.model.base import dataset
+from dualpose.model.network import checkpoint
+from dualpose.model.network.posemodel import PoseModel, feature_stats
+from dualpose.model.training import data, train
 
 CLIPS = ["cmu_cgspeed_mb/02_01.bvh", "cmu_iclone_cc3/002_02.bvh", "cmu_daz_przestr/08_01.bvh",
          "cmu_daz_przestr/08_02.bvh", "cmu_iclone_cc3/005_01.bvh", "cmu_iclone_cc3/005_02.bvh"]
@@ -21,7 +23,7 @@ def clips_dir(tmp_path_factory, mocap):
     import dualpose
     from dualpose.addon.blender import mocap as mocap_io
     from dualpose.addon.blender import sensors, synth
-    from dualpose.model import dataset
+    from dualpose.model.base import dataset
     dualpose.register()
     out = tmp_path_factory.mktemp("clips")
     try:
@@ -56,7 +58,7 @@ def test_short_training_lowers_validation_loss(clips_dir, tmp_path):
     sites = clips[0]["sites"]
     train_set = data.Windows([clips[i] for i in tr], sites)
     val_set = data.Windows([clips[i] for i in va], sites, stride=5)
-    from dualpose.model import networks
+    from dualpose.model.network import networks
     mean, std = feature_stats(train_set, sites)
     untrained = PoseModel(networks.model_config(arch="dual", layers=1), sites, mean, std)
     before = train.validate(untrained, val_set, "cpu")
@@ -119,9 +121,9 @@ def test_sensed_rotation_loss_by_hand():
     # The output is the truth except the pelvis, turned by 30 degrees about z: every sensed
     # segment hangs below it, so each global rotation is off by the same turn, and
     # |Rz(a) G - G|_F^2 = |Rz(a) - I|_F^2 = 4 (1 - cos a) for each of them.
-    from dualpose.model import fk, skeleton
-    from dualpose.model.rotations import matrix_from_axis_angle, sixd_from_matrix
-    from dualpose.model.sensed import sensed_joints
+    from dualpose.model.base import fk, skeleton
+    from dualpose.model.base.rotations import matrix_from_axis_angle, sixd_from_matrix
+    from dualpose.model.output.sensed import sensed_joints
     j = len(skeleton.PARENTS)
     rot = matrix_from_axis_angle(torch.randn(2, 31, j, 3) * 0.3)
     pos, glob = fk.canonical_fk(rot)
@@ -140,7 +142,7 @@ def test_sensed_rotation_loss_by_hand():
 
 DDP_SCRIPT = """
 import json, os, sys, torch, torch.distributed as dist
-from dualpose.model import train
+from dualpose.model.training import train
 out, clips = sys.argv[1], sys.argv[2]
 summary, model = train.train([clips], out, arch="seq", layers=1, epochs=2, batch=16, epoch_windows=640,
                              return_model=True)
@@ -193,7 +195,7 @@ def test_training_through_the_output_steps_validates_what_eval_sees(clips_dir, t
 def test_root_branch_from_another_run(clips_dir, tmp_path):
     """--root-from: the saved model keeps the other run's IMU root branch (with where it came
     from) and this run's pose; a checkpoint without the branch is refused before training."""
-    from dualpose.model.errors import DualPoseError
+    from dualpose.model.base.errors import DualPoseError
     kw = dict(arch="dual", layers=1, epochs=1, batch=32, epoch_windows=300)
     donor, out = str(tmp_path / "donor.pt"), str(tmp_path / "m.pt")
     train.train([clips_dir], donor, seed=1, **kw)
@@ -229,7 +231,7 @@ def test_root_branch_from_another_run(clips_dir, tmp_path):
 
 def test_eval_lists_every_horizon_where_holding_its_reconstruction_wins(clips_dir):
     from dualpose.addon.core import paths
-    from dualpose.model import evaluate
+    from dualpose.model.training import evaluate
     model, _ = checkpoint.load(paths.bundled("dualpose.pt"))
     clips = [dataset.load_clip(f) for f in data.clip_files([clips_dir])]
     r = evaluate.evaluate(model, clips, runs=1, groups=False)
@@ -264,7 +266,7 @@ def test_width_options_are_recorded_and_a_kept_branch_keeps_its_width(clips_dir,
 
 def test_eval_reports_each_motion_kind_and_their_macro_mean(clips_dir):
     from dualpose.addon.core import paths
-    from dualpose.model import evaluate
+    from dualpose.model.training import evaluate
     model, _ = checkpoint.load(paths.bundled("dualpose.pt"))
     clips = [dataset.load_clip(f) for f in data.clip_files([clips_dir])]
     r = evaluate.evaluate(model, clips, runs=1)

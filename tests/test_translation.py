@@ -4,10 +4,11 @@ import math
 
 import pytest
 import torch
-from dualpose.model import config, contacts, dataset, rootmetrics, skeleton, translation
-from dualpose.model.errors import DualPoseError
-from dualpose.model.posemodel import PoseModel
-from dualpose.model.rotations import matrix_from_axis_angle
+from dualpose.model.base import config, dataset, skeleton
+from dualpose.model.base.errors import DualPoseError
+from dualpose.model.base.rotations import matrix_from_axis_angle
+from dualpose.model.network.posemodel import PoseModel
+from dualpose.model.root import contacts, rootmetrics, translation
 
 FPS = 60.0
 
@@ -198,8 +199,8 @@ def test_old_clips_name_the_fix(tmp_path):
 
 
 def test_joint_positions_equal_full_fk():
-    from dualpose.model import fk
-    from dualpose.model.rotations import matrix_from_axis_angle
+    from dualpose.model.base import fk
+    from dualpose.model.base.rotations import matrix_from_axis_angle
     local = matrix_from_axis_angle(torch.randn(5, len(skeleton.JOINTS), 3, dtype=torch.float64))
     joints = [skeleton.INDEX[j] for j in ("left_ankle", "right_foot", "head", "pelvis")]
     full = fk.canonical_fk(local)[0][:, joints]
@@ -209,7 +210,7 @@ def test_joint_positions_equal_full_fk():
 def test_root_branch_reads_the_window_not_the_trunk():
     """root="imu": the branch's output does not move when only the trunk's weights change, and
     the folded inference model (live, bake) gives the plain module's contacts and velocity."""
-    from dualpose.model.fastnet import FastPoseModel
+    from dualpose.model.network.fastnet import FastPoseModel
     torch.manual_seed(1)
     model = PoseModel(config.model_config(layers=1, root="imu"), skeleton.layout(6)).eval()
     for p in model.net.root_head.fc2.parameters():
@@ -232,7 +233,7 @@ def test_root_branch_reads_the_window_not_the_trunk():
 
 def _standing(knee_bend=0.3):
     """Canonical locals [J, 3, 3]: upright, both knees bent by knee_bend rad about X."""
-    from dualpose.model.rotations import matrix_from_axis_angle
+    from dualpose.model.base.rotations import matrix_from_axis_angle
     local = torch.eye(3, dtype=torch.float64).repeat(22, 1, 1)
     x = torch.tensor([1.0, 0.0, 0.0], dtype=torch.float64)
     for hip, knee in (("left_hip", "left_knee"), ("right_hip", "right_knee")):
@@ -242,7 +243,7 @@ def _standing(knee_bend=0.3):
 
 
 def _ankles(local, root):
-    from dualpose.model import fk
+    from dualpose.model.base import fk
     pos, glob = fk.canonical_fk(local, root)
     return pos[[skeleton.INDEX["left_ankle"], skeleton.INDEX["right_ankle"]]], glob
 
@@ -251,7 +252,7 @@ def test_foot_lock_holds_a_planted_foot_while_the_root_moves():
     """The root glides 0.5 cm a frame for 20 frames; the left foot is planted (contact 1), the
     right one in the air (contact 0): the left ankle stays put, the right one follows the body,
     and the leg keeps its bone lengths (rotations only) and the foot its global rotation."""
-    from dualpose.model import footlock
+    from dualpose.model.root import footlock
     lock = footlock.FootLock()
     local = _standing()
     start, _ = _ankles(local, torch.zeros(3, dtype=torch.float64))
@@ -276,7 +277,7 @@ def test_foot_lock_holds_a_planted_foot_while_the_root_moves():
 
 
 def test_foot_lock_blends_with_the_contact_probability_and_clamps_to_reach():
-    from dualpose.model import footlock
+    from dualpose.model.root import footlock
     local = _standing()
     start, _ = _ankles(local, torch.zeros(3, dtype=torch.float64))
     lock = footlock.FootLock()
@@ -288,7 +289,7 @@ def test_foot_lock_blends_with_the_contact_probability_and_clamps_to_reach():
     # out of reach (the body 2 m away): the leg points straight at the target
     far = torch.tensor([0.0, -2.0, 0.0], dtype=torch.float64)
     shown = lock.step(local, far, torch.tensor([1.0, 0.0]))
-    from dualpose.model import fk
+    from dualpose.model.base import fk
     pos, _ = fk.canonical_fk(shown, far)
     hip, knee, ankle = (pos[skeleton.INDEX[j]] for j in ("left_hip", "left_knee", "left_ankle"))
     want = (start[0] - hip) / (start[0] - hip).norm()
@@ -320,8 +321,8 @@ def test_fusion_turns_the_velocity_halfway_onto_the_feet_direction():
 
 
 def test_foot_lock_rotations_equal_the_quaternion_path():
-    from dualpose.model import footlock
-    from dualpose.model.rotations import matrix_from_axis_angle
+    from dualpose.model.base.rotations import matrix_from_axis_angle
+    from dualpose.model.root import footlock
     torch.manual_seed(0)
     axis = torch.nn.functional.normalize(torch.randn(5, 3, dtype=torch.float64), dim=-1)
     angle = torch.linspace(-3.0, 3.0, 5, dtype=torch.float64)
@@ -332,7 +333,7 @@ def test_live_kernels_run_traced_and_equal_their_eager_form():
     """The tracker's step and the foot lock's legs run as traced graphs (tracing.traced_once);
     over a random clip that plants, lifts and re-plants both feet the traced graphs give the
     eager functions' values (no value-dependent branch was frozen by the trace)."""
-    from dualpose.model import footlock
+    from dualpose.model.root import footlock
     tr, lock = translation.RootTracker(), footlock.FootLock()
     assert isinstance(tr._advance, torch.jit.ScriptFunction) and isinstance(lock.legs, torch.jit.ScriptFunction)
     eager_tr, eager_lock = translation.RootTracker(), footlock.FootLock()
@@ -355,7 +356,7 @@ def test_the_fused_live_tick_equals_the_tracker_then_the_lock():
     """footlock.LiveRoot (live's tick with the network's heads: one traced graph) gives what
     RootTracker.step on the pose's feet followed by FootLock.step gives, frame by frame, through
     stance, flight, re-planting and backlogs of 1-3 frames; its state carries on in the tracker."""
-    from dualpose.model import footlock
+    from dualpose.model.root import footlock
     live = footlock.LiveRoot(translation.RootTracker(), footlock.FootLock())
     tr, lock = translation.RootTracker(), footlock.FootLock()
     g = torch.Generator().manual_seed(5)

@@ -14,8 +14,8 @@ from dualpose.addon.core import loop, portmap, session
 from dualpose.addon.core.devices.emulator import Emulator
 from dualpose.addon.core.protocols import Packet, PortEvent, RawSample
 from dualpose.addon.core.worker import InferenceWorker
-from dualpose.model import skeleton
-from dualpose.model.rotations import sixd_from_matrix
+from dualpose.model.base import skeleton
+from dualpose.model.base.rotations import sixd_from_matrix
 
 SITES = list(skeleton.layout(6))
 G = 9.80665
@@ -118,7 +118,7 @@ def test_the_worker_prepares_the_rig_pose_and_the_timer_only_writes_it():
     # Blender's own evaluation of what the timer wrote is the network's pose put through FK
     # (the reference: canonical global rotations, not the fold that prepared the bases).
     from dualpose.addon.blender import rig
-    from dualpose.model import retarget
+    from dualpose.model.base import retarget
     bpy.context.view_layer.update()
     b, world, eye = applier.binding, rig.world_matrix(applier.obj), torch.eye(4, dtype=torch.float64)
     mats = torch.stack([world @ rig.to_tensor(applier.obj.pose.bones[n].matrix) if n else eye for n in b.bones])
@@ -322,7 +322,7 @@ def test_no_bpy_call_off_the_main_thread(monkeypatch, tmp_path):
 # --- the folded network: the plain module's outputs on today's checkpoint -------------------------
 
 def _window(frames=80, seed=0):
-    from dualpose.model.rotations import quat_to_matrix
+    from dualpose.model.base.rotations import quat_to_matrix
     g = torch.Generator().manual_seed(seed)
     x = torch.randn(frames, 6, 15, generator=g)
     q = torch.nn.functional.normalize(torch.randn(frames, 6, 4, generator=g), dim=-1)
@@ -332,8 +332,8 @@ def _window(frames=80, seed=0):
 
 def test_fast_network_equals_the_plain_module_on_the_bundled_checkpoint():
     from dualpose.addon.blender import sources
-    from dualpose.model.fastnet import FastPoseModel, FrameCache
-    from dualpose.model.streaming import FastStreamingPredictor, StreamingPredictor
+    from dualpose.model.network.fastnet import FastPoseModel, FrameCache
+    from dualpose.model.network.streaming import FastStreamingPredictor, StreamingPredictor
     model, _ = sources.load_checkpoint()
     x = _window()
     assert FrameCache.exact(model)
@@ -359,7 +359,7 @@ def test_fast_network_equals_the_plain_module_on_the_bundled_checkpoint():
 def test_a_trace_that_would_freeze_a_value_dependent_branch_is_not_used():
     """tracing.traced checks the graph against the function on every example: a branch on a
     value (frozen by the trace) differs on one of them, so the function itself is kept."""
-    from dualpose.model.tracing import traced
+    from dualpose.model.base.tracing import traced
 
     def branchy(x):
         return (x * 2,) if bool(x.sum() > 0) else (x + 1,)
@@ -375,9 +375,9 @@ def test_a_trace_that_would_freeze_a_value_dependent_branch_is_not_used():
 
 
 def test_fast_network_falls_back_when_the_normalisation_is_not_the_heading_one():
-    from dualpose.model.networks import model_config
-    from dualpose.model.posemodel import PoseModel
-    from dualpose.model.streaming import FastStreamingPredictor, StreamingPredictor
+    from dualpose.model.network.networks import model_config
+    from dualpose.model.network.posemodel import PoseModel
+    from dualpose.model.network.streaming import FastStreamingPredictor, StreamingPredictor
     torch.manual_seed(0)
     model = PoseModel(model_config(layers=1, hidden=16, basis=4), SITES).eval()
     model.normalise = lambda x: ((x - model.mean) / model.std * 0.5, None)  # not what FrameCache splits

@@ -17,8 +17,9 @@ def default_bvh():
 
 
 def real_rows(folder=None, acc_lowpass=0.0):
-    """The x-io log's sites; with ``acc_lowpass``, also as the network sees them live (model/accfilter.py)."""
-    from ...model import accfilter, fidelity
+    """The x-io log's sites; with ``acc_lowpass``, also as the network sees them live (model/base/accfilter.py)."""
+    from ...model.base import accfilter
+    from ...model.synthesis import fidelity
     from ..core.devices import xio
     folder = folder or paths.mocap_dir() / "xio_imu_mocap_real_imu"
     rows = []
@@ -35,8 +36,9 @@ def real_rows(folder=None, acc_lowpass=0.0):
 
 
 def synthetic_rows(path, acc_lowpass=0.0):
-    from ...model import accfilter, fidelity, imu, retarget, skeleton
-    from ...model.constants import RATE
+    from ...model.base import accfilter, retarget, skeleton
+    from ...model.base.constants import RATE
+    from ...model.synthesis import fidelity, imu
     from ..blender import sources
     rows = []
     for name, recipe in (("physical", imu.RECIPE), ("paper", imu.PAPER)):
@@ -66,7 +68,7 @@ def bench_fidelity(bvh=None, folder=None, acc_lowpass=None):
     rows = real_rows(folder, acc_lowpass)
     for path in bvh or default_bvh():
         rows.extend(synthetic_rows(path, acc_lowpass))
-    from ...model.fidelity import BANDS
+    from ...model.synthesis.fidelity import BANDS
     return {"rows": rows, "acc_lowpass_hz": acc_lowpass,
             "columns": "median/p95 |a| m/s^2, median/p95 |w| rad/s, share of acc energy > 10 Hz, "
                        f"acc energy shares in bands from {list(BANDS)} Hz"}

@@ -3,7 +3,7 @@
 Each row's ``peak_pct`` is its nominal FLOPs (networks.count_flops: the paper's Q, K, V
 products, attention and feed-forward, whatever a variant skips) per second as a percentage
 of a 1024x1024 fp32 matmul on the same threads, measured before and after the models in the
-same run (their mean). The ``fast`` rows are model/fastnet.py's inference forms of DA-1 and
+same run (their mean). The ``fast`` rows are model/network/fastnet.py's inference forms of DA-1 and
 DA-3 at the default width (folded, pruned to what the head reads; ``int8``: the IMU branch's
 weights in int8; ``live-tick``: what live runs per tick, that network from the per-frame cache
 traced into one graph, streaming.FastStreamingPredictor); the ``bundled`` rows are the bundled
@@ -48,10 +48,12 @@ def bench_infer(runs, threads=2):
     to the machine's matmul peak."""
     import torch
 
-    from ...model import bench, checkpoint, networks, skeleton
-    from ...model.fastnet import FastPoseModel
-    from ...model.posemodel import PoseModel
-    from ...model.streaming import FastStreamingPredictor
+    from ...model.base import skeleton
+    from ...model.network import checkpoint, networks
+    from ...model.network.fastnet import FastPoseModel
+    from ...model.network.posemodel import PoseModel
+    from ...model.network.streaming import FastStreamingPredictor
+    from ...model.training import bench
     from ..core import paths
     before = _peak(threads)
     rows = []

@@ -77,7 +77,7 @@ def bench_live(seconds=10.0, protocol="witmotion", model=None, pose=True, thread
     """
     import torch
 
-    from ...model import skeleton
+    from ...model.base import skeleton
     from ..blender import live
     from ..core import loop as live_loop
     from ..core import portmap, protocols

@@ -78,7 +78,7 @@ class Rig:
     """The session, worker and (with bpy) the avatar's Applier, wired as a live run wires them."""
 
     def __init__(self, model=None, pose=True):
-        from ...model import skeleton
+        from ...model.base import skeleton
         from ..blender import live
         from ..core.session import LiveSession
         from ..core.worker import InferenceWorker

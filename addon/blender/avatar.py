@@ -10,7 +10,7 @@ import bmesh
 import bpy
 from mathutils import Matrix, Vector
 
-from ...model import skeleton
+from ...model.base import skeleton
 
 FLOOR_CLEARANCE = 0.06  # ankle joint to sole, metres
 LEAF_LENGTH = {"head": 0.22, "left_foot": 0.08, "right_foot": 0.08, "left_wrist": 0.18, "right_wrist": 0.18}

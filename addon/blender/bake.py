@@ -10,10 +10,12 @@ import time
 import bpy
 import torch
 
-from ...model import accfilter, resample, translation
-from ...model.constants import FUTURE, WINDOW
-from ...model.errors import DualPoseError
-from ...model.rotations import matrix_from_sixd
+from ...model.base import accfilter
+from ...model.base.constants import FUTURE, WINDOW
+from ...model.base.errors import DualPoseError
+from ...model.base.rotations import matrix_from_sixd
+from ...model.root import translation
+from ...model.synthesis import resample
 from . import animdata, rig, rootkeys, sensors, synth
 from .animdata import BAKE_MODES as MODES
 from .keying import Applier, key_pose
@@ -76,7 +78,7 @@ def predict(model, clip, index):
 
 
 def predict_with_root(model, clip, index):
-    """``predict`` with the planted feet locked (model/footlock.py), the fused root path [31, 3]
+    """``predict`` with the planted feet locked (model/root/footlock.py), the fused root path [31, 3]
     from the same network pass, and its source."""
     with torch.inference_mode():
         local, contact, vel, source = translation.root_outputs(model, _window(clip, index, model.acc_lowpass))
@@ -215,7 +217,7 @@ def reconstruct_range(obj, model, take_path=None, mode="new-action", interpolati
 
 def predicted_joints(obj, model, frame):
     """World positions [31, J, 3] of the current and predicted canonical joints, for a preview."""
-    from ...model import fk
+    from ...model.base import fk
     clip, start = history(obj, animdata.action_of(obj), frame, recipe=model.synthesis)
     index, _ = imu_index(clip, frame, start)
     pos, _ = fk.canonical_fk(predict(model, clip, index))
@@ -238,7 +240,7 @@ def _motion_path(name, points, collection):
 
 def show_prediction(obj, model, frame, joints=("head", "left_wrist", "right_wrist", "left_ankle", "right_ankle")):
     """A motion path of the predicted end effectors before baking (a curve object, not keys)."""
-    from ...model import skeleton
+    from ...model.base import skeleton
     pos = predicted_joints(obj, model, frame)
     tracks = [pos[:, skeleton.INDEX[j]].tolist() for j in joints]
     return _motion_path(f"{obj.name} prediction", tracks, obj.users_collection[0])

@@ -1,8 +1,8 @@
 """A rig bound to the canonical skeleton: its bone map and rest frames."""
 import torch
 
-from ...model import skeleton
-from ...model.retarget import Retarget
+from ...model.base import skeleton
+from ...model.base.retarget import Retarget
 from . import animdata, rig
 
 

@@ -16,8 +16,11 @@ import bpy
 import torch
 from mathutils import Vector
 
-from ...model import evaluate, fk, resample, translation
-from ...model.constants import FUTURE, WINDOW
+from ...model.base import fk
+from ...model.base.constants import FUTURE, WINDOW
+from ...model.root import translation
+from ...model.synthesis import resample
+from ...model.training import evaluate
 from ..core import paths, portmap
 from ..core.sim import emulate
 from . import avatar, live, rig, rootkeys, sensors, sources

@@ -10,8 +10,9 @@ import bpy
 import torch
 from mathutils import Matrix
 
-from ...model import drive, retarget
-from ...model.errors import DualPoseError
+from ...model.base import retarget
+from ...model.base.errors import DualPoseError
+from ...model.synthesis import drive
 from . import animdata, rig
 from .binding import Binding
 
@@ -203,7 +204,7 @@ def record_action(obj, take, name=None, start_frame=None):
     ``start_frame`` (default: the scene's current frame). Where the take recorded the root
     path (live root motion "world"), the root is keyed on it as live showed it (rootkeys).
     """
-    from ...model.rotations import quat_to_matrix
+    from ...model.base.rotations import quat_to_matrix
     posed = take["posed"]
     if not bool(posed.any()):
         raise ValueError("the take has no shown poses to record")

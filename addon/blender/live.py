@@ -4,8 +4,8 @@ Shared by the operators and `dualpose live`, so both run the same thing.
 """
 import torch
 
-from ...model.direct import DirectPredictor
-from ...model.errors import DualPoseError
+from ...model.base.errors import DualPoseError
+from ...model.network.direct import DirectPredictor
 from ..core import protocols
 from ..core.calibration import Calibration
 from ..core.loop import LiveLoop
@@ -25,8 +25,8 @@ def predictor_for(sites, model_path=None, device="cpu", direct=False, fast=True)
     fast: the folded, incremental predictor (same outputs; streaming.FastStreamingPredictor)."""
     if direct:
         return DirectPredictor(sites), "direct (no network: each sensor drives its own segment)", DIRECT
-    from ...model import checkpoint
-    from ...model.streaming import FastStreamingPredictor, StreamingPredictor
+    from ...model.network import checkpoint
+    from ...model.network.streaming import FastStreamingPredictor, StreamingPredictor
     from .sources import resolve
     path = str(resolve(model_path))
     model, ckpt = checkpoint.load(path, sites=list(sites), device=device)

@@ -5,7 +5,7 @@ import tempfile
 
 import bpy
 
-from ...model.errors import DualPoseError
+from ...model.base.errors import DualPoseError
 from ..core import asfamc, units
 
 

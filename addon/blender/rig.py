@@ -4,8 +4,8 @@ import functools
 import torch
 from mathutils import Matrix
 
-from ...model import bonemap
-from ...model.errors import DualPoseError
+from ...model.base.errors import DualPoseError
+from ...model.synthesis import bonemap
 from . import animdata
 
 
@@ -101,7 +101,7 @@ def basis_channels(obj, action, frames, order):
     Every channel is read into one [T, C] table; rotations convert per rotation
     mode in one batched call, so the cost hardly grows with the bone count.
     """
-    from ...model import rotations
+    from ...model.base import rotations
     curves = {(fc.data_path, fc.array_index): fc for fc in animdata.fcurves(obj, action)}
     t = len(frames)
     columns, layout = [], []

@@ -12,7 +12,7 @@ import bpy
 import torch
 from mathutils import Vector
 
-from ...model import skeleton
+from ...model.base import skeleton
 from . import animdata
 
 STANDING = 0.94   # m: the canonical rest pelvis over the floor (ankle 0.89 + ball 0.05 below it)
@@ -93,16 +93,16 @@ def future_path(local, contact, vel, start, source="heads"):
     """(fused canonical pelvis path [31, 3] started at ``start`` [3], the local rotations to key
     with the planted feet locked [31, J, 3, 3]) of one window's outputs (frame 0: now: local
     [31, J, 3, 3], contact [31, 2], velocity [31, 3])."""
-    from ...model import footlock
+    from ...model.root import footlock
     path, shown = footlock.fuse_and_lock(local, contact, vel, source)
     return path - path[0] + start.double(), shown
 
 
 def range_outputs(model, windows):
     """(local [W, J, 3, 3] with the planted feet locked, fused path [W, 3], source) of every
-    window's current frame, through the output filter without its lag (model/zerophase.py: the
+    window's current frame, through the output filter without its lag (model/root/zerophase.py: the
     whole take is known, nothing need be causal)."""
-    from ...model import footlock, stillness, zerophase
+    from ...model.root import footlock, stillness, zerophase
     local, contact, vel, source = zerophase.current_outputs(model, windows)
     vel = stillness.zero_at_rest(windows, vel)   # every sensor at rest: the root stays put
     path, shown = footlock.fuse_and_lock(local, contact, vel, source)

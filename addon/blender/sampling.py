@@ -6,7 +6,7 @@ torch FK; it is the fast path for plain animated rigs.
 """
 import torch
 
-from ...model import fk
+from ...model.base import fk
 from . import rig
 
 

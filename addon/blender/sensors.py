@@ -3,8 +3,9 @@ import bpy
 import torch
 from mathutils import Matrix
 
-from ...model import bonemap, placement, skeleton
-from ...model.errors import DualPoseError
+from ...model.base import skeleton
+from ...model.base.errors import DualPoseError
+from ...model.synthesis import bonemap, placement
 from . import rig
 from .binding import Binding
 

@@ -4,7 +4,7 @@ import pathlib
 
 import bpy
 
-from ...model.errors import DualPoseError
+from ...model.base.errors import DualPoseError
 from ..core import paths, torch_env
 
 BUNDLED = "dualpose.pt"
@@ -33,7 +33,7 @@ def armature_from_bvh(path, layout=None, asf=None):
 
 def clip_from_bvh(path, layout=6, progress=None, recipe=None, asf=None):
     """A synthesized clip (docs/dataset.md) from a BVH (or AMC) file, with its source and licence."""
-    from ...model import dataset
+    from ...model.base import dataset
     from . import synth
     obj, fps = armature_from_bvh(path, layout, asf)
     return synth.synthesize(obj, fps=fps, progress=progress, recipe=recipe,
@@ -80,7 +80,7 @@ def resolve(path=None):
 def load_checkpoint(path=None, sites=None, device="cpu"):
     """(PoseModel, checkpoint dict) from ``path`` or the bundled checkpoint (weights_only)."""
     torch_env.require_torch()
-    from ...model import checkpoint
+    from ...model.network import checkpoint
     return checkpoint.load(resolve(path), sites=sites, device=device)
 
 

@@ -1,7 +1,7 @@
 """Synthesizing a training clip from an armature's action (glue over model/)."""
 import time
 
-from ...model import imu, synthesis
+from ...model.synthesis import imu, synthesis
 from . import animdata, rig, sampling, sensors
 from .binding import Binding
 
@@ -13,7 +13,7 @@ def synthesize(obj, action=None, fps=None, method="auto", progress=None, source=
     method: "fast" (F-curves + torch FK), "blender" (depsgraph), or "auto"
     (fast unless constraints, drivers or NLA need Blender's evaluation).
     frames: the scene frames to sample (default: the action's range).
-    recipe: the IMU recipe (model/imu.py), recorded in the clip's source.
+    recipe: the IMU recipe (model/synthesis/imu.py), recorded in the clip's source.
     """
     rig.require_armature(obj)
     rig.check_scale(obj)

@@ -2,7 +2,7 @@
 import math
 import pathlib
 
-from ...model.errors import DualPoseError
+from ...model.base.errors import DualPoseError
 
 
 class UsageError(Exception):
@@ -62,7 +62,7 @@ def saved_blend(path, keep_previous=False):
     does."""
     import bpy
 
-    from ...model import files
+    from ...model.base import files
     p = writable_output(path)
     with files.replacing(p) as tmp:
         bpy.ops.wm.save_as_mainfile(filepath=str(tmp), copy=True, compress=False)
@@ -78,7 +78,7 @@ def _keep_previous(p):
     import os
     import shutil
 
-    from ...model import files
+    from ...model.base import files
     previous = p.with_name(p.name + "1")
     tmp = files.temp_beside(previous)
     try:

@@ -8,9 +8,9 @@ import os
 import tempfile
 import time
 
-from ...model import skeleton
-from ...model.constants import RATE
-from ...model.errors import DualPoseError
+from ...model.base import skeleton
+from ...model.base.constants import RATE
+from ...model.base.errors import DualPoseError
 from ..core import protocols
 from .argtypes import float_in, int_in, positive_float
 from .common import UsageError, add_json_flag, saved_blend, writable_output

@@ -1,7 +1,7 @@
 """Training options, shared by `dualpose train` and the training child (`python -m dualpose.addon.cli.train_child`:
 the UI's Train Model, torchrun); no torch import."""
 
-from ...model.config import ANCHOR_FRAMES, ARCHS, SENSED_MODES, SMOOTH
+from ...model.base.config import ANCHOR_FRAMES, ARCHS, SENSED_MODES, SMOOTH
 from .argtypes import float_in, int_in
 
 
@@ -42,9 +42,10 @@ def add_train_arguments(p):
                         "live apply, so the network learns what they leave to it")
     p.add_argument("--no-spread", action="store_true",
                    help="output step off: the head's and forearms' measured corrections are not shared with the "
-                        "spine and upper arms (model/sensed.py SPREAD)")
+                        "spine and upper arms (model/output/sensed.py SPREAD)")
     p.add_argument("--no-knee-hinge", action="store_true",
-                   help="output step off: the knees are not made hinges under the sensed shanks (model/hinge.py)")
+                   help="output step off: the knees are not made hinges under the sensed shanks "
+                        "(model/output/hinge.py)")
     p.add_argument("--inputs", choices=("heading", "root"), default="heading",
                    help="heading: inputs turned into the pelvis heading; root: every sensor in the pelvis "
                         "sensor's frame, the pelvis in the heading frame (TransPose/PIP)")

@@ -4,7 +4,7 @@ import pathlib
 import subprocess
 import sys
 
-from ...model.errors import DualPoseError
+from ...model.base.errors import DualPoseError
 from ..core import paths
 from .common import add_json_flag
 

@@ -13,8 +13,8 @@ import sys
 import threading
 import time
 
-from ...model.constants import RATE
-from ...model.errors import DualPoseError
+from ...model.base.constants import RATE
+from ...model.base.errors import DualPoseError
 from ..core import protocols
 from .argtypes import float_in, positive_float
 from .common import UsageError, add_json_flag, existing_file

@@ -2,7 +2,7 @@
 import pathlib
 import time
 
-from ...model.errors import DualPoseError
+from ...model.base.errors import DualPoseError
 from ..core import torch_env
 from ..core.progress import Progress
 from .common import add_json_flag, existing_file, writable_output
@@ -24,7 +24,7 @@ def add_parser(sub):
                    help="fast torch FK, or Blender's own evaluation (default: auto)")
     p.add_argument("--imu", choices=("physical", "paper"), default="physical",
                    help="accelerations: low-passed over a 4-frame stencil like a real sensor's (default), "
-                        "or the paper's Eq. 1 as printed (see model/imu.py)")
+                        "or the paper's Eq. 1 as printed (see model/synthesis/imu.py)")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--plot", metavar="FILE", help="draw the first clip's streams as SVG "
                    "(a name not ending in .svg, e.g. streams.png, is written as the .svg beside it)")
@@ -33,7 +33,7 @@ def add_parser(sub):
 
 
 def _clips_from_bvh(args):
-    from ...model import dataset
+    from ...model.base import dataset
     from ..blender import animdata, sources
     for path in args.bvh or args.amc:
         obj, fps = sources.armature_from_bvh(existing_file(path), args.layout, args.asf)
@@ -43,7 +43,7 @@ def _clips_from_bvh(args):
 def _clips_from_blend(args):
     import bpy
 
-    from ...model import dataset
+    from ...model.base import dataset
     from ..blender import animdata, sensors, sources
     obj = sources.armature_from_blend(args.blend, args.armature)
     if not obj.dualpose.sensors:
@@ -65,7 +65,8 @@ def run(args):
     if args.plot:   # its folder, before the clips are written (the chart comes after the first)
         writable_output(args.plot)
     torch_env.require_torch()
-    from ...model import dataset, imu
+    from ...model.base import dataset
+    from ...model.synthesis import imu
     from ..blender import mocap, synth
     for path in args.bvh or ():   # every file's contents too: a bad third file fails before the first clip
         mocap.check_bvh(path)
@@ -79,7 +80,7 @@ def run(args):
             clip = synth.synthesize(obj, action=action, fps=fps, method=args.method, source=source,
                                     recipe=imu.PAPER if args.imu == "paper" else imu.RECIPE)
             if args.noise:
-                from ...model import augment
+                from ...model.training import augment
                 clip["imu"] = augment.corrupt(clip["imu"], seed=i)
             files.append(str(dataset.save_clip(clip, args.out, names[i])))
             frames += clip["imu"].shape[0]

@@ -24,7 +24,7 @@ def run(args):
     torch_env.require_torch()
     import json
 
-    from ...model import table
+    from ...model.training import table
 
     def progress(i, n, name):
         sys.stderr.write(f"table: model {i + 1}/{n} ({name})\n")

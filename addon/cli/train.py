@@ -1,8 +1,8 @@
 """`dualpose train` and `dualpose eval`."""
 import sys
 
-from ...model.config import SENSED_MODES
-from ...model.errors import DualPoseError
+from ...model.base.config import SENSED_MODES
+from ...model.base.errors import DualPoseError
 from ..core import torch_env
 from ..core.progress import Progress
 from .argtypes import float_in, int_in
@@ -58,7 +58,7 @@ def _epoch_progress():
 
 def run_train(args):
     torch_env.require_torch()
-    from ...model import train
+    from ...model.training import train
     summary = train.run(args, progress=_epoch_progress())
     for skip in summary["skipped"]:   # never silently: each skipped clip and why, on stderr and in the JSON
         print(f"skipped {skip['clip']} ({skip['frames']} frames): {skip['why']}", file=sys.stderr)
@@ -74,7 +74,8 @@ def run_train(args):
 def _stamp_synthesis(path):
     """Pin the synthesis the model was trained on: reference clips' IMU statistics go into the
     checkpoint's meta (blender/synth.synthesis_reference), so a later change is caught."""
-    from ...model import checkpoint, files
+    from ...model.base import files
+    from ...model.network import checkpoint
     from ..blender import synth
     from ..core import paths
     mocap = paths.mocap_dir()
@@ -98,7 +99,8 @@ def run_eval(args):
     import json
     import pathlib
 
-    from ...model import data, dataset, evaluate
+    from ...model.base import dataset
+    from ...model.training import data, evaluate
     from ..blender import sources
     model, _ = sources.load_checkpoint(existing_file(args.model) if args.model else None)
     model.sensed = args.sensed or model.sensed   # overrides for ablations; the checkpoint's otherwise
@@ -131,7 +133,7 @@ def _root_plot(model, clip, path):
     """The clip's pelvis from above: the truth and the fused estimate, started together."""
     import pathlib
 
-    from ...model import rootmetrics
+    from ...model.root import rootmetrics
     from ..core import rootplot
     tr = rootmetrics.trajectories(model, clip)
     est = tr["est"] - tr["est"][0] + tr["true"][0]

@@ -19,8 +19,8 @@ def main(argv=None):
     p = argparse.ArgumentParser(prog="python -m dualpose.addon.cli.train_child")
     add_train_arguments(p)
     args = p.parse_args(argv)
-    from ...model import train
-    from ...model.errors import DualPoseError
+    from ...model.base.errors import DualPoseError
+    from ...model.training import train
     try:
         summary = train.run(args, progress=_line_progress)
     except DualPoseError as exc:

@@ -12,8 +12,8 @@ import re
 
 import torch
 
-from ...model import rotations
-from ...model.errors import DualPoseError
+from ...model.base import rotations
+from ...model.base.errors import DualPoseError
 from . import units
 
 FPS = 120   # CMU's and HDM05's capture rate; AMC files do not state one

@@ -2,7 +2,7 @@
 
 Frames: S the physical sensor, I its inertial (fusion) frame, Z up, M the model world
 (Blender's, the wearer facing -Y at calibration) and B the virtual sensor of synthesis,
-whose world rotation is its segment's canonical global rotation (model/placement.py).
+whose world rotation is its segment's canonical global rotation (model/synthesis/placement.py).
 
     R_MB = R_MI · R_IS · R_SB
     R_IS   what the device reports (its quaternion)
@@ -22,10 +22,10 @@ import math
 
 import torch
 
-from ...model import retarget, skeleton
-from ...model.constants import G
-from ...model.errors import DualPoseError
-from ...model.rotations import quat_to_matrix
+from ...model.base import retarget, skeleton
+from ...model.base.constants import G
+from ...model.base.errors import DualPoseError
+from ...model.base.rotations import quat_to_matrix
 
 POSES = ("tpose", "npose")
 HEADINGS = ("mean", "pelvis", "none")

@@ -9,9 +9,9 @@ import math
 import pathlib
 import xml.etree.ElementTree as ET
 
-from ...model import rotations
-from ...model.constants import RATE
-from ...model.dataset import ACC, GYRO, ROT
+from ...model.base import rotations
+from ...model.base.constants import RATE
+from ...model.base.dataset import ACC, GYRO, ROT
 
 COLORS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f")
 INK, GREY, GRID, FACE = "#1a1a1a", "#737373", "#e0e0e0", "#f9f9f9"

@@ -1,6 +1,6 @@
 """The model's input frame [N, 15] per 60 Hz tick, from each sensor's latest calibrated sample.
 
-Per sensor, as synthesis makes them (model/imu.py): the virtual sensor's world rotation R_MB
+Per sensor, as synthesis makes them (model/synthesis/imu.py): the virtual sensor's world rotation R_MB
 (9, row-major), free acceleration in the world (m/s², gravity removed) and angular velocity
 in the virtual sensor frame (rad/s): from the gyro where there is one, else from the change
 of orientation since the previous tick (a backward difference: a central one, like
@@ -10,8 +10,8 @@ import math
 
 import torch
 
-from ...model.constants import RATE, G
-from ...model.rotations import axis_angle_from_matrix, quat_to_matrix
+from ...model.base.constants import RATE, G
+from ...model.base.rotations import axis_angle_from_matrix, quat_to_matrix
 
 # Plausible ranges per quantity, above any supported sensor's full scale (WitMotion: 16 g and
 # 2000 deg/s per axis). A value finite on the wire but beyond these (1e39 as text, 3e38 in binary)

@@ -19,7 +19,7 @@ import queue
 import sys
 import time
 
-from ...model.errors import DualPoseError
+from ...model.base.errors import DualPoseError
 from . import protocols
 from .devices import ports as devports
 from .readers import PortReader

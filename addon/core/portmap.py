@@ -1,6 +1,6 @@
 """Which port (and hub sensor id) feeds which site, checked before anything opens."""
-from ...model import skeleton
-from ...model.errors import DualPoseError
+from ...model.base import skeleton
+from ...model.base.errors import DualPoseError
 from . import protocols
 
 

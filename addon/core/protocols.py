@@ -9,7 +9,7 @@ the parser and unit conversions.
 """
 from dataclasses import dataclass
 
-from ...model.constants import G
+from ...model.base.constants import G
 from .devices import bno08x_rvc, hub, witmotion
 
 

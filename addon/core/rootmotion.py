@@ -5,9 +5,9 @@ walk-on-the-spot. A predictor may expose ``root_out = (contact [31, 2], velocity
 for its last push (a checkpoint with the root heads); otherwise, and with pose-only
 checkpoints or the direct predictor, the fallback plants the lower foot (velocity zero).
 ``reset`` puts the root back on the origin; a calibration does the same. In world mode the
-shown pose's planted feet are held where they landed (model/footlock.py).
+shown pose's planted feet are held where they landed (model/root/footlock.py).
 """
-from ...model import footlock, stillness, translation
+from ...model.root import footlock, stillness, translation
 
 MODES = ("world", "in_place")
 

@@ -13,8 +13,8 @@ from dataclasses import dataclass, field
 
 import torch
 
-from ...model.constants import RATE
-from ...model.rotations import matrix_from_sixd
+from ...model.base.constants import RATE
+from ...model.base.rotations import matrix_from_sixd
 from . import frames
 from .calibration import Calibration, CalibrationError
 from .protocols import PortEvent

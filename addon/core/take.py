@@ -24,9 +24,9 @@ import threading
 
 import torch
 
-from ...model.constants import RATE
-from ...model.errors import DualPoseError
-from ...model.rotations import matrix_to_quat
+from ...model.base.constants import RATE
+from ...model.base.errors import DualPoseError
+from ...model.base.rotations import matrix_to_quat
 
 FORMAT_VERSION = 1
 _CODES = {torch.float32: ("f4", "f"), torch.float64: ("f8", "d"), torch.int64: ("i8", "q"),
@@ -130,7 +130,7 @@ class TakeWriter:
         if self.error:
             raise OSError(f"could not write the take journal {self.journal}: {self.error}")
         take = recover(self.journal)
-        from ...model import files
+        from ...model.base import files
         try:
             files.save_torch(take, self.path)   # whole or not at all; on failure the journal stays
         except DualPoseError as exc:
@@ -243,7 +243,7 @@ def _is_journal(path):
 
 def load(path):
     """A take from its file, or recovered from its journal if the session never closed it."""
-    from ...model.errors import DualPoseError
+    from ...model.base.errors import DualPoseError
     path = pathlib.Path(path)
     not_take = f"{path} is not a DualPose take (record one with `dualpose live --take FILE`)"
     if path.is_file() and _is_journal(path):   # the journal itself, given as the take
@@ -269,7 +269,7 @@ def load(path):
         raise DualPoseError(f"no take at {path} (nor its journal {journal_path(path).name})")
     if not isinstance(take, dict):
         raise DualPoseError(not_take)
-    from ...model.dataset import kind_of_file
+    from ...model.base.dataset import kind_of_file
     what = kind_of_file(take)
     if what == "a model checkpoint":
         raise DualPoseError(f"{path} is a model checkpoint, not a take: give it as --model, and a take "

@@ -22,7 +22,7 @@ from collections import deque
 from dataclasses import dataclass
 from itertools import takewhile
 
-from ...model.constants import RATE
+from ...model.base.constants import RATE
 from .devices.timebase import SequenceTracker, StaleEvent
 
 RATE_WINDOW = 1.0  # s over which a sensor's rate is measured

@@ -6,7 +6,7 @@ import platform
 import subprocess
 import sys
 
-from ...model.errors import DualPoseError
+from ...model.base.errors import DualPoseError
 from . import paths
 
 FIX = ("install it from Edit > Preferences > Add-ons > DualPose > Install PyTorch, "

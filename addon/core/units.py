@@ -8,7 +8,7 @@ that branches (a dummy root's offset to the hips is a placement, not a segment).
 """
 import math
 
-from ...model.errors import DualPoseError
+from ...model.base.errors import DualPoseError
 
 CMU = 0.0254 / 0.45   # ASF `length 0.45`: 1 unit = 1/0.45 inch = 0.056444 m
 UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001, "inch": 0.0254, "cmu": CMU}

@@ -8,7 +8,7 @@ import time
 
 import bpy
 
-from ...model.errors import DualPoseError
+from ...model.base.errors import DualPoseError
 
 _found_ports = []  # the last List Ports result, for the panel
 
@@ -24,7 +24,7 @@ def _fail(op, exc):
 
 def site_bindings(obj):
     """(sites, ports, hub ids) from the armature's placed sensors, in layout order."""
-    from ...model import skeleton
+    from ...model.base import skeleton
     from ..core import protocols
     rig = obj.dualpose
     by_site = {s.site: s for s in rig.sensors}

@@ -1,7 +1,7 @@
 """Operators for the model: Train (a child process), Show Prediction and Bake."""
 import bpy
 
-from ...model.errors import DualPoseError
+from ...model.base.errors import DualPoseError
 from .ops_sensors import fail as _fail
 
 

@@ -3,7 +3,7 @@ import pathlib
 
 import bpy
 
-from ...model.errors import DualPoseError
+from ...model.base.errors import DualPoseError
 
 
 def fail(op, exc):
@@ -69,7 +69,7 @@ class DUALPOSE_OT_synthesize(bpy.types.Operator):
         return {"RUNNING_MODAL"}
 
     def execute(self, context):
-        from ...model import dataset
+        from ...model.base import dataset
         from ..blender import sensors, synth
         from ..core.progress import Progress
         obj = context.active_object
@@ -98,7 +98,8 @@ class DUALPOSE_OT_edit_bone_map(bpy.types.Operator):
         return obj is not None and obj.type == "ARMATURE"
 
     def execute(self, context):
-        from ...model import bonemap, skeleton
+        from ...model.base import skeleton
+        from ...model.synthesis import bonemap
         from ..blender import rig
         obj = context.active_object
         try:

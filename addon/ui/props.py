@@ -3,7 +3,7 @@ calibration) and the scene's model and live settings. No torch import here: the 
 draw, and say what is missing, on a Blender without PyTorch."""
 import bpy
 
-from ...model import skeleton
+from ...model.base import skeleton
 from ..blender.animdata import BAKE_MODES
 
 _SITES = [(s, s.replace("_", " ").title(), "") for s in skeleton.SITE_SEGMENT]

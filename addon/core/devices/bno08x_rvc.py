@@ -15,7 +15,7 @@ Axes: yaw about z, pitch about y, roll about x, applied as R = Rz(yaw) Ry(pitch)
 import struct
 from dataclasses import dataclass
 
-from ....model.constants import G
+from ....model.base.constants import G
 from .framing import BAD, FrameParser
 from .witmotion import euler_zyx_to_quat, quat_to_euler_zyx
 

@@ -39,7 +39,7 @@ import threading
 import time
 import tty
 
-from ....model.constants import RATE, G
+from ....model.base.constants import RATE, G
 from . import bno08x_rvc, hub, witmotion
 
 PROTOCOLS = ("hub-binary", "hub-csv", "witmotion", "rvc")

@@ -10,7 +10,7 @@ import math
 import struct
 from dataclasses import dataclass
 
-from ....model.constants import G
+from ....model.base.constants import G
 from .framing import BAD, NOT_A_FRAME, FrameParser
 
 HEADER = 0x55

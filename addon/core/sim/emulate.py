@@ -13,8 +13,8 @@ import random
 
 import torch
 
-from ....model.constants import G
-from ....model.rotations import matrix_from_axis_angle, matrix_to_quat
+from ....model.base.constants import G
+from ....model.base.rotations import matrix_from_axis_angle, matrix_to_quat
 from ..calibration import UP, targets, yaw_matrix
 
 

@@ -24,7 +24,7 @@ Choices worth knowing:
 import math
 import re
 
-from .skeleton import JOINTS, SITE_SEGMENT
+from ..base.skeleton import JOINTS, SITE_SEGMENT
 
 REQUIRED = ("pelvis", "spine1", "head") + tuple(
     f"{s}_{j}" for j in ("hip", "knee", "ankle", "shoulder", "elbow", "wrist") for s in ("left", "right"))

@@ -5,10 +5,10 @@ Both predictors pass their outputs through the model's causal output filter
 """
 import torch
 
-from . import accfilter
-from .constants import WINDOW
-from .dataset import ACC
-from .smoothing import OutputFilter
+from ..base import accfilter
+from ..base.constants import WINDOW
+from ..base.dataset import ACC
+from ..output.smoothing import OutputFilter
 
 
 class StreamingPredictor:
@@ -87,8 +87,8 @@ class FastStreamingPredictor(StreamingPredictor):
     """
 
     def __init__(self, model, frames=None, imu="fp32", trace=True):
+        from ..base.tracing import traced
         from .fastnet import FastPoseModel, FrameCache
-        from .tracing import traced
         super().__init__(model, frames or model.frames)
         self.fast = FastPoseModel(model, imu=imu)
         self.future = self.fast.future
@@ -105,7 +105,7 @@ class FastStreamingPredictor(StreamingPredictor):
 
     def _example(self, seed):
         """(parts, raw) of a random window with proper rotations: what a tick reads."""
-        from .rotations import quat_to_matrix
+        from ..base.rotations import quat_to_matrix
         g = torch.Generator().manual_seed(seed)
         s, n, f = self.frames, self.fast.sensors, self.fast.features
         raw = torch.randn(s, n, f, generator=g)
@@ -163,9 +163,9 @@ class LiveSteps:
     not PoseModel's own (they then run inside the network's graph, as before)."""
 
     def __init__(self, model, future):
-        from . import hinge, sensed
-        from .smoothing import anchor_weights
-        from .tracing import traced
+        from ..base.tracing import traced
+        from ..output import hinge, sensed
+        from ..output.smoothing import anchor_weights
         self.sensed = sensed.LiveSensed(model.sites, model.sensed, model.spread, future) \
             if model.sensed != "off" else None
         self.anchor = anchor_weights(1 + future, model.anchor) if model.anchor else None

@@ -5,7 +5,9 @@ Inputs are world transforms already sampled by Blender (reference path) or by
 """
 import torch
 
-from . import contacts, dataset, imu, resample, retarget, skeleton
+from ..base import dataset, retarget, skeleton
+from ..root import contacts
+from . import imu, resample
 
 JUMP = 0.3   # m in one frame: no body part moves that far between two frames of a capture
 
@@ -42,7 +44,7 @@ def absent_joint_positions(j_pos, glob, mapped):
     parent's global rotation (as fk.canonical_fk). Never the pelvis stand-in the sampler gave."""
     if all(mapped):
         return j_pos
-    from . import fk
+    from ..base import fk
     offsets = fk.canonical_offsets(j_pos.dtype)
     j_pos = j_pos.clone()
     for j in range(1, len(skeleton.PARENTS)):   # parents first

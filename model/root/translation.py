@@ -16,7 +16,7 @@ the contact probabilities of the two feet and the root velocity in the heading f
   velocity carries it; no foot ever goes below the floor (TransPose's gravity rule).
 
 ``RootTracker`` is the online form (live, one frame at a time), ``fuse`` runs it over
-a clip (bake range, eval); the shown pose's planted feet are then held by model/footlock.py.
+a clip (bake range, eval); the shown pose's planted feet are then held by model/root/footlock.py.
 ``root_outputs`` gives a pose-only model's fallback: contacts from the pose (the lower foot
 is planted), zero velocity.
 """
@@ -24,8 +24,9 @@ import math
 
 import torch
 
-from . import contacts, fk, mat9, skeleton
-from .constants import EPS, RATE
+from ..base import fk, mat9, skeleton
+from ..base.constants import EPS, RATE
+from . import contacts
 
 LOW, HIGH = 0.5, 0.9   # contact probability where the foot term starts / fully takes over
 # The foot term's weight in a fully planted frame's horizontal step (the rest: the velocity).
@@ -62,7 +63,7 @@ class RootTracker:
     def __init__(self, origin=(0.0, 0.0), floor=0.0, fps=RATE, low=LOW, high=HIGH, foot=None):
         self.fps, self.low, self.high = float(fps), low, high
         self.foot = FOOT if foot is None else float(foot)
-        from .tracing import traced_once
+        from ..base.tracing import traced_once
         self._advance = traced_once(advance, _advance_example)   # live runs it every tick
         self.reset(origin, floor)
 
@@ -157,7 +158,7 @@ def root_outputs(model, windows, smoother=None):
     raw windows; source is "heads" (the network's own) or "fallback" (pose-only checkpoint).
     smoother: a smoothing.OutputFilter the poses pass through in order (successive windows of one
     take, as live filters them)."""
-    from .rotations import matrix_from_sixd
+    from ..base.rotations import matrix_from_sixd
     if getattr(model, "has_root", False):
         pose, contact, velocity = model.forward_root(windows)
     else:
@@ -175,7 +176,7 @@ def current_outputs(model, windows, batch=256):
     """root_outputs' current frame (index 0) of many successive windows [W, S, N, F] of one take,
     in batches, their poses through the model's output filter as live runs it:
     (local [W, J, 3, 3], contact [W, 2], velocity [W, 3], source)."""
-    from .smoothing import OutputFilter
+    from ..output.smoothing import OutputFilter
     smoother = OutputFilter.of(model)
     locs, cons, vels, source = [], [], [], None
     with torch.no_grad():
@@ -203,7 +204,7 @@ def root_loss(contact_prob, velocity, contact, true_velocity):
 
 
 def mirror_labels(contact, velocity):
-    """Left/right mirror (model/mirror.py reflects X): feet swap, heading-frame x flips."""
+    """Left/right mirror (model/training/mirror.py reflects X): feet swap, heading-frame x flips."""
     v = velocity.clone()
     v[..., 0] = -v[..., 0]
     return contact.flip(-1), v

@@ -20,9 +20,9 @@ Integrating it back needs that frame's heading, which the pose gives.
 """
 import torch
 
-from . import skeleton
-from .constants import RATE
-from .heading import heading
+from ..base import skeleton
+from ..base.constants import RATE
+from ..base.heading import heading
 
 SPEED = 0.4           # m/s: a planted foot moves less than this (a swinging one 1-5 m/s)
 HEIGHT = 0.08         # m above the point's floor level

@@ -6,10 +6,12 @@ import math
 
 import torch
 
-from . import data, fk, rootmetrics, skeleton
+from ..base import fk, skeleton
+from ..base.rotations import matrix_from_sixd
+from ..output.smoothing import OutputFilter
+from ..root import rootmetrics
+from . import data
 from .bench import benchmark_inference
-from .rotations import matrix_from_sixd
-from .smoothing import OutputFilter
 
 HORIZONS = (5, 10, 20, 30)
 

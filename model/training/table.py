@@ -2,8 +2,10 @@
 evaluated the same way, on validation subjects it never saw."""
 import pathlib
 
-from . import checkpoint, data, dataset, evaluate, train
-from .constants import FUTURE, WINDOW
+from ..base import dataset
+from ..base.constants import FUTURE, WINDOW
+from ..network import checkpoint
+from . import data, evaluate, train
 
 PAPER = {  # Table 1: error mm, std mm, inference ms (V100)
     ("birnn", 2): (78.20, 37.92, 2.23),

@@ -12,8 +12,8 @@ import torch
 import torch.nn.functional as fn
 from torch import nn
 
-from .config import model_config
-from .constants import FEATURES, FUTURE, WINDOW
+from ..base.config import model_config
+from ..base.constants import FEATURES, FUTURE, WINDOW
 
 IDENTITY_6D = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0)
 
@@ -23,7 +23,7 @@ def build_model(config):
     config = model_config(**config)
     keys = dict(config)
     arch = keys.pop("arch")
-    del keys["acc_lowpass_hz"]   # an input step (model/accfilter.py), not the network's
+    del keys["acc_lowpass_hz"]   # an input step (model/base/accfilter.py), not the network's
     if arch == "birnn":
         del keys["layers"], keys["ffn"]
         return BiRNN(**keys)

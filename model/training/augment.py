@@ -8,8 +8,8 @@ far above what a sensor reads; accelerations get their noise directly.
 """
 import torch
 
-from . import dataset
-from .rotations import matrix_from_axis_angle, matrix_to_quat, quat_to_matrix, slerp
+from ..base import dataset
+from ..base.rotations import matrix_from_axis_angle, matrix_to_quat, quat_to_matrix, slerp
 
 DEFAULTS = {
     "acc_noise": 0.05,        # m/s^2 white noise (std)

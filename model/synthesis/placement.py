@@ -5,7 +5,7 @@ A sensor's orientation at rest is its segment's canonical frame (C_j of
 """
 import torch
 
-from . import skeleton
+from ..base import skeleton
 
 
 def sensor_world_rest(rt, rest_head, sites, scale=1.0):

@@ -33,9 +33,9 @@ import warnings
 import torch
 import torch.nn.functional as fn
 
+from ..base.dataset import ACC, ROT
+from ..base.heading import heading
 from . import networks
-from .dataset import ACC, ROT
-from .heading import heading
 
 IMU_MODES = ("fp32", "bf16", "int8")
 

@@ -1,6 +1,6 @@
 """Foot locking (pure torch): a planted foot stays where it landed on the shown pose.
 
-The fused root (model/translation.py) follows the regressed velocity as much as the feet, so a
+The fused root (model/root/translation.py) follows the regressed velocity as much as the feet, so a
 planted foot of the network's pose would slide; this step bends that leg instead. Per foot,
 with the contact weight s = smoothstep of its probability (translation.LOW .. HIGH, as the
 fusion weighs the foot):
@@ -19,8 +19,9 @@ import math
 
 import torch
 
-from . import mat9, skeleton, translation
-from .constants import EPS
+from ..base import mat9, skeleton
+from ..base.constants import EPS
+from . import translation
 from .translation import HIGH, LOW, smoothstep
 
 LEGS = torch.tensor([[skeleton.INDEX[f"{side}_{j}"] for side in ("left", "right")]
@@ -74,7 +75,7 @@ class FootLock:
     def __init__(self, low=LOW, high=HIGH):
         self.bounds = torch.tensor([low, high], dtype=torch.float64)
         self.offsets = torch.tensor(skeleton.OFFSETS, dtype=torch.float64)
-        from .tracing import traced_once
+        from ..base.tracing import traced_once
         self.legs = traced_once(lock_legs, _legs_example)   # live and bake run it every frame
         self.reset()
 
@@ -119,7 +120,7 @@ def lock_legs(local, root, contact, planted, targets, offsets, bounds):
 
 def _legs_example():
     """lock_legs' arguments on a bent pose with one foot newly planted and one held."""
-    from .rotations import matrix_from_axis_angle
+    from ..base.rotations import matrix_from_axis_angle
     d = torch.float64
     g = torch.Generator().manual_seed(0)
     local = matrix_from_axis_angle(0.3 * torch.randn(len(skeleton.PARENTS), 3, generator=g, dtype=d))

@@ -14,11 +14,11 @@ DEFAULTS = {
     # The root branch's hidden width; None: "hidden" (every checkpoint before the key). A run
     # that keeps another run's branch (train --root-from) takes that branch's width.
     "root_hidden": None,
-    # A causal low-pass on the input accelerations, Hz (model/accfilter.py); 0: none.
+    # A causal low-pass on the input accelerations, Hz (model/base/accfilter.py); 0: none.
     "acc_lowpass_hz": 0.0,
 }
 ROOT_MODES = (False, True, "imu")
-# Output step on the sensed segments (model/sensed.py): none, the current frame, carried over
+# Output step on the sensed segments (model/output/sensed.py): none, the current frame, carried over
 # the forecast, or fading over it.
 SENSED_MODES = ("off", "current", "carry", "decay")
 # The forecast's anchor to the current frame (smoothing.anchor), in frames; 0: off.

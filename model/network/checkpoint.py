@@ -3,9 +3,10 @@ import pathlib
 
 import torch
 
-from . import imu, skeleton
-from .config import ANCHOR_FRAMES, SMOOTH
-from .errors import DualPoseError
+from ..base import skeleton
+from ..base.config import ANCHOR_FRAMES, SMOOTH
+from ..base.errors import DualPoseError
+from ..synthesis import imu
 from .posemodel import PoseModel
 
 FORMAT_VERSION = 1
@@ -32,7 +33,7 @@ def save(path, model, meta=None, optimizer=None, epoch=None, state=None):
         ckpt["epoch"] = epoch
     path = pathlib.Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    from . import files
+    from ..base import files
     return files.save_torch(ckpt, path)   # never a half-written checkpoint; a full disk is named
 
 
@@ -92,17 +93,17 @@ def read(path):
 
 def set_output(path, sensed="decay", smooth=SMOOTH, anchor=ANCHOR_FRAMES, knee_hinge=True, smooth_aligned=True,
                spread=True):
-    """Record a checkpoint's output steps (model/sensed.py mode and spread, smoothing.OutputFilter
-    alpha and alignment, smoothing.anchor frames, model/hinge.py on or off): inference-time
+    """Record a checkpoint's output steps (model/output/sensed.py mode and spread, smoothing.OutputFilter
+    alpha and alignment, smoothing.anchor frames, model/output/hinge.py on or off): inference-time
     choices, so training runs without them and they are set on the best file."""
-    from . import sensed as sensed_steps
+    from ..output import sensed as sensed_steps
     if sensed not in sensed_steps.MODES or not 0.0 < float(smooth) <= 1.0 or not float(anchor) >= 0.0:
         raise DualPoseError(f"output steps: sensed must be one of {sensed_steps.MODES}, smooth in (0, 1] "
                             "and anchor >= 0 frames")
     ckpt = read(path)
     ckpt["output"] = {"sensed": sensed, "smooth": float(smooth), "anchor": float(anchor),
                       "knee_hinge": bool(knee_hinge), "smooth_aligned": bool(smooth_aligned), "spread": bool(spread)}
-    from . import files
+    from ..base import files
     return files.save_torch(ckpt, pathlib.Path(path))
 
 

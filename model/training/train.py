@@ -3,6 +3,7 @@ early stopping on validation. Runs alone, under torchrun (DDP), or as a child
 process of Blender's Train Model operator (addon/cli/train_child.py holds its command line).
 """
 import copy
+import dataclasses
 import math
 import os
 import pathlib
@@ -12,13 +13,17 @@ import time
 
 import torch
 
-from . import augment, checkpoint, data, dataset, files, fk, imu, mirror, networks, skeleton, translation
-from .config import ANCHOR_FRAMES, SMOOTH
-from .constants import FUTURE, WINDOW
-from .errors import DualPoseError
-from .posemodel import PoseModel, feature_stats
-from .rotations import matrix_from_sixd
-from .sensed import sensed_joints
+from ..base import dataset, files, fk, skeleton
+from ..base.config import ANCHOR_FRAMES, SMOOTH
+from ..base.constants import FUTURE, WINDOW
+from ..base.errors import DualPoseError
+from ..base.rotations import matrix_from_sixd
+from ..network import checkpoint, networks
+from ..network.posemodel import PoseModel, feature_stats
+from ..output.sensed import sensed_joints
+from ..root import translation
+from ..synthesis import imu
+from . import augment, data, mirror
 
 ROT_WEIGHT = 0.1   # a small 6D term on top of Eq. 25 steadies the root and twist (docs/model.md)
 SENSED_WEIGHT = 0.3   # the sensed segments' global rotations: -6 mm at DA-1 and DA-3 (docs/benchmarks.md)
@@ -40,7 +45,7 @@ def pose_loss(out, rot, pos, rot_weight=ROT_WEIGHT, sensed=None):
 
 def git_commit():
     try:
-        root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+        root = str(pathlib.Path(__file__).resolve().parents[2])   # the checkout
         return subprocess.run(["git", "-C", root, "rev-parse", "--short", "HEAD"], capture_output=True,
                               text=True, timeout=5).stdout.strip() or None
     except OSError:
@@ -57,51 +62,83 @@ def _dist():
     return int(os.environ.get("RANK", "0")), world
 
 
-def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64, device="cpu", seed=0,
-          epoch_windows=20000, patience=4, resume=None, progress=None, threads=None, heading=True, mirrored=True,
-          noise=True, rot_weight=ROT_WEIGHT, return_model=False, root=True, val_subjects=None,
-          sensed="decay", smooth=SMOOTH, dropout=0.0, weight_decay=0.0, time_warp=(), body_scale=0.0,
-          sensed_weight=SENSED_WEIGHT, anchor=ANCHOR_FRAMES, swa=0, knee_hinge=True, through_output=False,
-          root_from=None, hidden=None, ffn=None, lr=1e-3, spread=True, acc_lowpass=0.0):
+@dataclasses.dataclass(frozen=True)
+class Recipe:
+    """What a run learns and how: the data split, the network, the optimiser, the augmentation,
+    the losses, and the output steps its checkpoint ships with (the meta records each)."""
+    arch: str = "dual"
+    layers: int = 3
+    sensors: int = 6
+    hidden: int | None = None
+    ffn: int | None = None
+    root: bool | str = True             # True: the IMU root branch; False: pose only
+    root_from: str | None = None        # keep another run's root branch
+    heading: bool | str = True          # inputs in the pelvis heading; "root": root-relative
+    acc_lowpass: float = 0.0
+    val_subjects: tuple | None = None
+    seed: int = 0
+    epochs: int = 30
+    batch: int = 64
+    epoch_windows: int = 20000
+    patience: int = 4
+    lr: float = 1e-3
+    weight_decay: float = 0.0
+    dropout: float = 0.0
+    swa: int = 0
+    mirrored: bool = True
+    noise: bool = True
+    time_warp: tuple = ()
+    body_scale: float = 0.0
+    rot_weight: float = ROT_WEIGHT
+    sensed_weight: float = SENSED_WEIGHT
+    through_output: bool = False
+    sensed: str = "decay"
+    smooth: float = SMOOTH
+    anchor: int = ANCHOR_FRAMES
+    knee_hinge: bool = True
+    spread: bool = True
+
+    @classmethod
+    def from_args(cls, args):
+        """The recipe of `dualpose train`'s arguments (addon/cli/options.py)."""
+        return cls(arch=args.arch, layers=args.layers, sensors=args.sensors, hidden=args.hidden, ffn=args.ffn,
+                   root=not getattr(args, "no_root", False), root_from=args.root_from,
+                   heading="root" if args.inputs == "root" else not args.no_heading,
+                   acc_lowpass=getattr(args, "acc_lowpass", 0.0), val_subjects=args.val_subjects, seed=args.seed,
+                   epochs=args.epochs, batch=args.batch, epoch_windows=args.epoch_windows, patience=args.patience,
+                   lr=args.lr, weight_decay=args.weight_decay, dropout=args.dropout, swa=args.swa,
+                   mirrored=not args.no_mirror, noise=not args.no_noise, time_warp=tuple(args.time_warp),
+                   body_scale=args.body_scale, rot_weight=args.rot_weight, sensed_weight=args.sensed_weight,
+                   through_output=args.through_output, sensed=args.sensed, smooth=args.smooth, anchor=args.anchor,
+                   knee_hinge=not args.no_knee_hinge, spread=not args.no_spread)
+
+
+def train(data_dirs, out, recipe=None, *, device="cpu", resume=None, progress=None, threads=None,
+          return_model=False, **choices):
+    """Train ``recipe`` (a Recipe; ``choices`` override its fields) on the clips of ``data_dirs``
+    and save the best model to ``out`` (``out.last`` after every epoch, for ``resume``)."""
+    r = dataclasses.replace(recipe or Recipe(), **choices)
     rank, world = _dist()
-    if epochs < 1:
-        raise DualPoseError(f"epochs={epochs}: train at least 1 epoch (an untrained model is never saved)")
+    if r.epochs < 1:
+        raise DualPoseError(f"epochs={r.epochs}: train at least 1 epoch (an untrained model is never saved)")
     if threads:
         torch.set_num_threads(threads)
-    torch.manual_seed(seed)
-    random.seed(seed)
-    sites = list(skeleton.layout(sensors))
-    files = data.clip_files(data_dirs)
-    loaded = [(f, dataset.load_clip(f)) for f in files]
-    # Short clips train with a padded history; shorter still, they are skipped and reported.
-    skipped = [{"clip": str(f), "frames": c["imu"].shape[0],
-                "why": f"shorter than {data.MIN_HISTORY + FUTURE} frames at 60 Hz"}
-               for f, c in loaded if c["imu"].shape[0] < data.MIN_HISTORY + FUTURE]
-    kept = [(f, c) for f, c in loaded if c["imu"].shape[0] >= data.MIN_HISTORY + FUTURE]
-    files, clips = [f for f, _ in kept], [c for _, c in kept]   # one list: ids index both
-    data.check_sites(clips, sites)
+    torch.manual_seed(r.seed)
+    random.seed(r.seed)
+    sites = list(skeleton.layout(r.sensors))
+    files, clips, skipped = _clips(data_dirs, sites)
     synthesis = _one_recipe(clips)
-    train_ids, val_ids = data.split_by_subject(clips, seed=seed, val_subjects=val_subjects)
+    train_ids, val_ids = data.split_by_subject(clips, seed=r.seed, val_subjects=r.val_subjects)
     train_clips = [clips[i] for i in train_ids]
-    train_clips += [augment.time_warp(c, f) for f in time_warp for c in train_clips]
-    train_set = data.Windows(train_clips, sites, stride=1, pad_short=True, acc_lowpass=acc_lowpass)
-    val_set = data.Windows([clips[i] for i in val_ids], sites, stride=5, acc_lowpass=acc_lowpass)
+    train_clips += [augment.time_warp(c, f) for f in r.time_warp for c in train_clips]
+    train_set = data.Windows(train_clips, sites, stride=1, pad_short=True, acc_lowpass=r.acc_lowpass)
+    val_set = data.Windows([clips[i] for i in val_ids], sites, stride=5, acc_lowpass=r.acc_lowpass)
     if len(train_set) == 0 or len(val_set) == 0:
         raise DualPoseError("too little data: training and validation each need clips of at least "
                             f"{WINDOW + FUTURE} frames at 60 Hz")
-    mean, std = feature_stats(train_set, sites, heading=heading)
-    root = ("imu" if root is True else root) or False
-    width = {k: v for k, v in (("hidden", hidden), ("ffn", ffn)) if v is not None}
-    branch = _root_branch_of(root_from, mean, std) if root_from else None   # checked before the work
-    if branch:
-        width["root_hidden"] = branch[1]["hidden"]
-    config = networks.model_config(arch=arch, layers=layers, sensors=sensors, root=root,
-                                   acc_lowpass_hz=float(acc_lowpass), **width)
-    model = PoseModel(config, sites, mean, std, heading=heading).to(device)
-    networks.set_dropout(model, dropout)
-    if through_output:   # the loss and the validation see the output steps that eval and live apply
-        model.sensed, model.anchor, model.knee_hinge, model.spread = sensed, anchor, knee_hinge, spread
-    opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=weight_decay)  # 0: Adam
+    model, branch = _model(r, sites, train_set, device)
+    root = model.config["root"]
+    opt = torch.optim.AdamW(model.parameters(), lr=r.lr, weight_decay=r.weight_decay)  # 0: Adam
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda e: 0.98 ** e)
     start, best, history = 0, math.inf, []
     # The IMU root branch shares no weight with the pose network, so each keeps its own best
@@ -110,7 +147,7 @@ def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64,
     best_root, best_state, root_state = math.inf, None, None
     # Weight averaging (--swa E): from epoch E on, the pose network's weights averaged over
     # epochs compete with the epoch's own for the best validation.
-    averaged, swa_model = None, (copy.deepcopy(model) if swa else None)
+    averaged, swa_model = None, (copy.deepcopy(model) if r.swa else None)
     if resume and os.path.exists(resume):
         ckpt = checkpoint.read(resume)
         model.load_state_dict(ckpt["state_dict"])
@@ -121,61 +158,25 @@ def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64,
         best_root = ckpt["meta"].get("best_root_val", math.inf)
         history = list(ckpt["meta"].get("history", []))
         averaged = ckpt["meta"].get("swa_state")
-        if (separate_root or swa) and os.path.exists(out):
+        if (separate_root or r.swa) and os.path.exists(out):
             best_state = checkpoint.read(out)["state_dict"]
             root_state = _root_state(best_state) if separate_root else None
         sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda e: 0.98 ** e, last_epoch=start - 1)
     net = model
     if world > 1:
         net = torch.nn.parallel.DistributedDataParallel(model)
-    licences = sorted({str(c["source"].get("licence")) for c in clips})
-    meta = {
-        "data": [str(d) for d in data_dirs], "clips_train": [str(files[i]) for i in train_ids],
-        "clips_val": [str(files[i]) for i in val_ids], "commit": git_commit(), "seed": seed,
-        "train_windows": len(train_set), "val_windows": len(val_set),
-        "licences": licences,
-        "attribution": [dataset.ATTRIBUTION[k] for k in licences if k in dataset.ATTRIBUTION],
-        "rot_weight": rot_weight, "heading": heading, "root": bool(root), "synthesis": synthesis,
-        "skipped": skipped,
-        "short_clips_padded": sum(1 for c in clips if c["imu"].shape[0] < WINDOW + FUTURE),
-        "augmentation": {"mirror": mirrored, "noise": augment.DEFAULTS if noise else None,
-                         "time_warp": list(time_warp), "body_scale": body_scale},
-        "sensed_weight": sensed_weight, "through_output": through_output,
-        "regularisation": {"dropout": dropout, "weight_decay": weight_decay, "swa_from_epoch": swa},
-        "lr": lr,
-    }
+    meta = _meta(r, data_dirs, files, clips, train_ids, val_ids, train_set, val_set, synthesis, skipped)
     joints = sensed_joints(sites)
     bad, t0 = 0, time.perf_counter()
-    per_epoch = min(epoch_windows, len(train_set)) // (batch * world)
-    for epoch in range(start, epochs):
-        g = torch.Generator().manual_seed(seed * 1000 + epoch)
-        order = torch.randperm(len(train_set), generator=g)[: per_epoch * batch * world].tolist()
+    per_epoch = min(r.epoch_windows, len(train_set)) // (r.batch * world)
+    for epoch in range(start, r.epochs):
+        g = torch.Generator().manual_seed(r.seed * 1000 + epoch)
+        order = torch.randperm(len(train_set), generator=g)[: per_epoch * r.batch * world].tolist()
         model.train()
         total = 0.0
         for step in range(per_epoch):
-            lo = (step * world + rank) * batch
-            ids = order[lo:lo + batch]
-            x, rot, pos, _ = train_set.batch(ids)
-            if root:
-                contact, vel = train_set.root_batch(ids)
-            if mirrored:   # half of each batch reflected left/right: twice the motion variety
-                flip = torch.rand(x.shape[0], generator=g) < 0.5
-                x[flip], rot[flip] = mirror.mirror(x[flip], rot[flip], sites)
-                pos[flip] = fk.canonical_fk(rot[flip])[0]
-                if root:
-                    contact[flip], vel[flip] = translation.mirror_labels(contact[flip], vel[flip])
-            if body_scale:
-                x, vel = augment.scale_bodies(x, vel if root else None, g, body_scale)
-            if noise:   # real sensors are noisy and never strapped on exactly
-                x = augment.corrupt_windows(x, g)
-            measured = (sensed_weight, joints, fk.canonical_fk(rot)[1][..., joints, :, :].to(device)) \
-                if sensed_weight else None
-            if root:   # root-motion heads (issue 12), trained with the pose loss
-                pred, p_contact, p_vel = net(x.to(device), root=True)   # not `out`: that is the path
-                loss, pos_loss = pose_loss(pred, rot.to(device), pos.to(device), rot_weight, measured)
-                loss = loss + translation.root_loss(p_contact, p_vel, contact.to(device), vel.to(device))[0]
-            else:
-                loss, pos_loss = pose_loss(net(x.to(device)), rot.to(device), pos.to(device), rot_weight, measured)
+            lo = (step * world + rank) * r.batch
+            loss, pos_loss = _batch_loss(r, net, train_set, order[lo:lo + r.batch], g, sites, joints, device)
             if not math.isfinite(loss.item()):   # a diverged run is never saved as a model
                 raise DualPoseError(f"training diverged: the loss is {float(loss)} at epoch {epoch + 1}, step "
                                     f"{step + 1} (check --rot-weight and the data for NaN/inf); nothing saved "
@@ -187,10 +188,10 @@ def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64,
             if progress and rank == 0:
                 progress(epoch, step + 1, per_epoch, total / (step + 1), None)
         sched.step()
-        val = validate(model, val_set, device, batch)
+        val = validate(model, val_set, device, r.batch)
         row = {"epoch": epoch, "train": total / max(per_epoch, 1), "val": val,
                "seconds": round(time.perf_counter() - t0, 1)}
-        root_val = validate_root(model, val_set, device, batch) if root else None
+        root_val = validate_root(model, val_set, device, r.batch) if root else None
         if root_val is not None:
             row["val_root"] = root_val
         history.append(row)
@@ -200,12 +201,12 @@ def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64,
         root_improved = separate_root and root_val < best_root
         if improved:
             best = val
-            if separate_root or swa:
+            if separate_root or r.swa:
                 best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
-        if swa and epoch + 1 >= swa:
-            averaged = _average(averaged, model.state_dict(), epoch + 2 - swa)
+        if r.swa and epoch + 1 >= r.swa:
+            averaged = _average(averaged, model.state_dict(), epoch + 2 - r.swa)
             swa_model.load_state_dict({**model.state_dict(), **averaged})
-            row["val_swa"] = validate(swa_model, val_set, device, batch)
+            row["val_swa"] = validate(swa_model, val_set, device, r.batch)
             if row["val_swa"] < best:
                 improved, best = True, row["val_swa"]
                 best_state = {k: v.detach().clone() for k, v in swa_model.state_dict().items()}
@@ -221,18 +222,93 @@ def train(data_dirs, out, arch="dual", layers=3, sensors=6, epochs=30, batch=64,
                 state = {**(best_state or model.state_dict()), **(root_state or {})} \
                     if separate_root or best_state else None
                 checkpoint.save(out, model, meta, state=state)
-        if bad >= patience:
+        if bad >= r.patience:
             break
     if rank == 0 and not os.path.exists(out):
         checkpoint.save(out, model, meta)
     if rank == 0 and branch:
         _put_root_branch(out, *branch)
     if rank == 0:
-        checkpoint.set_output(out, sensed, smooth, anchor, knee_hinge, spread=spread)
+        checkpoint.set_output(out, r.sensed, r.smooth, r.anchor, r.knee_hinge, spread=r.spread)
     summary = {"out": out, "best_val": best, "history": history, "train_windows": len(train_set),
                "val_windows": len(val_set), "seconds": round(time.perf_counter() - t0, 1), "world": world,
                "skipped": skipped, "short_clips_padded": meta["short_clips_padded"]}
     return (summary, model) if return_model else summary
+
+
+def _clips(data_dirs, sites):
+    """(files, clips, skipped) of the data folders: short clips train with a padded history;
+    shorter still, they are skipped and reported."""
+    loaded = [(f, dataset.load_clip(f)) for f in data.clip_files(data_dirs)]
+    least = data.MIN_HISTORY + FUTURE
+    skipped = [{"clip": str(f), "frames": c["imu"].shape[0], "why": f"shorter than {least} frames at 60 Hz"}
+               for f, c in loaded if c["imu"].shape[0] < least]
+    kept = [(f, c) for f, c in loaded if c["imu"].shape[0] >= least]
+    files, clips = [f for f, _ in kept], [c for _, c in kept]   # one list: ids index both
+    data.check_sites(clips, sites)
+    return files, clips, skipped
+
+
+def _model(r, sites, train_set, device):
+    """(the PoseModel to train, the --root-from branch to put in at the end or None)."""
+    mean, std = feature_stats(train_set, sites, heading=r.heading)
+    root = ("imu" if r.root is True else r.root) or False
+    width = {k: v for k, v in (("hidden", r.hidden), ("ffn", r.ffn)) if v is not None}
+    branch = _root_branch_of(r.root_from, mean, std) if r.root_from else None   # checked before the work
+    if branch:
+        width["root_hidden"] = branch[1]["hidden"]
+    config = networks.model_config(arch=r.arch, layers=r.layers, sensors=r.sensors, root=root,
+                                   acc_lowpass_hz=float(r.acc_lowpass), **width)
+    model = PoseModel(config, sites, mean, std, heading=r.heading).to(device)
+    networks.set_dropout(model, r.dropout)
+    if r.through_output:   # the loss and the validation see the output steps that eval and live apply
+        model.sensed, model.anchor, model.knee_hinge, model.spread = r.sensed, r.anchor, r.knee_hinge, r.spread
+    return model, branch
+
+
+def _meta(r, data_dirs, files, clips, train_ids, val_ids, train_set, val_set, synthesis, skipped):
+    """The checkpoint's provenance: the data, the split, the recipe's choices."""
+    licences = sorted({str(c["source"].get("licence")) for c in clips})
+    return {
+        "data": [str(d) for d in data_dirs], "clips_train": [str(files[i]) for i in train_ids],
+        "clips_val": [str(files[i]) for i in val_ids], "commit": git_commit(), "seed": r.seed,
+        "train_windows": len(train_set), "val_windows": len(val_set),
+        "licences": licences,
+        "attribution": [dataset.ATTRIBUTION[k] for k in licences if k in dataset.ATTRIBUTION],
+        "rot_weight": r.rot_weight, "heading": r.heading, "root": bool(r.root), "synthesis": synthesis,
+        "skipped": skipped,
+        "short_clips_padded": sum(1 for c in clips if c["imu"].shape[0] < WINDOW + FUTURE),
+        "augmentation": {"mirror": r.mirrored, "noise": augment.DEFAULTS if r.noise else None,
+                         "time_warp": list(r.time_warp), "body_scale": r.body_scale},
+        "sensed_weight": r.sensed_weight, "through_output": r.through_output,
+        "regularisation": {"dropout": r.dropout, "weight_decay": r.weight_decay, "swa_from_epoch": r.swa},
+        "lr": r.lr,
+    }
+
+
+def _batch_loss(r, net, train_set, ids, g, sites, joints, device):
+    """(loss, its Eq. 25 part) of one augmented training batch."""
+    root = bool(r.root)
+    x, rot, pos, _ = train_set.batch(ids)
+    if root:
+        contact, vel = train_set.root_batch(ids)
+    if r.mirrored:   # half of each batch reflected left/right: twice the motion variety
+        flip = torch.rand(x.shape[0], generator=g) < 0.5
+        x[flip], rot[flip] = mirror.mirror(x[flip], rot[flip], sites)
+        pos[flip] = fk.canonical_fk(rot[flip])[0]
+        if root:
+            contact[flip], vel[flip] = translation.mirror_labels(contact[flip], vel[flip])
+    if r.body_scale:
+        x, vel = augment.scale_bodies(x, vel if root else None, g, r.body_scale)
+    if r.noise:   # real sensors are noisy and never strapped on exactly
+        x = augment.corrupt_windows(x, g)
+    measured = (r.sensed_weight, joints, fk.canonical_fk(rot)[1][..., joints, :, :].to(device)) \
+        if r.sensed_weight else None
+    if root:   # root-motion heads (issue 12), trained with the pose loss
+        pred, p_contact, p_vel = net(x.to(device), root=True)   # not `out`: that is the path
+        loss, pos_loss = pose_loss(pred, rot.to(device), pos.to(device), r.rot_weight, measured)
+        return loss + translation.root_loss(p_contact, p_vel, contact.to(device), vel.to(device))[0], pos_loss
+    return pose_loss(net(x.to(device)), rot.to(device), pos.to(device), r.rot_weight, measured)
 
 
 def _one_recipe(clips):
@@ -325,16 +401,5 @@ def validate(model, windows, device, batch=256):
 def run(args, progress=None):
     if args.device.startswith("cuda") and not torch.cuda.is_available():
         raise DualPoseError("--device cuda, but torch sees no CUDA GPU: use --device cpu")
-    return train(args.data, args.out, arch=args.arch, layers=args.layers, sensors=args.sensors,
-                 epochs=args.epochs, batch=args.batch, device=args.device, seed=args.seed,
-                 epoch_windows=args.epoch_windows, patience=args.patience,
-                 resume=args.out + ".last" if args.resume else None,
-                 progress=progress, threads=args.threads, mirrored=not args.no_mirror,
-                 heading="root" if args.inputs == "root" else not args.no_heading,
-                 noise=not args.no_noise, rot_weight=args.rot_weight, val_subjects=args.val_subjects,
-                 root=not getattr(args, "no_root", False), sensed=args.sensed, smooth=args.smooth,
-                 dropout=args.dropout, weight_decay=args.weight_decay, lr=args.lr, time_warp=tuple(args.time_warp),
-                 body_scale=args.body_scale, sensed_weight=args.sensed_weight, anchor=args.anchor,
-                 swa=args.swa, knee_hinge=not args.no_knee_hinge, through_output=args.through_output,
-                 root_from=args.root_from, hidden=args.hidden, ffn=args.ffn, spread=not args.no_spread,
-                 acc_lowpass=getattr(args, "acc_lowpass", 0.0))
+    return train(args.data, args.out, Recipe.from_args(args), device=args.device, progress=progress,
+                 resume=args.out + ".last" if args.resume else None, threads=args.threads)

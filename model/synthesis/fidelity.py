@@ -6,8 +6,8 @@ where differentiated marker noise lives and a body-worn sensor reads little.
 """
 import torch
 
-from .constants import G
-from .rotations import quat_to_matrix
+from ..base.constants import G
+from ..base.rotations import quat_to_matrix
 
 HIGH_HZ = 10.0
 

@@ -17,10 +17,10 @@ import math
 import torch
 import torch.nn.functional as fn
 
-from . import mat9, skeleton
-from .config import SENSED_MODES
-from .constants import FUTURE
-from .rotations import fractions, matrix_from_sixd, sixd_from_matrix
+from ..base import mat9, skeleton
+from ..base.config import SENSED_MODES
+from ..base.constants import FUTURE
+from ..base.rotations import fractions, matrix_from_sixd, sixd_from_matrix
 
 MODES = SENSED_MODES
 DECAY_FRAMES = 10.0   # "decay": the correction fades as exp(-t / DECAY_FRAMES) over the forecast
@@ -136,7 +136,7 @@ def impose_sixd(out6, window, sites, mode="carry", spread=False):
     ``spread``, the joints above them that SPREAD names)."""
     if mode == "off":
         return out6
-    from .dataset import ROT
+    from ..base.dataset import ROT
     b, _, n, _ = window.shape
     joints = sensed_joints(sites)
     measured = window[:, -1, :, ROT].reshape(b, n, 3, 3)
@@ -260,7 +260,7 @@ class LiveSensed:
         self.idx = torch.tensor(self.changed)
         t = torch.arange(1, future + 1, dtype=torch.float32)
         self.weights = torch.exp(-t / DECAY_FRAMES) if mode == "decay" else torch.ones(future)
-        from .tracing import traced
+        from ..base.tracing import traced
         k = len(self.changed)
         g = torch.Generator().manual_seed(0)
         example = (torch.randn(1 + future, len(skeleton.PARENTS), 6, generator=g), torch.randn(k, 6, generator=g),

@@ -21,7 +21,7 @@ import math
 
 import torch
 
-from .rotations import axis_angle_from_matrix
+from ..base.rotations import axis_angle_from_matrix
 
 # The synthesis recipe: what a checkpoint was trained on (checkpoint.fingerprint). Bump
 # VERSION when the IMU equations change in a way these keys do not name.

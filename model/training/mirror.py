@@ -7,7 +7,7 @@ so mirrored rotations pose it exactly.
 """
 import torch
 
-from . import skeleton
+from ..base import skeleton
 
 _M = torch.diag(torch.tensor([-1.0, 1.0, 1.0]))
 

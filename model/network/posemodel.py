@@ -7,8 +7,10 @@ share one call.
 import torch
 from torch import nn
 
-from . import hinge, imu, networks, sensed, smoothing
-from .heading import to_heading_frame, to_root_frame
+from ..base.heading import to_heading_frame, to_root_frame
+from ..output import hinge, sensed, smoothing
+from ..synthesis import imu
+from . import networks
 
 
 class PoseModel(nn.Module):
@@ -23,11 +25,11 @@ class PoseModel(nn.Module):
         self.register_buffer("mean", torch.zeros(n, f) if mean is None else mean.float())
         self.register_buffer("std", torch.ones(n, f) if std is None else std.float())
         self.pelvis = self.sites.index("pelvis") if "pelvis" in self.sites else 0
-        # Input accelerations' causal low-pass (model/accfilter.py), offline over a clip, live per sample.
+        # Input accelerations' causal low-pass (model/base/accfilter.py), offline over a clip, live per sample.
         self.acc_lowpass = float(config.get("acc_lowpass_hz") or 0.0)
-        # The IMU recipe its training data was synthesized with (model/imu.py); checkpoint.load sets it.
+        # The IMU recipe its training data was synthesized with (model/synthesis/imu.py); checkpoint.load sets it.
         self.synthesis = dict(imu.RECIPE)
-        # Output post-steps (model/sensed.py, smoothing, model/hinge.py); checkpoint.load sets them.
+        # Output post-steps (model/output/sensed.py, smoothing, model/output/hinge.py); checkpoint.load sets them.
         self.sensed, self.smooth, self.anchor, self.knee_hinge = "off", 1.0, 0.0, False
         self.spread = False   # sensed.SPREAD: the head's and forearms' corrections shared up their chains
         self.smooth_aligned = False
@@ -56,7 +58,7 @@ class PoseModel(nn.Module):
 
     def _output(self, out, h, x):
         """World-frame root, the sensed segments set to what the sensors measure, the forecast
-        anchored to the current frame (smoothing.anchor), then the knees made hinges (model/hinge.py)."""
+        anchored to the current frame (smoothing.anchor), then the knees made hinges (model/output/hinge.py)."""
         out = sensed.impose_sixd(self._unhead(out, h), x, self.sites, self.sensed, self.spread)
         out = smoothing.anchor(out, self.anchor)
         return hinge.knees_sixd(out) if self.knee_hinge else out

@@ -3,8 +3,8 @@ import math
 
 import torch
 
-from .constants import RATE
-from .rotations import matrix_to_quat, quat_to_matrix, slerp
+from ..base.constants import RATE
+from ..base.rotations import matrix_to_quat, quat_to_matrix, slerp
 
 
 def resample(r, p, fps, rate=RATE):

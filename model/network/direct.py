@@ -7,10 +7,10 @@ a live session without a checkpoint still moves the avatar's sensor-bearing segm
 """
 import torch
 
-from . import skeleton
-from .constants import FUTURE
-from .retarget import to_local
-from .rotations import sixd_from_matrix
+from ..base import skeleton
+from ..base.constants import FUTURE
+from ..base.retarget import to_local
+from ..base.rotations import sixd_from_matrix
 
 
 class DirectPredictor:

@@ -1,12 +1,12 @@
 """Root-translation metrics (issue 12) over whole clips: the current-frame output of every
-window, fused into a trajectory (model/translation.py) and compared with the mocap root.
+window, fused into a trajectory (model/root/translation.py) and compared with the mocap root.
 
 * translation_mm: per 2 s segment (120 frames, one starting every STRIDE frames), the estimate is aligned to
   the truth at the segment's first frame (position, and heading about Z); the error is the
   world distance between the two roots 120 frames later; the mean over all segments.
 * still_translation_mm: the same for a root that stays where it was (the truth's travel).
 * foot_skate_mm_s: the mean horizontal speed of the shown foot (midpoint of ankle and ball,
-  after the foot lock, model/footlock.py) over frame pairs where the truth says that foot is
+  after the foot lock, model/root/footlock.py) over frame pairs where the truth says that foot is
   in contact; foot_skate_truth_mm_s:
   the same measured on the truth's own feet.
 * contact_accuracy / contact_f1: contact probability > 0.5 against the labels.
@@ -15,9 +15,10 @@ import math
 
 import torch
 
-from . import accfilter, contacts, fk, footlock, stillness, translation
-from .constants import RATE, WINDOW
-from .heading import heading
+from ..base import accfilter, fk
+from ..base.constants import RATE, WINDOW
+from ..base.heading import heading
+from . import contacts, footlock, stillness, translation
 
 SEGMENT = 120
 STRIDE = 30   # segments start every 0.5 s (overlapping): short mocap walks still give several

@@ -2,15 +2,15 @@
 
 In the training clips the true knee turns about the canonical x axis (the leg's lateral
 axis) to within 0.9 degrees (median; p90 1.6). The network predicts thigh and shank apart,
-and with the shank set to what its sensor measures (model/sensed.py) the predicted thigh
+and with the shank set to what its sensor measures (model/output/sensed.py) the predicted thigh
 leaves the knee bent sideways or twisted. This step keeps each shank's global rotation and
 turns the thigh so that the knee's local rotation is the nearest rotation about x: the
 knee, ankle and foot then sit where a real leg can put them.
 """
 import torch
 
-from . import skeleton
-from .rotations import matrix_from_sixd, sixd_from_matrix
+from ..base import skeleton
+from ..base.rotations import matrix_from_sixd, sixd_from_matrix
 
 KNEES = tuple((skeleton.INDEX[f"{side}_hip"], skeleton.INDEX[f"{side}_knee"]) for side in ("left", "right"))
 

@@ -24,7 +24,7 @@ def smooth(x, alpha):
 def current_outputs(model, windows, batch=256):
     """translation.current_outputs for a whole take, its poses through the zero-phase filter
     instead of the causal one: (local [W, J, 3, 3], contact [W, 2], velocity [W, 3], source)."""
-    from .rotations import matrix_from_sixd, sixd_from_matrix
+    from ..base.rotations import matrix_from_sixd, sixd_from_matrix
     from .translation import root_outputs
     locs, cons, vels, source = [], [], [], None
     with torch.no_grad():

@@ -5,9 +5,9 @@ import re
 
 import torch
 
-from . import accfilter, fk
-from .constants import FUTURE, WINDOW
-from .errors import DualPoseError
+from ..base import accfilter, fk
+from ..base.constants import FUTURE, WINDOW
+from ..base.errors import DualPoseError
 
 # The project's validation subjects, never trained on by the bundled model or Table 1: whole
 # performers over six motion kinds (docs/benchmarks.md): CMU 8 (walks), 9 (runs, a navigation
@@ -125,7 +125,7 @@ class Windows:
     def __init__(self, clips, sites, stride=1, pad_short=False, acc_lowpass=0.0):
         """pad_short: a clip too short for a full window (but with MIN_HISTORY frames of history)
         still gives windows, its history padded with its first frame (training only).
-        acc_lowpass: the model's input filter (model/accfilter.py), over each whole clip."""
+        acc_lowpass: the model's input filter (model/base/accfilter.py), over each whole clip."""
         self.imu, self.rot, self.pos, self.labels = [], [], [], []
         self.index = []
         for ci, c in enumerate(clips):

@@ -15,16 +15,28 @@ def _random_local(b, t, seed):
     return matrix_from_axis_angle(torch.randn(b, t, 22, 3, generator=g, dtype=torch.float64) * 0.6)
 
 
+def _impose(pred, measured, mode, spread=False):
+    """The production step (sensed.impose_sixd, as PoseModel._output runs it) on local rotations
+    pred [B, T, J, 3, 3], the sensed segments' world rotations measured [B, N, 3, 3] put in a raw
+    window's last frame -> (corrected locals [B, T, J, 3, 3], the 6D in, the 6D out)."""
+    from dualpose.model.base.rotations import matrix_from_sixd
+    window = torch.zeros(pred.shape[0], 50, len(SITES), 15, dtype=pred.dtype)
+    window[:, -1, :, :9] = measured.reshape(pred.shape[0], len(SITES), 9)
+    six = sixd_from_matrix(pred)
+    out = sensed.impose_sixd(six, window, SITES, mode, spread)
+    return matrix_from_sixd(out), six, out
+
+
 def test_sensed_segments_take_the_measured_rotation_and_the_rest_keep_their_locals():
     pred, true = _random_local(2, 4, 0), _random_local(2, 4, 1)
     joints = sensed.sensed_joints(SITES)
     measured = retarget.to_global(true[:, 0])[:, joints]
-    fixed = sensed.impose(pred, measured, joints, carry=False)
+    fixed, six, out = _impose(pred, measured, "current")
     glob = retarget.to_global(fixed[:, 0])
     assert torch.allclose(glob[:, joints], measured, atol=1e-9)      # every sensed segment as measured
     unsensed = [j for j in range(22) if j not in joints]
-    assert torch.allclose(fixed[:, 0, unsensed], pred[:, 0, unsensed], atol=1e-12)   # hands follow forearms
-    assert torch.equal(fixed[:, 1:], pred[:, 1:])                   # no carry: the future is untouched
+    assert torch.equal(out[:, 0, unsensed], six[:, 0, unsensed])     # hands follow forearms
+    assert torch.equal(out[:, 1:], six[:, 1:])                       # no carry: the future is untouched
 
 
 def test_fractions_scale_the_angle_about_the_same_axis():
@@ -55,7 +67,7 @@ def test_spread_shares_the_head_and_forearm_corrections_up_their_chains():
     measured = torch.eye(3, dtype=torch.float64).expand(1, len(joints), 3, 3).clone()
     measured[0, SITES.index("head")] = _about(2, math.radians(40))
     measured[0, SITES.index("left_wrist")] = _about(2, math.radians(30))
-    fixed = sensed.impose(pred, measured, joints, carry=False, spread=True)[0, 0]
+    fixed = _impose(pred, measured, "current", spread=True)[0][0, 0]
     want = {"spine1": 4, "spine2": 4, "spine3": 4, "neck": 14, "head": 14, "left_shoulder": 9, "left_elbow": 9,
             "right_shoulder": -6, "right_elbow": -6}
     for name, deg in want.items():
@@ -66,7 +78,7 @@ def test_spread_shares_the_head_and_forearm_corrections_up_their_chains():
     assert torch.allclose(glob[joints], measured[0], atol=1e-9)
     assert torch.allclose(glob[skeleton.INDEX["left_collar"]], _about(2, math.radians(12)), atol=1e-9)
     # Off, the whole correction stays in the sensed joints' own locals (the head 40, the elbow 30).
-    plain = sensed.impose(pred, measured, joints, carry=False)[0, 0]
+    plain = _impose(pred, measured, "current")[0][0, 0]
     assert torch.allclose(plain[skeleton.INDEX["head"]], _about(2, math.radians(40)), atol=1e-9)
     assert torch.allclose(plain[skeleton.INDEX["left_elbow"]], _about(2, math.radians(30)), atol=1e-9)
 
@@ -102,7 +114,7 @@ def test_knee_hinge_keeps_each_shank_and_turns_the_thigh():
 def test_carry_applies_the_same_local_correction_to_future_frames():
     pred, true = _random_local(1, 3, 2), _random_local(1, 3, 3)
     joints = sensed.sensed_joints(SITES)
-    fixed = sensed.impose(pred, retarget.to_global(true[:, 0])[:, joints], joints, carry=True)
+    fixed = _impose(pred, retarget.to_global(true[:, 0])[:, joints], "carry")[0]
     for j in joints:
         delta = fixed[0, 0, j] @ pred[0, 0, j].T
         assert torch.allclose(fixed[0, 2, j], delta @ pred[0, 2, j], atol=1e-9)
@@ -212,10 +224,10 @@ def test_decaying_correction_fades_over_the_forecast():
     from dualpose.model.base.rotations import axis_angle_from_matrix
     pred, true = _random_local(1, 31, 8), _random_local(1, 31, 9)
     joints = sensed.sensed_joints(SITES)
-    fixed = sensed.impose(pred, retarget.to_global(true[:, 0])[:, joints], joints, carry=True, decay=10.0)
+    fixed = _impose(pred, retarget.to_global(true[:, 0])[:, joints], "decay")[0]
     j = joints[2]
     full = axis_angle_from_matrix(fixed[0, 0, j] @ pred[0, 0, j].T).norm()
-    for t in (1, 10, 30):
+    for t in (1, 10, 30):   # exp(-t / 10): the correction's angle at 1, 10 and 30 frames
         angle = axis_angle_from_matrix(fixed[0, t, j] @ pred[0, t, j].T).norm()
         assert torch.isclose(angle, full * math.exp(-t / 10.0), atol=1e-6), t
 

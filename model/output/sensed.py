@@ -119,21 +119,11 @@ def _carry(fixed, cur, future, decay):
     return fractions(delta, w).transpose(1, 2) @ future
 
 
-def impose(local, measured, joints, carry=True, decay=None, spread=False):
-    """local [B, T, J, 3, 3] (joint 0 global), measured [B, N, 3, 3] world rotations of the
-    sensed segments at frame 0, joints [N] their indices -> corrected local rotations."""
-    out = local.clone()
-    fixed, changed = _correct(local[:, 0], measured, joints, spread)
-    out[:, 0] = fixed
-    if carry and local.shape[1] > 1:
-        out[:, 1:, changed] = _carry(fixed[:, changed], local[:, 0, changed], local[:, 1:, changed], decay)
-    return out
-
-
 def impose_sixd(out6, window, sites, mode="carry", spread=False):
-    """The same on a PoseModel output [B, T, J, 6], measurements from the raw window
-    [B, S, N, 15] (its last frame). Only the sensed joints' outputs change (and, with
-    ``spread``, the joints above them that SPREAD names)."""
+    """The sensed segments of a PoseModel output [B, T, J, 6] (joint 0 global) set to the world
+    rotations the raw window [B, S, N, 15] measures in its last frame; ``mode`` carry or decay
+    applies the current frame's local corrections to the forecast too (decay: fading). Only the
+    sensed joints' outputs change (and, with ``spread``, the joints above them that SPREAD names)."""
     if mode == "off":
         return out6
     from ..base.dataset import ROT

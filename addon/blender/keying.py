@@ -10,7 +10,7 @@ import bpy
 import torch
 from mathutils import Matrix
 
-from ...model.base import retarget
+from ...model.base import mat9, retarget, skeleton
 from ...model.base.errors import DualPoseError
 from ...model.synthesis import drive
 from . import animdata, rig
@@ -72,16 +72,11 @@ class Applier:
             a = by_bone[p] if p >= 0 else j_count
             left.append((k @ rel[b]).T @ d_ext[a].T)
             anc.append(a)
-        self._left = torch.stack(left).float()
-        self._anc = torch.tensor(anc)
-        self._joint = torch.tensor([j for _, j in self.targets])
-        self._right = d[self._joint].float()
-
-    def fast_basis(self, local):
-        """local [J, 3, 3] -> basis rotations [K, 3, 3] of the posed bones (self.posed)."""
-        glob = retarget.to_global(local.float())
-        q_ext = torch.cat((glob, torch.eye(3).unsqueeze(0)))
-        return self._left @ q_ext[self._anc].transpose(-1, -2) @ glob[self._joint] @ self._right
+        # The fold per posed bone as 9-tuples (left, ancestor joint, joint, right): ``prepare``
+        # runs it on every live tick.
+        joints = [j for _, j in self.targets]
+        self._fold9 = [(tuple(lf.reshape(9).tolist()), a, j, tuple(d[j].reshape(9).tolist()))
+                       for lf, a, j in zip(left, anc, joints, strict=True)]
 
     def basis(self, local):
         """local [T, J, 3, 3] canonical local rotations -> basis rotations [T, B, 3, 3] of every
@@ -94,9 +89,19 @@ class Applier:
         return drive.basis_rotations(self.rest, self.parents, targets)
 
     def prepare(self, local):
-        """The basis rotations ``apply`` writes, as nested lists: pure torch, no bpy, so the live
-        worker computes them and the main thread only writes them."""
-        return self.fast_basis(local).tolist()
+        """The basis rotations ``apply`` writes (the fold above), as nested lists: no bpy, so the
+        live worker computes them and the main thread only writes them. On Python floats: some
+        80 products of 3x3 matrices, where torch would spend more on dispatch than on arithmetic."""
+        rows = [tuple(m) for m in local.reshape(-1, 9).tolist()]
+        glob = [rows[0]]
+        for j in range(1, len(rows)):
+            glob.append(mat9.mul(glob[skeleton.PARENTS[j]], rows[j]))
+        glob.append(mat9.EYE)   # index J: the world, for the root
+        out = []
+        for left, a, j, right in self._fold9:
+            m = mat9.mul(mat9.mul(mat9.mul(left, mat9.t(glob[a])), glob[j]), right)
+            out.append([list(m[0:3]), list(m[3:6]), list(m[6:9])])
+        return out
 
     def apply(self, local, prepared=None):
         """Pose the armature from local [J, 3, 3], or from what ``prepare(local)`` gave; the root

@@ -10,8 +10,9 @@ import math
 
 import torch
 
+from ...model.base import mat9
 from ...model.base.constants import RATE, G
-from ...model.base.rotations import axis_angle_from_matrix, quat_to_matrix
+from ...model.base.rotations import axis_angle_from_matrix
 
 # Plausible ranges per quantity, above any supported sensor's full scale (WitMotion: 16 g and
 # 2000 deg/s per axis). A value finite on the wire but beyond these (1e39 as text, 3e38 in binary)
@@ -38,32 +39,37 @@ def finite_sample(raw):
 
 
 class FrameBuilder:
+    """Per tick, on Python floats (six sensors' few 3x3 products cost more in torch dispatch than
+    in arithmetic), then one tensor: R_MB = H R_IS M, a = H (R_IS a_S - g up), omega = Mᵀ omega_S."""
+
     def __init__(self, calibration, rate=RATE):
         self.calibration = calibration
         self.dt = 1.0 / rate
-        self.prev = None  # R_MB of the previous tick, for gyro-less sensors
+        self.prev = None  # R_MB [N, 3, 3] of the previous tick, for gyro-less sensors
+        self._heading = [tuple(m.reshape(9).tolist()) for m in calibration.heading]
+        self._mount = [tuple(m.reshape(9).tolist()) for m in calibration.mount]
 
     def reset(self):
         self.prev = None
 
     def build(self, samples):
         """samples: one RawSample per sensor (held ones repeat) -> (frame [N, 15], R_MB [N, 3, 3])."""
-        cal = self.calibration
-        quat = torch.tensor([s.quat for s in samples], dtype=torch.float32)
-        acc = torch.tensor([s.acc for s in samples], dtype=torch.float32)
-        has_gyro = [s.gyro is not None for s in samples]
-        r_is = quat_to_matrix(quat)
-        rot = cal.orientation(r_is)
-        free = cal.free_acc(r_is, acc)
-        if all(has_gyro):
-            omega = cal.body_gyro(torch.tensor([s.gyro for s in samples], dtype=torch.float32))
-        else:
-            omega = self._from_orientation(rot)
-            if any(has_gyro):
-                gyro = torch.tensor([s.gyro or (0.0, 0.0, 0.0) for s in samples], dtype=torch.float32)
-                omega = torch.where(torch.tensor(has_gyro)[:, None], cal.body_gyro(gyro), omega)
-        self.prev = rot
-        return torch.cat((rot.reshape(-1, 9), free, omega), -1), rot
+        rows, has_gyro = [], []
+        for s, h, m in zip(samples, self._heading, self._mount, strict=True):
+            r_is = mat9.from_quat(s.quat)
+            ax, ay, az = mat9.vec(r_is, s.acc)
+            free = mat9.vec(h, (ax, ay, az - G))
+            omega = mat9.vec(mat9.t(m), s.gyro) if s.gyro is not None else (0.0, 0.0, 0.0)
+            rows.append(mat9.mul(mat9.mul(h, r_is), m) + free + omega)
+            has_gyro.append(s.gyro is not None)
+        frame = torch.tensor(rows, dtype=torch.float32)
+        rot = frame[:, :9].reshape(-1, 3, 3)
+        if not all(has_gyro):   # the change of orientation since the previous tick, where there is no gyro
+            from_rot = self._from_orientation(rot)
+            keep = torch.tensor(has_gyro)[:, None]
+            frame[:, 12:] = torch.where(keep, frame[:, 12:], from_rot)
+        self.prev = rot.clone()
+        return frame, rot
 
     def _from_orientation(self, rot):
         if self.prev is None:

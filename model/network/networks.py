@@ -321,7 +321,19 @@ def root_module(root, width, trunk_width, frames, future, hidden, tail):
     return RootHead(trunk_width, future, hidden, min(tail, frames))
 
 
-class PoseNet(nn.Module):
+class _Heads(nn.Module):
+    """The pose head and the root heads on a subclass's ``trunk``: one trunk pass for both."""
+
+    def forward(self, x):  # [B, S, N, F]
+        return self.head(self.trunk(x))
+
+    def forward_root(self, x):
+        """(pose [B, 1 + future, J, 6], root [B, 1 + future, 5]) from one trunk pass."""
+        h = self.trunk(x)
+        return self.head(h), self.root_head(x if self.root_from_input else h)
+
+
+class PoseNet(_Heads):
     """Positional encoding, `layers` stacked attention blocks, fully connected head
     (and, with a config ``root``, the root-motion module beside it: ``forward_root``)."""
 
@@ -343,20 +355,12 @@ class PoseNet(nn.Module):
             h = blk(h)
         return h.flatten(2)
 
-    def forward(self, x):  # [B, S, N, F]
-        return self.head(self.trunk(x))
-
-    def forward_root(self, x):
-        """(pose [B, 1 + future, J, 6], root [B, 1 + future, 5]) from one trunk pass."""
-        h = self.trunk(x)
-        return self.head(h), self.root_head(x if self.root_from_input else h)
-
     def macs(self):
         return sum(b.macs() for b in self.blocks) + self.head.macs() + (
             self.root_head.macs() if self.root_head is not None else 0)
 
 
-class BiRNN(nn.Module):
+class BiRNN(_Heads):
     """DIP-style baseline [HKA*18]: input dense layer, 2-layer bidirectional LSTM
     with `rnn` units per direction, then the same head as PoseNet.
 
@@ -376,13 +380,6 @@ class BiRNN(nn.Module):
 
     def trunk(self, x):
         return self.lstm(fn.relu(self.embed(x.flatten(2))))[0]
-
-    def forward(self, x):  # [B, S, N, F]
-        return self.head(self.trunk(x))
-
-    def forward_root(self, x):
-        h = self.trunk(x)
-        return self.head(h), self.root_head(x if self.root_from_input else h)
 
     def macs(self):
         r, s = self.lstm.hidden_size, self.frames

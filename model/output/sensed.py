@@ -214,24 +214,21 @@ def _carry_live(out6, fixed6, idx, delta, weights):
     """out6 [T, J, 6] with the changed joints ``idx`` [K] set: frame 0 to fixed6 [K, 6], later
     frames turned by their share of each current correction (delta: axis·angle [K, 3], weights
     [T - 1] the share per frame; all ones for "carry"). Only the first two columns of each
-    future rotation are made and turned: the 6D values need no third."""
-    f6 = out6[1:, idx]                                                # [T-1, K, 6]
-    a, b = f6[..., :3], f6[..., 3:]
-    x = fn.normalize(a, dim=-1)
+    future rotation are made (Gram-Schmidt) and turned, by Rodrigues' formula with cross
+    products: the 6D values need no third column, and the graph stays short."""
+    f6 = out6[1:, idx].unflatten(-1, (2, 3))                          # [T-1, K, 2, 3]: the two columns
+    x = fn.normalize(f6[..., 0, :], dim=-1)
+    b = f6[..., 1, :]
     y = fn.normalize(b - (x * b).sum(-1, keepdim=True) * x, dim=-1)
-    cols = torch.stack((x, y), -1)                                    # [T-1, K, 3, 2]
+    v = torch.stack((x, y), -2)
     angle = delta.norm(dim=-1)                                        # [K]
-    axis = delta / angle.clamp(min=1e-12)[:, None]
-    zero = torch.zeros_like(angle)
-    k = torch.stack((zero, -axis[:, 2], axis[:, 1], axis[:, 2], zero, -axis[:, 0],
-                     -axis[:, 1], axis[:, 0], zero), -1).view(-1, 3, 3)   # [K, 3, 3]
-    kc = k @ cols
-    kkc = k @ kc
-    theta = weights[:, None] * angle                                  # [T-1, K]
-    moved = cols + theta.sin()[..., None, None] * kc + (1 - theta.cos())[..., None, None] * kkc
+    u = (delta / angle.clamp(min=1e-12)[:, None])[:, None, :].expand_as(v)
+    uv = torch.linalg.cross(u, v)
+    theta = (weights[:, None] * angle)[..., None, None]               # [T-1, K, 1, 1]
+    moved = v + theta.sin() * uv + (1 - theta.cos()) * torch.linalg.cross(u, uv)
     out = out6.clone()
     out[0, idx] = fixed6
-    out[1:, idx] = moved.transpose(-1, -2).reshape(moved.shape[0], -1, 6)
+    out[1:, idx] = moved.flatten(-2)
     return out
 
 

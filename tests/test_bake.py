@@ -15,6 +15,7 @@ from dualpose.model.base.errors import DualPoseError
 from dualpose.model.base.rotations import matrix_from_sixd
 from dualpose.model.network import checkpoint, networks
 from dualpose.model.network.posemodel import PoseModel
+from rig_families import FAMILIES, mixamo_names
 
 pytestmark = pytest.mark.usefixtures("registered")
 
@@ -219,24 +220,6 @@ def test_bake_range_reconstructs_every_frame(cmu, model_path):
     assert len(baked) == summary["frames_baked"] and baked[1] - baked[0] == 2
 
 
-FAMILIES = {   # one clip of each rig family in ../shared/mocap (README: S1, S2, S3, S4, S8, S9, S6)
-    "cmu_cgspeed": "cmu_cgspeed_mb/02_01.bvh",
-    "cc3": "cmu_iclone_cc3_extra/006_09.bvh",
-    "cc3_rl_boneroot": "cmu_iclone_cc3/002_03.bvh",
-    "daz_friendly": "cmu_daz_przestr/09_03.bvh",
-    "daz21": "cmu_daz21_humanrobotgym/62_18.bvh",
-    "blender_exported_cmu": "cmu_fbx2bvh_isaacgym/49_08.bvh",
-    "bandai": "bandai_namco_nc/dataset-1_dash_active_001.bvh",
-    "mixamo_named": "cmu_cgspeed_mb/02_01.bvh",
-}
-
-
-def _mixamo(obj):
-    rename = {"LowerBack": "Spine", "Spine": "Spine1", "Spine1": "Spine2"}
-    for bone in list(obj.data.bones):
-        bone.name = "mixamorig:" + rename.get(bone.name, bone.name)
-
-
 def _keys_after(obj, action, frame):
     return {(fc.data_path, fc.array_index): sum(1 for k in fc.keyframe_points if k.co.x > frame + 1e-4)
             for fc in animdata.fcurves(obj, action)}
@@ -249,7 +232,7 @@ def test_bake_every_rig_family(family, scene, mocap, model_path):
     obj, fps = mocap_io.import_bvh(mocap / FAMILIES[family])
     scene.render.fps = int(round(fps))
     if family == "mixamo_named":
-        _mixamo(obj)
+        mixamo_names(obj)
     sensors.place(obj, 6)
     model, _ = checkpoint.load(model_path)
     user = obj.animation_data.action

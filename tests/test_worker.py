@@ -16,6 +16,7 @@ from dualpose.addon.core.protocols import Packet, PortEvent, RawSample
 from dualpose.addon.core.worker import InferenceWorker
 from dualpose.model.base import skeleton
 from dualpose.model.base.rotations import sixd_from_matrix
+from rig_families import FAMILIES, mixamo_names
 
 SITES = list(skeleton.layout(6))
 G = 9.80665
@@ -140,6 +141,36 @@ class Walking(Counting):
         super().push(frame)
         self.root_out = (torch.zeros(31, 2), torch.tensor([0.0, -1.0, 0.0]).expand(31, 3))
         return sixd_from_matrix(torch.eye(3)).expand(31, 22, 6)
+
+
+@pytest.mark.parametrize("family", list(FAMILIES))
+def test_live_posing_on_every_rig_family(family, scene, mocap):
+    """What the worker prepares (Applier.prepare, the fold on floats) poses every rig family as
+    Blender evaluates it: each mapped bone's world rotation is the canonical pose through FK."""
+    from dualpose.addon.blender import mocap as mocap_io
+    from dualpose.addon.blender import rig
+    from dualpose.addon.blender.keying import Applier
+    from dualpose.model.base import retarget
+    from dualpose.model.base.rotations import matrix_from_axis_angle
+    obj, _ = mocap_io.import_bvh(mocap / FAMILIES[family])
+    if family == "mixamo_named":
+        mixamo_names(obj)
+    obj.animation_data_clear()   # the pose the applier writes, not the imported action's
+    applier = Applier(obj)
+    g = torch.Generator().manual_seed(5)
+    local = matrix_from_axis_angle(0.5 * torch.randn(22, 3, generator=g, dtype=torch.float64)).float()
+    applier.apply(local, applier.prepare(local))
+    bpy.context.view_layer.update()
+    b, world, eye = applier.binding, rig.world_matrix(obj), torch.eye(4, dtype=torch.float64)
+    mats = torch.stack([world @ rig.to_tensor(obj.pose.bones[n].matrix) if n else eye for n in b.bones])
+    got = b.retarget.global_rotations(mats[None, :, :3, :3])[0]
+    want = retarget.to_global(local.double())
+    # A bone that plays two joints (a short spine: Daz's and Bandai's chest) can take one world
+    # rotation: the deeper joint's.
+    mapped = sorted({n: j for j, n in enumerate(b.bones) if n}.values())
+    err = (got - want).abs().amax((-1, -2))
+    bad = {skeleton.JOINTS[j]: (b.bones[j], round(float(err[j]), 3)) for j in mapped if err[j] > 1e-5}
+    assert len(mapped) >= 15 and not bad, (family, bad, [b.bones[j] for j in mapped])
 
 
 def test_root_motion_spans_a_backlog():

@@ -249,8 +249,8 @@ def test_file_size_limit_is_a_clear_error(tmp_path):
 import resource, signal, torch
 signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
 resource.setrlimit(resource.RLIMIT_FSIZE, (65536, 65536))
-from dualpose.model import files
-from dualpose.model.errors import DualPoseError
+from dualpose.model.base import files
+from dualpose.model.base.errors import DualPoseError
 try:
     files.save_torch({{"w": torch.zeros(1_000_000)}}, {str(tmp_path / "big.pt")!r})
 except DualPoseError as exc:

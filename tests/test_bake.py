@@ -122,7 +122,7 @@ import json, os, sys, bpy, torch
 import dualpose
 dualpose.register()
 from dualpose.addon.blender import animdata, bake, sensors
-from dualpose.model import checkpoint
+from dualpose.model.network import checkpoint
 bpy.ops.wm.read_factory_settings(use_empty=True)
 bpy.ops.preferences.addon_enable(module="rigify")
 bpy.ops.object.armature_human_metarig_add()
@@ -143,7 +143,7 @@ for side in (".L", ".R"):
 mode_before = {n: rig.pose.bones[n]["IK_FK"] for n in ("upper_arm_parent.L", "thigh_parent.L", "thigh_parent.R")}
 model, _ = checkpoint.load(sys.argv[1])
 from dualpose.addon.blender.keying import Applier
-from dualpose.model import retarget
+from dualpose.model.base import retarget
 applier = Applier(rig)
 # The prediction the bake will key, computed first (afterwards the history's last IMU frame
 # would see the baked frame after it).

@@ -22,7 +22,7 @@ root = sys.argv[1]
 spec = importlib.util.spec_from_file_location("dualpose", root + "/__init__.py", submodule_search_locations=[root])
 pkg = importlib.util.module_from_spec(spec); sys.modules["dualpose"] = pkg; spec.loader.exec_module(pkg)
 from dualpose.addon.core.devices import emulator   # loads no torch or bpy: devices/ and model/constants
-from dualpose.model.constants import G, RATE
+from dualpose.model.base.constants import G, RATE
 protocol, per_port, seconds, n = sys.argv[2], sys.argv[3] == "1", float(sys.argv[4]), 6
 frames = []
 for k in range(600):  # 10 s of motion, looped: every sensor turning at its own rate

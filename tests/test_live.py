@@ -132,22 +132,28 @@ def test_npose_targets():
         assert torch.allclose(t[s], torch.eye(3, dtype=torch.float64))
 
 
+def _frame(cal, r_is, acc, gyro=(0.0, 0.0, 0.0)):
+    """The live frame [15] of one sensor reporting R_IS, a_S and omega_S (frames.FrameBuilder)."""
+    q = tuple(matrix_to_quat(r_is).tolist())
+    return frames.FrameBuilder(cal).build([RawSample(q, tuple(acc), gyro)])[0][0].double()
+
+
 def test_gravity_removal():
     cal = Calibration(rot(z=90).expand(1, 3, 3), torch.eye(3, dtype=torch.float64).unsqueeze(0), "tpose")
-    r_is = rot(x=90).unsqueeze(0)  # lying on its side
-    at_rest = torch.tensor([[0.0, G, 0.0]], dtype=torch.float64)  # R_IS^T (0, 0, g), by hand
-    assert torch.allclose(cal.free_acc(r_is, at_rest), torch.zeros(1, 3, dtype=torch.float64), atol=1e-12)
+    r_is = rot(x=90)  # lying on its side
+    at_rest = (0.0, G, 0.0)  # R_IS^T (0, 0, g), by hand
+    assert torch.allclose(_frame(cal, r_is, at_rest)[9:12], torch.zeros(3, dtype=torch.float64), atol=1e-5)
     # +2 m/s^2 along the inertial x: a_S = R_IS^T (2, 0, g) = (2, g, 0); world = Rz(90) (2, 0, 0) = (0, 2, 0).
-    moving = torch.tensor([[2.0, G, 0.0]], dtype=torch.float64)
-    assert torch.allclose(cal.free_acc(r_is, moving), torch.tensor([[0.0, 2.0, 0.0]], dtype=torch.float64),
-                          atol=1e-12)
+    moving = _frame(cal, r_is, (2.0, G, 0.0))
+    assert torch.allclose(moving[9:12], torch.tensor([0.0, 2.0, 0.0], dtype=torch.float64), atol=1e-5)
+    assert torch.allclose(moving[:9], (rot(z=90) @ rot(x=90)).reshape(9), atol=1e-6)   # R_MB = H R_IS M
 
 
 def test_gyro_in_the_virtual_sensor_frame():
     cal = Calibration(torch.eye(3, dtype=torch.float64).unsqueeze(0), rot(z=-90).unsqueeze(0), "tpose")
     # w_B = R_SB^T w_S = Rz(90) (1, 0, 0) = (0, 1, 0)
-    got = cal.body_gyro(torch.tensor([[1.0, 0.0, 0.0]], dtype=torch.float64))
-    assert torch.allclose(got, torch.tensor([[0.0, 1.0, 0.0]], dtype=torch.float64), atol=1e-12)
+    got = _frame(cal, torch.eye(3, dtype=torch.float64), (0.0, 0.0, G), gyro=(1.0, 0.0, 0.0))[12:]
+    assert torch.allclose(got, torch.tensor([0.0, 1.0, 0.0], dtype=torch.float64), atol=1e-6)
 
 
 def test_yaw_reset_fixes_each_sensors_drift():

@@ -97,8 +97,6 @@ class Calibration:
         self.heading = heading.to(torch.float64)
         self.mount = mount.to(torch.float64)
         self.pose = pose
-        # Float32 copies for the per-frame path (the model runs in float32).
-        self._h32, self._m32 = self.heading.float(), self.mount.float()
 
     @classmethod
     def identity(cls, n):
@@ -109,22 +107,10 @@ class Calibration:
     def calibrated(self):
         return self.pose is not None
 
-    # --- per frame ---
     def orientation(self, r_is):
-        """R_MB [N, 3, 3] from the reported R_IS [N, 3, 3]."""
-        h, m = (self._h32, self._m32) if r_is.dtype == torch.float32 else (self.heading, self.mount)
-        return h @ r_is @ m
-
-    def free_acc(self, r_is, a_s):
-        """World gravity-free acceleration [N, 3] from specific force a_S [N, 3] in the sensor frame."""
-        h = self._h32 if r_is.dtype == torch.float32 else self.heading
-        up = UP.to(r_is.dtype)
-        return (h @ ((r_is @ a_s.unsqueeze(-1)).squeeze(-1) - G * up).unsqueeze(-1)).squeeze(-1)
-
-    def body_gyro(self, w_s):
-        """Angular velocity [N, 3] in the virtual sensor frame from the gyro's, in S."""
-        m = self._m32 if w_s.dtype == torch.float32 else self.mount
-        return (m.transpose(-1, -2) @ w_s.unsqueeze(-1)).squeeze(-1)
+        """R_MB [N, 3, 3] from the reported R_IS [N, 3, 3] (the live frame's own float path:
+        frames.FrameBuilder)."""
+        return self.heading.to(r_is.dtype) @ r_is @ self.mount.to(r_is.dtype)
 
     # --- from a hold ---
     @classmethod

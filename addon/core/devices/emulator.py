@@ -152,15 +152,14 @@ class Emulator:
         start = time.monotonic()
         unplugged_until = None
         for k, (index, frame) in enumerate(self._schedule()):
-            due = start + k / self.rate
-            if self._stop.wait(max(0.0, due - time.monotonic())):
+            at = k / self.rate   # the schedule's own time: (start + at) - start can round below `at`
+            if self._stop.wait(max(0.0, start + at - time.monotonic())):
                 return
-            if self.unplug_after is not None and unplugged_until is None \
-                    and due - start >= self.unplug_after:
+            if self.unplug_after is not None and unplugged_until is None and at >= self.unplug_after:
                 self._close()
-                unplugged_until = due + self.replug_delay
+                unplugged_until = at + self.replug_delay
             if unplugged_until is not None and not self._ptys:
-                if due < unplugged_until:
+                if at < unplugged_until:
                     self._skip(frame, index)
                     continue
                 self.open()

@@ -43,11 +43,12 @@ class FrameBuilder:
     in arithmetic), then one tensor: R_MB = H R_IS M, a = H (R_IS a_S - g up), omega = Mᵀ omega_S."""
 
     def __init__(self, calibration, rate=RATE):
-        self.calibration = calibration
         self.dt = 1.0 / rate
         self.prev = None  # R_MB [N, 3, 3] of the previous tick, for gyro-less sensors
+        # Per sensor, as 9-tuples made once: H, M and Mᵀ (the gyro's turn into the body frame).
         self._heading = [tuple(m.reshape(9).tolist()) for m in calibration.heading]
         self._mount = [tuple(m.reshape(9).tolist()) for m in calibration.mount]
+        self._mount_t = [mat9.t(m) for m in self._mount]
 
     def reset(self):
         self.prev = None
@@ -55,11 +56,11 @@ class FrameBuilder:
     def build(self, samples):
         """samples: one RawSample per sensor (held ones repeat) -> (frame [N, 15], R_MB [N, 3, 3])."""
         rows, has_gyro = [], []
-        for s, h, m in zip(samples, self._heading, self._mount, strict=True):
+        for s, h, m, mt in zip(samples, self._heading, self._mount, self._mount_t, strict=True):
             r_is = mat9.from_quat(s.quat)
             ax, ay, az = mat9.vec(r_is, s.acc)
             free = mat9.vec(h, (ax, ay, az - G))
-            omega = mat9.vec(mat9.t(m), s.gyro) if s.gyro is not None else (0.0, 0.0, 0.0)
+            omega = mat9.vec(mt, s.gyro) if s.gyro is not None else (0.0, 0.0, 0.0)
             rows.append(mat9.mul(mat9.mul(h, r_is), m) + free + omega)
             has_gyro.append(s.gyro is not None)
         frame = torch.tensor(rows, dtype=torch.float32)

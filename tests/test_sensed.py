@@ -1,11 +1,12 @@
 """The sensed-segment post-step and the causal output filter, against hand-built poses."""
+import itertools
 import math
 
 import torch
 from dualpose.model.base import retarget, skeleton
 from dualpose.model.base.rotations import matrix_from_axis_angle, sixd_from_matrix
 from dualpose.model.output import hinge, sensed
-from dualpose.model.output.smoothing import OutputFilter, anchor
+from dualpose.model.output.smoothing import OutputFilter, anchor, step
 
 SITES = list(skeleton.layout(6))
 
@@ -159,6 +160,48 @@ def test_aligned_filter_averages_each_instant_with_its_last_forecast():
     assert f(out(2), frames=2)[:, 0].tolist() == [2.0, 2.5, 3.0]
 
 
+def test_step_cap_limits_each_joints_6d_step_and_leaves_small_steps_alone():
+    prev = torch.zeros(2, 6, dtype=torch.float64)
+    target = torch.tensor([[2.0, 0, 0, 0, 0, 0], [0, 0.3, 0, 0, 0.4, 0]], dtype=torch.float64)
+    # By hand, a = 0.4: joint 0's step 0.8 is cut to 0.2 along it; joint 1's step 0.4 * 0.5 = 0.2
+    # is exactly the cap and stays.
+    got = step(prev, target, 0.4, cap=0.2)
+    assert torch.allclose(got, torch.tensor([[0.2, 0, 0, 0, 0, 0], [0, 0.12, 0, 0, 0.16, 0]], dtype=torch.float64))
+    assert torch.allclose(step(prev, target, 0.4), 0.4 * target)              # no cap: the plain average
+    assert torch.equal(prev, torch.zeros(2, 6, dtype=torch.float64))        # inputs untouched
+
+
+def test_capped_filter_turns_a_one_frame_flip_into_a_turn_over_several_frames():
+    """The network's flips (a thigh 175 deg from one frame to the next) reach the output at most
+    cap per frame; ordinary motion, whose filtered steps are below the cap, passes as uncapped."""
+    a = sixd_from_matrix(matrix_from_axis_angle(torch.zeros(1, 3, dtype=torch.float64)))
+    b = sixd_from_matrix(matrix_from_axis_angle(torch.tensor([[0.0, 0.0, math.radians(175)]], dtype=torch.float64)))
+    capped = OutputFilter(0.4, cap=0.2)
+    shown = [capped(a)] + [capped(b) for _ in range(40)]
+    moves = [float((y - x).norm()) for x, y in itertools.pairwise(shown)]
+    assert max(moves) <= 0.2 + 1e-12
+    assert moves[0] > 0.199 and sum(m > 0.199 for m in moves) >= 5     # the flip takes several frames
+    assert float((shown[-1] - b).norm()) < 1e-6                         # and is followed in the end
+    slow = [sixd_from_matrix(matrix_from_axis_angle(torch.tensor([[0.0, 0.05 * t, 0.0]], dtype=torch.float64)))
+            for t in range(20)]                                         # 3 rad/s at 60 Hz
+    plain, capped = OutputFilter(0.4), OutputFilter(0.4, cap=0.2)
+    for x in slow:
+        assert torch.allclose(plain(x), capped(x), atol=1e-12)   # the same average, rounded another way
+
+
+def test_zero_phase_filter_has_no_lag_and_caps_each_pass():
+    from dualpose.model.root import zerophase
+    x = torch.zeros(40, 1, 6, dtype=torch.float64)
+    x[20:, 0, 0] = 1.0                                                  # a step at frame 20 of 40
+    y = zerophase.smooth(x, 0.4)[:, 0, 0]
+    # Symmetric about the step (no lag): y[20 + k] = 1 - y[19 - k]; by hand y[20] = 0.5 + 0.4 / 2.
+    assert torch.allclose(y[20:30], 1 - y[10:20].flip(0), atol=1e-12)
+    assert math.isclose(float(y[20]), 0.7, abs_tol=1e-12)
+    capped = zerophase.smooth(x * 4.0, 0.4, cap=0.2)[:, 0, 0]
+    assert float(capped.diff().abs().max()) <= 0.2 + 1e-12              # each pass moves <= cap a frame
+    assert torch.allclose(capped[20:], 4.0 - capped[:20].flip(0), atol=1e-12)   # and still no lag
+
+
 def test_anchor_moves_the_first_forecast_frames_toward_the_current_one():
     out = torch.ones(2, 31, 22, 6)
     out[:, 0] = 0.0                                   # current frame 0, every forecast frame 1
@@ -198,8 +241,8 @@ def test_live_predictor_gives_eval_outputs_with_every_output_step(cmu_clip):
     model.sensed, model.smooth, model.anchor, model.knee_hinge = "current", 0.5, 6.0, True
     imu = cmu_clip["imu"][:, [cmu_clip["sites"].index(s) for s in model.sites]].float()
     live = FastStreamingPredictor(model)
-    assert model.smooth_aligned
-    offline = OutputFilter(model.smooth, model.smooth_aligned)
+    assert model.smooth_aligned and model.max_step > 0   # the bundled filter, its step cap included
+    offline = OutputFilter(model.smooth, model.smooth_aligned, model.max_step)
     checked, passed = 0, 1
     for t in range(imu.shape[0]):
         if t == data.WINDOW + 10:   # a backlog tick: into the window, no output (the filter shifts 2)

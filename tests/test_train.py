@@ -264,6 +264,20 @@ def test_width_options_are_recorded_and_a_kept_branch_keeps_its_width(clips_dir,
     assert model.net.head.fc1.out_features == 128 and model.net.root_head.fc1.out_features == 64
 
 
+def test_eval_counts_a_pop_where_a_joint_turns_too_far_in_one_frame():
+    from dualpose.model.base.rotations import matrix_from_axis_angle
+    from dualpose.model.training import evaluate
+    deg = torch.tensor([0.0, 10.0, 100.0, 100.0, 5.0])      # joint 1's turn about z, frame by frame
+    aa = torch.zeros(5, 2, 3)
+    aa[:, 1, 2] = torch.deg2rad(deg)
+    shown = matrix_from_axis_angle(aa)
+    clip = torch.tensor([0, 0, 0, 0, 1])                      # frame 4 starts another clip
+    first, last = evaluate.turns(shown[:2], clip[:2])        # two batches, carried across
+    second, _ = evaluate.turns(shown[2:], clip[2:], last)
+    assert torch.allclose(torch.cat((first, second)), torch.tensor([0.0, 10.0, 90.0, 0.0, 0.0]), atol=1e-3)
+    assert (torch.cat((first, second)) > evaluate.POP_DEG).sum() == 1
+
+
 def test_eval_reports_each_motion_kind_and_their_macro_mean(clips_dir):
     from dualpose.addon.core import paths
     from dualpose.model.training import evaluate
@@ -274,6 +288,6 @@ def test_eval_reports_each_motion_kind_and_their_macro_mean(clips_dir):
     assert set(r["kinds"]) == kinds and len(kinds) >= 2
     assert sum(g["windows"] for g in r["kinds"].values()) == r["windows"]
     # the macro figure weighs each kind once, whatever its windows
-    for key in ("reconstruction_mm", "prediction_mm", "jitter"):
+    for key in ("reconstruction_mm", "prediction_mm", "jitter", "pops_per_min"):
         assert r["macro"][key] == pytest.approx(sum(g[key] for g in r["kinds"].values()) / len(kinds))
     assert all("translation_mm" in g and "foot_skate_mm_s" in g for g in r["kinds"].values())

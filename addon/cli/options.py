@@ -1,7 +1,7 @@
 """Training options, shared by `dualpose train` and the training child (`python -m dualpose.addon.cli.train_child`:
 the UI's Train Model, torchrun); no torch import."""
 
-from ...model.base.config import ANCHOR_FRAMES, ARCHS, SENSED_MODES, SMOOTH
+from ...model.base.config import ANCHOR_FRAMES, ARCHS, MAX_STEP, SENSED_MODES, SMOOTH
 from .argtypes import float_in, int_in
 
 
@@ -27,6 +27,8 @@ def add_train_arguments(p):
                         "(current), carried over the forecast (carry) or fading over it (decay, default)")
     p.add_argument("--smooth", type=float_in(0.01, 1.0), default=SMOOTH,
                    help=f"causal output filter: y = a x + (1 - a) y (1: off; default {SMOOTH:g})")
+    p.add_argument("--max-step", type=float_in(0.0), default=MAX_STEP, metavar="CAP",
+                   help=f"the output filter's cap on each joint's 6D step per frame (default {MAX_STEP:g}; 0: none)")
     p.add_argument("--anchor", type=float_in(0.0), default=ANCHOR_FRAMES, metavar="FRAMES",
                    help="output step: the forecast leans on the current frame over its first FRAMES frames "
                         f"(default {ANCHOR_FRAMES:g}; 0: off)")

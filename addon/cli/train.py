@@ -27,6 +27,8 @@ def add_parser(sub):
     p.add_argument("--sensed", choices=SENSED_MODES,
                    help="override the checkpoint's sensed-segment output step (ablations)")
     p.add_argument("--smooth", type=float_in(0.01, 1.0), help="override the checkpoint's output filter")
+    p.add_argument("--max-step", type=float_in(0.0), metavar="CAP",
+                   help="override the checkpoint's cap on the output filter's steps (0: none)")
     p.add_argument("--anchor", type=float_in(0.0), metavar="FRAMES",
                    help="override the checkpoint's forecast anchor (0: off)")
     p.add_argument("--knee-hinge", choices=("on", "off"),
@@ -109,6 +111,7 @@ def run_eval(args):
     model.knee_hinge = model.knee_hinge if args.knee_hinge is None else args.knee_hinge == "on"
     model.spread = model.spread if args.spread is None else args.spread == "on"
     model.smooth_aligned = model.smooth_aligned if args.smooth_aligned is None else args.smooth_aligned == "on"
+    model.max_step = model.max_step if args.max_step is None else args.max_step
     if args.bvh:
         clips = clips_from_bvh(args.bvh, model.sites, model.synthesis)
     else:

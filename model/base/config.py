@@ -26,6 +26,9 @@ ANCHOR_FRAMES = 6.0
 # The causal output filter's a (smoothing.OutputFilter: y = a x + (1 - a) y); 1: off. Chosen on
 # the validation subjects for the bundled DA-1: its jitter 1.1x the truth's (docs/benchmarks.md).
 SMOOTH = 0.4
+# The same filter's cap on each joint's 6D step per output (smoothing.step); 0: none. Chosen on the
+# validation subjects: a third less jitter for 0.3 / 0.1 mm (docs/benchmarks.md, the rate cap).
+MAX_STEP = 0.2
 
 
 def model_config(**overrides):

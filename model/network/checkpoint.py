@@ -4,7 +4,7 @@ import pathlib
 import torch
 
 from ..base import skeleton
-from ..base.config import ANCHOR_FRAMES, SMOOTH
+from ..base.config import ANCHOR_FRAMES, MAX_STEP, SMOOTH
 from ..base.errors import DualPoseError
 from ..synthesis import imu
 from .posemodel import PoseModel
@@ -22,7 +22,7 @@ def save(path, model, meta=None, optimizer=None, epoch=None, state=None):
         "sites": list(model.sites),
         "heading": model.use_heading,
         "output": {"sensed": model.sensed, "smooth": model.smooth, "anchor": model.anchor,
-                   "knee_hinge": model.knee_hinge, "spread": model.spread},
+                   "knee_hinge": model.knee_hinge, "spread": model.spread, "max_step": model.max_step},
         "skeleton": {"joints": list(skeleton.JOINTS), "parents": list(skeleton.PARENTS),
                      "offsets": [list(o) for o in skeleton.OFFSETS]},
         "state_dict": {k: v.detach().cpu() for k, v in (state or model.state_dict()).items()},
@@ -92,17 +92,19 @@ def read(path):
 
 
 def set_output(path, sensed="decay", smooth=SMOOTH, anchor=ANCHOR_FRAMES, knee_hinge=True, smooth_aligned=True,
-               spread=True):
+               spread=True, max_step=MAX_STEP):
     """Record a checkpoint's output steps (model/output/sensed.py mode and spread, smoothing.OutputFilter
-    alpha and alignment, smoothing.anchor frames, model/output/hinge.py on or off): inference-time
-    choices, so training runs without them and they are set on the best file."""
+    alpha, alignment and step cap, smoothing.anchor frames, model/output/hinge.py on or off):
+    inference-time choices, so training runs without them and they are set on the best file."""
     from ..output import sensed as sensed_steps
-    if sensed not in sensed_steps.MODES or not 0.0 < float(smooth) <= 1.0 or not float(anchor) >= 0.0:
-        raise DualPoseError(f"output steps: sensed must be one of {sensed_steps.MODES}, smooth in (0, 1] "
-                            "and anchor >= 0 frames")
+    if sensed not in sensed_steps.MODES or not 0.0 < float(smooth) <= 1.0 or not float(anchor) >= 0.0 \
+            or not float(max_step) >= 0.0:
+        raise DualPoseError(f"output steps: sensed must be one of {sensed_steps.MODES}, smooth in (0, 1], "
+                            "anchor >= 0 frames and max_step >= 0")
     ckpt = read(path)
     ckpt["output"] = {"sensed": sensed, "smooth": float(smooth), "anchor": float(anchor),
-                      "knee_hinge": bool(knee_hinge), "smooth_aligned": bool(smooth_aligned), "spread": bool(spread)}
+                      "knee_hinge": bool(knee_hinge), "smooth_aligned": bool(smooth_aligned), "spread": bool(spread),
+                      "max_step": float(max_step)}
     from ..base import files
     return files.save_torch(ckpt, pathlib.Path(path))
 
@@ -131,6 +133,7 @@ def load(path, sites=None, device="cpu"):
     model.knee_hinge = bool(output.get("knee_hinge", False))   # nor the hinge
     model.smooth_aligned = bool(output.get("smooth_aligned", False))   # nor the aligned filter
     model.spread = bool(output.get("spread", False))   # nor the spread correction
+    model.max_step = float(output.get("max_step", 0.0))   # nor the filter's step cap
     from .networks import forget_folds
     forget_folds(model)
     return model.to(device).eval(), ckpt

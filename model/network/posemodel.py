@@ -33,6 +33,7 @@ class PoseModel(nn.Module):
         self.sensed, self.smooth, self.anchor, self.knee_hinge = "off", 1.0, 0.0, False
         self.spread = False   # sensed.SPREAD: the head's and forearms' corrections shared up their chains
         self.smooth_aligned = False
+        self.max_step = 0.0   # smoothing.step's cap
 
     def normalise(self, x):
         h = None

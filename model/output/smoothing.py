@@ -28,8 +28,21 @@ def anchor_weights(length, frames, dtype=torch.float32, device="cpu"):
     return _WEIGHTS[key]
 
 
+def step(prev, target, alpha, cap=0.0):
+    """prev + alpha (target - prev) along the last dim (6D), each step at most ``cap`` long (0: no
+    limit). The cap turns the network's one-frame flips between two poses (a thigh turned 175 deg
+    from one frame to the next on HDM05's squats and lying down) into a turn over several frames:
+    ordinary motion's filtered steps stay far below it (docs/benchmarks.md, the rate cap)."""
+    if not cap:
+        return prev.mul(1.0 - alpha).add_(target, alpha=alpha)
+    out = (target - prev).mul_(alpha)
+    length = torch.linalg.vector_norm(out, dim=-1, keepdim=True)
+    return out.mul_((cap / length.clamp_min(1e-12)).clamp_max_(1.0)).add_(prev)
+
+
 class OutputFilter:
-    """Exponential average of successive outputs [1 + future, J, 6]: y = a x + (1 - a) y.
+    """Exponential average of successive outputs [1 + future, J, 6]: y = a x + (1 - a) y, each
+    joint's 6D step at most ``cap`` per output (``step``).
 
     6D vectors average well (Gram-Schmidt re-orthonormalises them), and being causal it adds
     no look-ahead. alpha = 1 passes outputs through unchanged. ``aligned``: each frame is
@@ -39,26 +52,27 @@ class OutputFilter:
     forecast of now instead of lagging behind (docs/benchmarks.md, output filter).
     """
 
-    def __init__(self, alpha=1.0, aligned=False):
-        self.alpha, self.aligned = float(alpha), bool(aligned)
+    def __init__(self, alpha=1.0, aligned=False, cap=0.0):
+        self.alpha, self.aligned, self.cap = float(alpha), bool(aligned), float(cap)
         self.state = None
 
     @classmethod
     def of(cls, model):
-        """The filter a model's checkpoint records (alpha and alignment; none for a bare module)."""
-        return cls(getattr(model, "smooth", 1.0), getattr(model, "smooth_aligned", False))
+        """The filter a model's checkpoint records (alpha, alignment and cap; none for a bare module)."""
+        return cls(getattr(model, "smooth", 1.0), getattr(model, "smooth_aligned", False),
+                   getattr(model, "max_step", 0.0))
 
     def reset(self):
         self.state = None
 
     def __call__(self, out, frames=1):
         """out [1 + future, ...]; frames: how many frames passed since the last output."""
-        if self.alpha >= 1.0 or self.state is None:
+        if (self.alpha >= 1.0 and not self.cap) or self.state is None:
             self.state = out.clone()
             return self.state.clone()
         prev = self.state
         if self.aligned and frames > 0:
             n = min(int(frames), prev.shape[0] - 1)
             prev = torch.cat((prev[n:], prev[-1:].expand(n, *prev.shape[1:])), 0)
-        self.state = prev.mul(1.0 - self.alpha).add_(out, alpha=self.alpha)
+        self.state = step(prev, out, self.alpha, self.cap)
         return self.state.clone()

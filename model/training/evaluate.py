@@ -14,6 +14,9 @@ from . import data
 from .bench import benchmark_inference
 
 HORIZONS = (5, 10, 20, 30)
+# A pop: a shown frame in which some joint's local rotation turns more than this from the frame
+# before (about 2700 deg/s at 60 Hz: no limb turns that fast; the network switching poses does).
+POP_DEG = 45.0
 
 
 def _err(a, b):
@@ -51,7 +54,7 @@ def evaluate(model, clips, batch=256, runs=200, threads=2, groups=True):
 
 # The figures averaged over motion kinds (each kind counts once, whatever its windows).
 MACRO = ("reconstruction_mm", "prediction_mm", "zero_velocity_mm", "hold_reconstruction_mm", "jitter",
-         "jitter_truth", "translation_mm", "foot_skate_mm_s", "foot_skate_truth_mm_s")
+         "jitter_truth", "pops_per_min", "translation_mm", "foot_skate_mm_s", "foot_skate_truth_mm_s")
 
 
 def _mean(values):
@@ -78,9 +81,9 @@ def _per_window(model, clips, batch):
     if len(windows) == 0:
         raise ValueError("no evaluation windows: clips need at least 80 frames at 60 Hz")
     model.eval()
-    rows = {k: [] for k in ("rec", "pred", "hold", "angle", "zero", "const", "joints", "clip")}
+    rows = {k: [] for k in ("rec", "pred", "hold", "angle", "zero", "const", "joints", "clip", "turn")}
     recon, truth = {}, {}
-    smoother, last_clip = OutputFilter.of(model), None
+    smoother, last_clip, last_shown = OutputFilter.of(model), None, None
     for lo in range(0, len(windows), batch):
         ids = list(range(lo, min(lo + batch, len(windows))))
         x, rot, pos, prev = windows.batch(ids)
@@ -91,7 +94,8 @@ def _per_window(model, clips, batch):
                 smoother.reset()
                 last_clip = clip
             out[i] = smoother(out[i])
-        pred, glob = fk.canonical_fk(matrix_from_sixd(out))
+        local = matrix_from_sixd(out)
+        pred, glob = fk.canonical_fk(local)
         _, true_glob = fk.canonical_fk(rot)
         e = _err(pred, pos) * 1000.0                          # [B, 31, J] mm
         cur = pos[:, :1]
@@ -104,11 +108,24 @@ def _per_window(model, clips, batch):
         rows["const"].append(_err(const, pos[:, 1:]).mean((-1, -2)) * 1000.0)
         rows["hold"].append(_err(pred[:, :1], pos[:, 1:]).mean(-1) * 1000.0)   # [B, 30]
         rows["joints"].append(e[:, 0])
-        rows["clip"].append(torch.tensor([windows.index[w][0] for w in ids]))
+        clip_ids = torch.tensor([windows.index[w][0] for w in ids])
+        rows["clip"].append(clip_ids)
+        turn, last_shown = turns(local[:, 0], clip_ids, last_shown)
+        rows["turn"].append(turn)
         for i, wid in enumerate(ids):
             recon.setdefault(windows.index[wid][0], []).append(pred[i, 0])
             truth.setdefault(windows.index[wid][0], []).append(pos[i, 0])
     return {k: torch.cat(v) for k, v in rows.items()}, recon, truth
+
+
+def turns(shown, clip_ids, last=None):
+    """Each shown frame's largest joint turn (degrees) from the frame before, 0 on a clip's first
+    frame: shown [B, J, 3, 3] local rotations in order, clip_ids [B]; ``last`` (clip id, [1, J, 3, 3])
+    carries the previous batch's last frame. Returns (turn [B], the new ``last``)."""
+    last_clip, before = last or (-1, shown[:1])
+    turn = _angle(torch.cat((before, shown[:-1])), shown).amax(-1)
+    same = torch.cat((torch.tensor([last_clip]), clip_ids[:-1])) == clip_ids
+    return torch.where(same, turn, torch.zeros_like(turn)), (int(clip_ids[-1]), shown[-1:])
 
 
 def _summary(rows, recon, truth, mask):
@@ -122,6 +139,7 @@ def _summary(rows, recon, truth, mask):
         "angle_deg": float(rows["angle"][mask].mean()),
         "jitter": _jitter({c: recon[c] for c in clips}),
         "jitter_truth": _jitter({c: truth[c] for c in clips}),
+        "pops_per_min": float((rows["turn"][mask] > POP_DEG).sum()) * 3600.0 / max(int(mask.sum()), 1),
         "zero_velocity_mm": float(rows["zero"][mask].mean()),
         "constant_velocity_mm": float(rows["const"][mask].mean()),
         "hold_reconstruction_mm": float(held.mean()),
@@ -154,8 +172,9 @@ def table(report):
     lines = [f"{k:24s} {v:10.2f}" if isinstance(v, float) else f"{k:24s} {v!s:>10}" for k, v in rows]
     if report.get("kinds"):
         lines.append(f"{'kind':14s} {'windows':>8s} {'recon':>8s} {'pred':>8s} {'hold':>8s} {'zero-v':>8s} "
-                     f"{'jitter':>8s} {'truth':>8s} {'transl':>8s}")
+                     f"{'jitter':>8s} {'truth':>8s} {'pops/min':>8s} {'transl':>8s}")
         lines += [f"{k:14s} {g['windows']:8d} {g['reconstruction_mm']:8.1f} {g['prediction_mm']:8.1f} "
                   f"{g['hold_reconstruction_mm']:8.1f} {g['zero_velocity_mm']:8.1f} {g['jitter']:8.0f} "
-                  f"{g['jitter_truth']:8.0f} {g['translation_mm']:8.0f}" for k, g in report["kinds"].items()]
+                  f"{g['jitter_truth']:8.0f} {g['pops_per_min']:8.1f} {g['translation_mm']:8.0f}"
+                  for k, g in report["kinds"].items()]
     return "\n".join(lines)

@@ -14,7 +14,7 @@ import time
 import torch
 
 from ..base import dataset, files, fk, skeleton
-from ..base.config import ANCHOR_FRAMES, SMOOTH
+from ..base.config import ANCHOR_FRAMES, MAX_STEP, SMOOTH
 from ..base.constants import FUTURE, WINDOW
 from ..base.errors import DualPoseError
 from ..base.rotations import matrix_from_sixd
@@ -97,6 +97,7 @@ class Recipe:
     anchor: int = ANCHOR_FRAMES
     knee_hinge: bool = True
     spread: bool = True
+    max_step: float = MAX_STEP
 
     @classmethod
     def from_args(cls, args):
@@ -110,7 +111,7 @@ class Recipe:
                    mirrored=not args.no_mirror, noise=not args.no_noise, time_warp=tuple(args.time_warp),
                    body_scale=args.body_scale, rot_weight=args.rot_weight, sensed_weight=args.sensed_weight,
                    through_output=args.through_output, sensed=args.sensed, smooth=args.smooth, anchor=args.anchor,
-                   knee_hinge=not args.no_knee_hinge, spread=not args.no_spread)
+                   knee_hinge=not args.no_knee_hinge, spread=not args.no_spread, max_step=args.max_step)
 
 
 def train(data_dirs, out, recipe=None, *, device="cpu", resume=None, progress=None, threads=None,
@@ -229,7 +230,7 @@ def train(data_dirs, out, recipe=None, *, device="cpu", resume=None, progress=No
     if rank == 0 and branch:
         _put_root_branch(out, *branch)
     if rank == 0:
-        checkpoint.set_output(out, r.sensed, r.smooth, r.anchor, r.knee_hinge, spread=r.spread)
+        checkpoint.set_output(out, r.sensed, r.smooth, r.anchor, r.knee_hinge, spread=r.spread, max_step=r.max_step)
     summary = {"out": out, "best_val": best, "history": history, "train_windows": len(train_set),
                "val_windows": len(val_set), "seconds": round(time.perf_counter() - t0, 1), "world": world,
                "skipped": skipped, "short_clips_padded": meta["short_clips_padded"]}

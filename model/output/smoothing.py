@@ -36,8 +36,7 @@ def step(prev, target, alpha, cap=0.0):
     if not cap:
         return prev.mul(1.0 - alpha).add_(target, alpha=alpha)
     out = (target - prev).mul_(alpha)
-    length = torch.linalg.vector_norm(out, dim=-1, keepdim=True)
-    return out.mul_((cap / length.clamp_min(1e-12)).clamp_max_(1.0)).add_(prev)
+    return torch.renorm(out.view(-1, out.shape[-1]), 2, 0, cap).view_as(out).add_(prev)
 
 
 class OutputFilter:

@@ -178,8 +178,9 @@ def train(data_dirs, out, recipe=None, *, device="cpu", resume=None, progress=No
         for step in range(per_epoch):
             lo = (step * world + rank) * r.batch
             loss, pos_loss = _batch_loss(r, net, train_set, order[lo:lo + r.batch], g, sites, joints, device)
-            if not math.isfinite(loss.item()):   # a diverged run is never saved as a model
-                raise DualPoseError(f"training diverged: the loss is {float(loss)} at epoch {epoch + 1}, step "
+            value = loss.item()
+            if not math.isfinite(value):   # a diverged run is never saved as a model
+                raise DualPoseError(f"training diverged: the loss is {value} at epoch {epoch + 1}, step "
                                     f"{step + 1} (check --rot-weight and the data for NaN/inf); nothing saved "
                                     "from this epoch")
             opt.zero_grad(set_to_none=True)

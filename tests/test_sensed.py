@@ -1,5 +1,4 @@
 """The sensed-segment post-step and the causal output filter, against hand-built poses."""
-import itertools
 import math
 
 import torch
@@ -160,33 +159,61 @@ def test_aligned_filter_averages_each_instant_with_its_last_forecast():
     assert f(out(2), frames=2)[:, 0].tolist() == [2.0, 2.5, 3.0]
 
 
-def test_step_cap_limits_each_joints_6d_step_and_leaves_small_steps_alone():
-    prev = torch.zeros(2, 6, dtype=torch.float64)
-    target = torch.tensor([[2.0, 0, 0, 0, 0, 0], [0, 0.3, 0, 0, 0.4, 0]], dtype=torch.float64)
-    # By hand, a = 0.4: joint 0's step 0.8 is cut to 0.2 along it; joint 1's step 0.4 * 0.5 = 0.2
-    # is exactly the cap and stays.
+def _about_z(deg):
+    """6D of rotations about z by ``deg`` (a list), [len, 1, 6]."""
+    aa = torch.zeros(len(deg), 1, 3, dtype=torch.float64)
+    aa[:, 0, 2] = torch.deg2rad(torch.tensor(deg, dtype=torch.float64))
+    return sixd_from_matrix(matrix_from_axis_angle(aa))
+
+
+def _z_deg(d):
+    """The angle about z (degrees) of 6D rotations about z."""
+    return torch.rad2deg(torch.atan2(d[..., 1], d[..., 0]))
+
+
+def test_orthonormal_sixd_is_the_rotation_gram_schmidt_gives():
+    from dualpose.model.base.rotations import matrix_from_sixd, orthonormal_sixd
+    d = torch.randn(31, 22, 6, generator=torch.Generator().manual_seed(3), dtype=torch.float64)
+    got = orthonormal_sixd(d)
+    assert torch.allclose(got, sixd_from_matrix(matrix_from_sixd(d)), atol=1e-12)
+    assert torch.allclose(got.unflatten(-1, (2, 3)).norm(dim=-1), torch.ones(31, 22, 2, dtype=torch.float64))
+    assert float((got[..., :3] * got[..., 3:]).sum(-1).abs().max()) < 1e-12   # the columns orthogonal
+
+
+def test_capped_step_by_hand():
+    prev, target = _about_z([0.0, 0.0]), _about_z([175.0, 5.0])
     got = step(prev, target, 0.4, cap=0.2)
-    assert torch.allclose(got, torch.tensor([[0.2, 0, 0, 0, 0, 0], [0, 0.12, 0, 0, 0.16, 0]], dtype=torch.float64))
-    assert torch.allclose(step(prev, target, 0.4), 0.4 * target)              # no cap: the plain average
-    assert torch.equal(prev, torch.zeros(2, 6, dtype=torch.float64))        # inputs untouched
+    # By hand: from R_z(0) toward R_z(t) the 6D difference is (cos t - 1, sin t, 0, -sin t, cos t - 1, 0),
+    # L = 2 sqrt(2) sin(t / 2) long. For t = 175 deg, 0.4 L = 1.13 is cut to 0.2, and both columns
+    # turn alike, so the step made orthonormal is R_z(phi), phi = atan2(0.2 sin t / L, 1 + 0.2 (cos t - 1) / L):
+    # 0.41 deg, a flip barely followed. For t = 5 deg, 0.4 L = 0.12 is under the cap: the plain
+    # average made orthonormal, atan2(0.4 sin t, 1 + 0.4 (cos t - 1)).
+    t = math.radians(175.0)
+    n = 2 * math.sqrt(2) * math.sin(t / 2)
+    phi = math.degrees(math.atan2(0.2 * math.sin(t) / n, 1 + 0.2 * (math.cos(t) - 1) / n))
+    small = math.degrees(math.atan2(0.4 * math.sin(math.radians(5)), 1 + 0.4 * (math.cos(math.radians(5)) - 1)))
+    assert torch.allclose(_z_deg(got)[:, 0], torch.tensor([phi, small], dtype=torch.float64), atol=1e-9)
+    assert 0.40 < phi < 0.42 and torch.allclose(got, _about_z([phi, small]), atol=1e-12)   # a rotation
+    assert torch.allclose(step(prev, target, 0.4), 0.6 * prev + 0.4 * target)             # no cap: the plain average
+    assert torch.equal(prev, _about_z([0.0, 0.0]))                                        # inputs untouched
 
 
 def test_capped_filter_turns_a_one_frame_flip_into_a_turn_over_several_frames():
-    """The network's flips (a thigh 175 deg from one frame to the next) reach the output at most
-    cap per frame; ordinary motion, whose filtered steps are below the cap, passes as uncapped."""
-    a = sixd_from_matrix(matrix_from_axis_angle(torch.zeros(1, 3, dtype=torch.float64)))
-    b = sixd_from_matrix(matrix_from_axis_angle(torch.tensor([[0.0, 0.0, math.radians(175)]], dtype=torch.float64)))
+    """The network's flips (a thigh 175 deg from one frame to the next) reach the output as a turn
+    over several frames that never snaps; ordinary motion passes as through the plain filter."""
+    from dualpose.model.base.rotations import matrix_from_sixd
+    a, b = _about_z([0.0]), _about_z([175.0])
     capped = OutputFilter(0.4, cap=0.2)
-    shown = [capped(a)] + [capped(b) for _ in range(40)]
-    moves = [float((y - x).norm()) for x, y in itertools.pairwise(shown)]
-    assert max(moves) <= 0.2 + 1e-12
-    assert moves[0] > 0.199 and sum(m > 0.199 for m in moves) >= 5     # the flip takes several frames
-    assert float((shown[-1] - b).norm()) < 1e-6                         # and is followed in the end
-    slow = [sixd_from_matrix(matrix_from_axis_angle(torch.tensor([[0.0, 0.05 * t, 0.0]], dtype=torch.float64)))
-            for t in range(20)]                                         # 3 rad/s at 60 Hz
+    shown = _z_deg(torch.stack([capped(a)] + [capped(b) for _ in range(90)])).flatten()   # degrees
+    turns = shown.diff()
+    assert float(turns.min()) >= 0.0 and float(turns.max()) < 12.0                # one way, never a snap
+    assert int((turns > 1.0).sum()) >= 10                                        # the flip takes many frames
+    assert abs(float(shown[-1]) - 175.0) < 1e-3                                  # and is followed in the end
+    slow = [_about_z([3.0 * t]) for t in range(20)]                               # 180 deg/s at 60 Hz
     plain, capped = OutputFilter(0.4), OutputFilter(0.4, cap=0.2)
     for x in slow:
-        assert torch.allclose(plain(x), capped(x), atol=1e-12)   # the same average, rounded another way
+        p, c = matrix_from_sixd(plain(x)), matrix_from_sixd(capped(x))
+        assert float((p - c).abs().max()) < 1e-3   # the average kept on the rotations: the same pose
 
 
 def test_zero_phase_filter_has_no_lag_and_caps_each_pass():
@@ -197,9 +224,10 @@ def test_zero_phase_filter_has_no_lag_and_caps_each_pass():
     # Symmetric about the step (no lag): y[20 + k] = 1 - y[19 - k]; by hand y[20] = 0.5 + 0.4 / 2.
     assert torch.allclose(y[20:30], 1 - y[10:20].flip(0), atol=1e-12)
     assert math.isclose(float(y[20]), 0.7, abs_tol=1e-12)
-    capped = zerophase.smooth(x * 4.0, 0.4, cap=0.2)[:, 0, 0]
-    assert float(capped.diff().abs().max()) <= 0.2 + 1e-12              # each pass moves <= cap a frame
-    assert torch.allclose(capped[20:], 4.0 - capped[:20].flip(0), atol=1e-12)   # and still no lag
+    flip = _about_z([0.0] * 20 + [170.0] * 20)                           # a flip at frame 20
+    angle = _z_deg(zerophase.smooth(flip, 0.4, cap=0.2))[:, 0]
+    assert float(angle.diff().abs().max()) < 12.0                       # no snap
+    assert torch.allclose(angle[20:], 170.0 - angle[:20].flip(0), atol=1e-9)   # and still no lag
 
 
 def test_anchor_moves_the_first_forecast_frames_toward_the_current_one():

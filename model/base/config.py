@@ -27,7 +27,7 @@ ANCHOR_FRAMES = 6.0
 # the validation subjects for the bundled DA-1: its jitter 1.1x the truth's (docs/benchmarks.md).
 SMOOTH = 0.4
 # The same filter's cap on each joint's 6D step per output (smoothing.step); 0: none. Chosen on the
-# validation subjects: a third less jitter for 0.3 / 0.1 mm (docs/benchmarks.md, the rate cap).
+# validation subjects: no one-frame pops left, a third less jitter, for 0.4 / 0.1 mm (docs/benchmarks.md).
 MAX_STEP = 0.2
 
 

@@ -132,6 +132,15 @@ def matrix_from_sixd(d):
     return torch.stack((x, y, z), -1)
 
 
+def orthonormal_sixd(d):
+    """The 6D of matrix_from_sixd(d) (its first two columns), in fewer ops: the live filter runs it
+    on every tick."""
+    a, b = d[..., :3], d[..., 3:]
+    x = a / torch.linalg.vector_norm(a, dim=-1, keepdim=True).clamp_min_(1e-12)
+    y = torch.addcmul(b, x, (x * b).sum(-1, keepdim=True), value=-1.0)
+    return torch.cat((x, y.div_(torch.linalg.vector_norm(y, dim=-1, keepdim=True).clamp_min_(1e-12))), -1)
+
+
 def rotation_between(u, v):
     """Smallest rotation taking direction u onto direction v."""
     u = torch.nn.functional.normalize(u, dim=-1)

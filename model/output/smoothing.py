@@ -2,6 +2,8 @@
 and the forecast's anchor to the current frame."""
 import torch
 
+from ..base.rotations import orthonormal_sixd
+
 
 def anchor(out, frames):
     """Forecast frame k of out [..., 1 + future, J, 6] moved toward the current frame (index 0):
@@ -29,14 +31,17 @@ def anchor_weights(length, frames, dtype=torch.float32, device="cpu"):
 
 
 def step(prev, target, alpha, cap=0.0):
-    """prev + alpha (target - prev) along the last dim (6D), each step at most ``cap`` long (0: no
-    limit). The cap turns the network's one-frame flips between two poses (a thigh turned 175 deg
-    from one frame to the next on HDM05's squats and lying down) into a turn over several frames:
-    ordinary motion's filtered steps stay far below it (docs/benchmarks.md, the rate cap)."""
+    """prev + alpha (target - prev) along the last dim (6D); with a ``cap`` (0: none), each step at
+    most that long and the result made a rotation again (orthonormal columns). The network's
+    one-frame flips between two poses (a thigh turned 175 deg from one frame to the next on
+    HDM05's squats and lying down) then become a turn over several frames: a capped step from
+    a rotation toward a far one moves little and, kept on the rotations, never passes through
+    the short, degenerate average half-way that Gram-Schmidt would snap. Ordinary motion's
+    steps stay below the cap (docs/benchmarks.md, the step cap)."""
     if not cap:
         return prev.mul(1.0 - alpha).add_(target, alpha=alpha)
     out = (target - prev).mul_(alpha)
-    return torch.renorm(out.view(-1, out.shape[-1]), 2, 0, cap).view_as(out).add_(prev)
+    return orthonormal_sixd(torch.renorm(out.view(-1, out.shape[-1]), 2, 0, cap).view_as(out).add_(prev))
 
 
 class OutputFilter:

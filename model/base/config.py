@@ -27,8 +27,8 @@ ANCHOR_FRAMES = 6.0
 # the validation subjects for the bundled DA-1: its jitter 1.1x the truth's (docs/benchmarks.md).
 SMOOTH = 0.4
 # The same filter's cap on each joint's 6D step per output (smoothing.step); 0: none. Chosen on the
-# validation subjects: no one-frame pops left, a third less jitter, for 0.4 / 0.1 mm (docs/benchmarks.md).
-MAX_STEP = 0.2
+# validation subjects and checked on Bandai: pops -88 % and -78 %, for <= 0.4 mm (docs/benchmarks.md).
+MAX_STEP = 0.4
 
 
 def model_config(**overrides):

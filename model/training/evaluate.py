@@ -7,6 +7,7 @@ import math
 import torch
 
 from ..base import fk, skeleton
+from ..base.constants import RATE
 from ..base.rotations import matrix_from_sixd
 from ..output.smoothing import OutputFilter
 from ..root import rootmetrics
@@ -139,7 +140,7 @@ def _summary(rows, recon, truth, mask):
         "angle_deg": float(rows["angle"][mask].mean()),
         "jitter": _jitter({c: recon[c] for c in clips}),
         "jitter_truth": _jitter({c: truth[c] for c in clips}),
-        "pops_per_min": float((rows["turn"][mask] > POP_DEG).sum()) * 3600.0 / max(int(mask.sum()), 1),
+        "pops_per_min": float((rows["turn"][mask] > POP_DEG).sum()) * RATE * 60.0 / max(int(mask.sum()), 1),
         "zero_velocity_mm": float(rows["zero"][mask].mean()),
         "constant_velocity_mm": float(rows["const"][mask].mean()),
         "hold_reconstruction_mm": float(held.mean()),
@@ -150,7 +151,7 @@ def _summary(rows, recon, truth, mask):
     }
 
 
-def _jitter(recon, fps=60.0):
+def _jitter(recon, fps=RATE):
     """Mean jerk (m/s^3) of the reconstructed joints along each clip, as TransPose reports it."""
     total, count = 0.0, 0
     for seq in recon.values():

@@ -2,7 +2,8 @@
 import torch
 
 from ...model.base import skeleton
-from ...model.base.retarget import Retarget
+from ...model.base.errors import DualPoseError
+from ...model.base.retarget import Retarget, tpose_like
 from . import animdata, rig
 
 
@@ -17,15 +18,30 @@ class Binding:
         names = list(dict.fromkeys(b for b in self.bones if b))
         self.reference = rest_matrices(obj, names)
         self.reference_pose = "rest"
-        if degenerate_rest(self.reference, self.joint_map["left_hip"], self.joint_map["left_knee"]) \
-                and animdata.action_of(obj) is not None:
+        why = self._unusable_rest(names)
+        if why:
+            if animdata.action_of(obj) is None:
+                raise DualPoseError(f"'{obj.name}': the rest pose is not a T-pose ({why}) and the armature has no "
+                                    "action to take a reference pose from: assign its action, or pose it in a "
+                                    "T-pose and apply that as the rest (Pose > Apply > Apply Pose as Rest Pose)")
             self.reference = first_frame_matrices(obj, names)
-            self.reference_pose = "first frame (degenerate rest pose)"
+            self.reference_pose = f"first frame (rest pose not a T-pose: {why})"
         self.rest_world = torch.stack([self.reference[b] if b else torch.eye(4, dtype=torch.float64)
                                        for b in self.bones])
         self.rest_rot = torch.stack([_rotation_part(m) for m in self.rest_world])
         self.rest_head = self.rest_world[:, :3, 3]
         self.retarget = Retarget(self.rest_rot, self.rest_head, self.mapped)
+
+
+    def _unusable_rest(self, names):
+        """Why the rest pose cannot be the reference (None when it can): the joints' directions
+        carry the alignment, so the rest must be a T- or A-pose; else the first frame serves."""
+        if degenerate_rest(self.reference, self.joint_map["left_hip"], self.joint_map["left_knee"]):
+            return "the thighs do not point down"
+        heads = torch.stack([self.reference[b][:3, 3] if b else torch.zeros(3, dtype=torch.float64)
+                             for b in self.bones])
+        ok, (what, deg) = tpose_like(heads, self.mapped)
+        return None if ok else f"{what} {deg:.0f} degrees off"
 
 
 def rest_matrices(obj, names):

@@ -9,6 +9,8 @@ rotation taking the canonical rest segment onto the rig's rest segment
 (handles T-pose vs A-pose and bone rolls). Rest poses are never changed.
 The inverse, Q -> P_b, drives a rig from canonical rotations.
 """
+import math
+
 import torch
 
 from . import skeleton
@@ -41,6 +43,64 @@ def body_frame(left_hip, right_hip):
     return torch.stack((left, -forward, up), -1)
 
 
+LIMIT_DEG = 60.0   # a T- or A-pose rest keeps every segment within this of the canonical T-pose
+
+
+TORSO_DEG = 45.0
+
+
+def rig_directions(rest_head, mapped, B, canon):
+    """[J, 3] unit direction of each joint's segment on the rig (the canonical one, turned by B,
+    where the rig has none). The pelvis reads the torso's direction when its own short segment
+    departs from it by over TORSO_DEG: ACCAD's lumbar joint sits 7 cm behind the hips, level
+    with them, which read as a pelvis turned 90 degrees."""
+    def segment(j, c):
+        if mapped[j] and mapped[c]:
+            d = rest_head[c] - rest_head[j]
+            if d.norm() > 1e-6:
+                return d / d.norm()
+        return None
+
+    dirs = []
+    for j, name in enumerate(skeleton.JOINTS):
+        child = skeleton.SEGMENT_CHILD.get(name)
+        d = segment(j, skeleton.INDEX[child]) if child else None
+        dirs.append(d if d is not None else B @ canon[j])
+    pelvis, torso = skeleton.INDEX["pelvis"], segment(0, skeleton.INDEX["neck"])
+    if torso is not None and float(dirs[pelvis] @ torso) < math.cos(math.radians(TORSO_DEG)):
+        dirs[pelvis] = torso
+    return torch.stack(dirs)
+
+
+def departures(rest_head, mapped):
+    """{what: degrees} the rest pose departs from the canonical T-pose, in the rig's body frame:
+    each mapped segment's direction, and the shoulders' left-right axis against the hips' (a rest
+    twisted about the spine). ACCAD's zero pose lies along +X with the chest turned 180 degrees."""
+    B = body_frame(rest_head[skeleton.INDEX["left_hip"]], rest_head[skeleton.INDEX["right_hip"]])
+    canon = B @ canonical_directions(rest_head.dtype).T
+    dirs = rig_directions(rest_head, mapped, B, canonical_directions(rest_head.dtype))
+    out = {name: _degrees(dirs[j], canon[:, j]) for j, name in enumerate(skeleton.JOINTS)
+           if mapped[j] and skeleton.SEGMENT_CHILD.get(name)}
+    for left, right in (("left_shoulder", "right_shoulder"), ("left_collar", "right_collar")):
+        li, ri = skeleton.INDEX[left], skeleton.INDEX[right]
+        if mapped[li] and mapped[ri] and (rest_head[li] - rest_head[ri]).norm() > 1e-6:
+            out["shoulder axis"] = _degrees(rest_head[li] - rest_head[ri], B[:, 0])
+            break
+    return out
+
+
+def _degrees(u, v):
+    cos = float(u @ v) / max(float(u.norm() * v.norm()), 1e-12)
+    return float(torch.tensor(max(-1.0, min(1.0, cos))).acos().rad2deg())
+
+
+def tpose_like(rest_head, mapped):
+    """(ok, worst): whether the rest can be the reference pose, and its worst departure."""
+    dep = departures(rest_head, mapped)
+    worst = max(dep.items(), key=lambda kv: kv[1]) if dep else ("", 0.0)
+    return worst[1] <= LIMIT_DEG, worst
+
+
 class Retarget:
     """Maps one rig's mapped bones to and from the canonical skeleton.
 
@@ -55,22 +115,9 @@ class Retarget:
         dtype = rest_rot.dtype
         self.B = body_frame(rest_head[skeleton.INDEX["left_hip"]], rest_head[skeleton.INDEX["right_hip"]])
         canon = canonical_directions(dtype)
-        rig_dirs = self._rig_directions(rest_head, canon)
+        rig_dirs = rig_directions(rest_head, self.mapped, self.B, canon)
         self.A = rotation_between(canon, rig_dirs @ self.B)   # both in the canonical body frame
         self.C = self.B @ self.A                               # rest-to-canonical per joint
-
-    def _rig_directions(self, rest_head, canon):
-        dirs = []
-        for j, name in enumerate(skeleton.JOINTS):
-            child = skeleton.SEGMENT_CHILD.get(name)
-            c = skeleton.INDEX[child] if child else None
-            if self.mapped[j] and c is not None and self.mapped[c]:
-                d = rest_head[c] - rest_head[j]
-                if d.norm() > 1e-6:
-                    dirs.append(d / d.norm())
-                    continue
-            dirs.append(self.B @ canon[j])  # no rig segment: take the canonical one
-        return torch.stack(dirs)
 
     def global_rotations(self, pose_rot):
         """pose_rot [T, J, 3, 3] world rotations of mapped bones -> canonical Q [T, J, 3, 3]."""

@@ -33,17 +33,22 @@ ATTRIBUTION = {
     "CC-BY-SA": "The data used in this project was obtained from HDM05 (M. Müller, T. Röder, M. Clausen, "
                 "B. Eberhardt, B. Krüger, A. Weber: Documentation Mocap Database HDM05, Universität Bonn, "
                 "CG-2007-2, 2007), under CC BY-SA 3.0.",
+    "CC-BY": "Motion capture data: ACCAD Open Motion Project, The Ohio State University, CC BY 3.0.",
     "CC-BY-NC": "Bandai Namco Research Motion Dataset, (c) 2022 Bandai Namco Research Inc., CC BY-NC 4.0 "
                 "(non-commercial only).",
 }
 
 
 def licence_tag(path):
-    """The terms a clip's motion comes under: Bandai's set is non-commercial, HDM05 share-alike."""
+    """The terms a clip's motion comes under: Bandai's set is non-commercial, HDM05 share-alike,
+    ACCAD's Open Motion Project (files named by performer, Male2_A1_Stand.bvh) attribution only."""
     path = str(path).lower()
+    name = pathlib.Path(path).name
     if "bandai" in path:
         return "CC-BY-NC"
-    return "CC-BY-SA" if "hdm05" in path or pathlib.Path(path).name.startswith("hdm_") else "CMU"
+    if "hdm05" in path or name.startswith("hdm_"):
+        return "CC-BY-SA"
+    return "CC-BY" if "accad" in path or re.match(r"(fe)?male\d+_", name) else "CMU"
 
 
 NAME_BYTES = 249   # 255 bytes a file name may take, less ".pt" and a "-99" suffix (unique_names)

@@ -1,13 +1,18 @@
 """Rig <-> canonical skeleton, in world space from rest-relative rotations.
 
 For canonical joint j played by rig bone b:
-  G_j(t) = P_b(t) R_b^T                 the bone's rotation away from its rest, world frame
-  Q_j(t) = G_j(t) B A_j                 canonical global rotation
-where B turns the canonical body frame (left +X, facing -Y, up +Z) into the
-rig's rest body frame (handles rigs facing +Y), and A_j is the smallest
-rotation taking the canonical rest segment onto the rig's rest segment
-(handles T-pose vs A-pose and bone rolls). Rest poses are never changed.
-The inverse, Q -> P_b, drives a rig from canonical rotations.
+  G_j(t) = P_b(t) R_b^T                 the bone's rotation away from its reference, world frame
+  Q_j(t) = G_j(t) C_j                   canonical global rotation
+  C_j = S_j C_parent(j), C_root = S_0 B
+where B turns the canonical body frame (left +X, facing -Y, up +Z) into the rig's body frame
+(handles rigs facing +Y), and S_j is the smallest rotation taking the canonical segment, turned
+by its parent's C, onto the rig's segment: the canonical T-pose posed bone by bone into the
+reference, each twist taken from the parent's (handles T- and A-poses, bone rolls, and a hanging
+arm 90 degrees from the T-pose, whose hand must not bend across the wrist). A segment the rig
+lacks (a leaf: the hand, the head) keeps its parent's frame. Rest poses are never changed.
+
+The reference (R_b, heads) is the rig's rest when that is a T- or A-pose, else a frame of its
+motion (blender/binding.py). The inverse, Q -> P_b, drives a rig from canonical rotations.
 """
 import math
 
@@ -101,6 +106,39 @@ def tpose_like(rest_head, mapped):
     return worst[1] <= LIMIT_DEG, worst
 
 
+IMPLAUSIBLE_DEG = 60.0   # a mapped frame this far, on average, from the rig's own joints is wrong
+
+
+def implausible(local, joints, mapped):
+    """Why the canonical pose of a clip cannot be a person's (None when it can), from its local
+    rotations [T, J, 3, 3] and the rig's joint positions [T, J, 3]: the head below the pelvis
+    through most of the clip, or the canonical pelvis or chest turned away from the rig's own
+    hips, spine or shoulders (a wrong bone map, left and right swapped, a rest misread)."""
+    glob = to_global(local.double())
+    joints = joints.double()
+    i = skeleton.INDEX
+    below = (joints[:, i["head"], 2] < joints[:, i["pelvis"], 2] - 0.1).double().mean()
+    if mapped[i["head"]] and float(below) > 0.9:
+        return f"its head is below its pelvis in {float(below):.0%} of the frames (upside down?)"
+    up = torch.tensor((0.0, 0.0, 1.0), dtype=joints.dtype)
+    torso = joints[:, i["neck"]] - joints[:, i["pelvis"]]
+    upright = torch.nn.functional.cosine_similarity(torso, up.expand_as(torso), dim=-1) > math.cos(math.radians(30))
+    checks = (("pelvis", 0, joints[:, i["left_hip"]] - joints[:, i["right_hip"]], None, "hips", IMPLAUSIBLE_DEG),
+              ("pelvis", 2, torso, upright, "upright spine", 80.0),   # sitting tilts the pelvis back 60-70
+              ("chest", 0, joints[:, i["left_shoulder"]] - joints[:, i["right_shoulder"]], None, "shoulders",
+               IMPLAUSIBLE_DEG))
+    for what, axis, ref, frames, against, limit in checks:
+        if frames is not None and int(frames.sum()) < 10:
+            continue   # a clip without an upright spine (lying throughout) has nothing to compare
+        joint = i["spine3" if what == "chest" else what]
+        cos = torch.nn.functional.cosine_similarity(glob[:, joint, :, axis], ref, dim=-1)
+        deg = cos.clamp(-1, 1).acos().rad2deg()
+        deg = float(deg[frames].mean() if frames is not None else deg.mean())
+        if deg > limit:
+            return f"its canonical {what} is turned {deg:.0f} degrees from its {against}"
+    return None
+
+
 class Retarget:
     """Maps one rig's mapped bones to and from the canonical skeleton.
 
@@ -112,12 +150,16 @@ class Retarget:
     def __init__(self, rest_rot, rest_head, mapped):
         self.mapped = list(mapped)
         self.rest_rot = rest_rot
-        dtype = rest_rot.dtype
         self.B = body_frame(rest_head[skeleton.INDEX["left_hip"]], rest_head[skeleton.INDEX["right_hip"]])
-        canon = canonical_directions(dtype)
+        canon = canonical_directions(rest_rot.dtype)
         rig_dirs = rig_directions(rest_head, self.mapped, self.B, canon)
-        self.A = rotation_between(canon, rig_dirs @ self.B)   # both in the canonical body frame
-        self.C = self.B @ self.A                               # rest-to-canonical per joint
+        frames = []
+        for j in range(J):   # each segment's smallest turn, from its parent's frame: parents first
+            frame = self.B if skeleton.PARENTS[j] < 0 else frames[skeleton.PARENTS[j]]
+            child = skeleton.SEGMENT_CHILD.get(skeleton.JOINTS[j])
+            has_segment = self.mapped[j] and child is not None and self.mapped[skeleton.INDEX[child]]
+            frames.append(rotation_between(frame @ canon[j], rig_dirs[j]) @ frame if has_segment else frame)
+        self.C = torch.stack(frames)   # reference-to-canonical per joint
 
     def global_rotations(self, pose_rot):
         """pose_rot [T, J, 3, 3] world rotations of mapped bones -> canonical Q [T, J, 3, 3]."""

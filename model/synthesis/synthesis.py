@@ -58,7 +58,7 @@ def synthesize(bone_world, fps, sensor_bone, sensor_offset, joint_bone, mapped, 
                drop_leading=None, recipe=None):
     """bone_world [T, B, 4, 4] world transforms (metres) of the bones used;
     sensor_bone [N] and joint_bone [J] index into B; sensor_offset [N, 4, 4]
-    in bone space; mapped/rest_rot/rest_head describe the canonical joints.
+    in bone space; mapped/rest_rot/rest_head describe the canonical joints (retarget.Retarget).
     drop_leading: frames to drop, or None to detect leading reference frames.
     recipe: the IMU synthesis recipe (imu.RECIPE by default, imu.PAPER for Eq. 1 as printed).
     """

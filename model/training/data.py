@@ -51,10 +51,13 @@ def subject_of(source):
     m = re.match(r"^([a-z]+)_\d+$", stem)
     if m:
         return m.group(1)
-    return stem
+    m = ACCAD.match(stem)
+    return f"accad_{m.group(1).lower()}" if m else stem
 
 
 SALSA = ("cmu60", "cmu61")
+# ACCAD's Open Motion Project: <performer>_<take code>_<name>, e.g. Male2_B3_Walk, Male2_E1_JabLeft
+ACCAD = re.compile(r"^((?:fe)?male\d+)_([a-z]+)(\d*)_", re.IGNORECASE)
 # Motion kinds, for a validation set that measures more than one style and for per-kind
 # figures: CMU subjects by the CMU index, a few trials by their own description.
 KINDS = ("walk", "run", "kicks_sports", "everyday", "floor", "salsa", "indian", "modern")
@@ -75,9 +78,27 @@ _HDM_KIND = (("lieDown", "floor"), ("depositFloor", "floor"), ("sitDown", "floor
              ("jump", "kicks_sports"), ("rotateArms", "kicks_sports"), ("sneak", "walk"), ("walk", "walk"))
 
 
+# ACCAD takes by their code (the mocap README's fifth batch): A1-A4 standing, A5-A7 boxes, A8-A12
+# floor, A13-A15 skips; B walks and C runs, those carrying a box or crouching everyday; D, E, G and
+# the long forms martial arts.
+_ACCAD_EVERYDAY = {"A": range(1, 8), "B": (19, 20, 21, 24, 25), "C": (20, 22, 23, 26, 27)}
+
+
+def _accad_kind(letter, number):
+    letter = letter.upper()
+    if number in _ACCAD_EVERYDAY.get(letter, ()):
+        return "everyday"
+    if letter == "A":
+        return "floor" if 8 <= number <= 12 else "kicks_sports"
+    return {"B": "walk", "C": "run"}.get(letter, "kicks_sports")
+
+
 def kind_of(source):
     """The motion kind of a clip (one of KINDS), or "other" for a name the tables do not know."""
     stem = pathlib.Path(str(source.get("file", ""))).stem
+    accad = ACCAD.match(stem)
+    if accad:
+        return _accad_kind(accad.group(2), int(accad.group(3) or 0))
     subject = subject_of(source)
     if subject.startswith("hdm_"):
         motion = stem.split("_", 2)[2] if stem.count("_") >= 2 else ""

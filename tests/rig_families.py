@@ -1,7 +1,7 @@
 """One clip of each rig family in ../shared/mocap, for the tests that run a path on every family."""
 
 
-FAMILIES = {   # one clip of each rig family in ../shared/mocap (README: S1, S2, S3, S4, S8, S9, S6)
+FAMILIES = {   # one clip of each rig family in ../shared/mocap (README: S1, S2, S3, S4, S8, S9, S6, S10)
     "cmu_cgspeed": "cmu_cgspeed_mb/02_01.bvh",
     "cc3": "cmu_iclone_cc3_extra/006_09.bvh",
     "cc3_rl_boneroot": "cmu_iclone_cc3/002_03.bvh",
@@ -10,6 +10,7 @@ FAMILIES = {   # one clip of each rig family in ../shared/mocap (README: S1, S2,
     "blender_exported_cmu": "cmu_fbx2bvh_isaacgym/49_08.bvh",
     "bandai": "bandai_namco_nc/dataset-1_dash_active_001.bvh",
     "mixamo_named": "cmu_cgspeed_mb/02_01.bvh",
+    "accad": "accad_male2_bvh/Male2_B9_WalkTurnLeft90.bvh",   # S10, 30 fps, a zero pose that is no T-pose
 }
 
 

@@ -43,7 +43,18 @@ def _keys(obj, action):
             for fc in animdata.fcurves(obj, action)}
 
 
-def test_bake_keys_equal_the_model_through_blender(cmu, model_path):
+@pytest.fixture(params=["cmu_cgspeed_mb/02_01.bvh", "accad_male2_bvh/Male2_B3_Walk.bvh"])
+def at_120fps(request, scene, mocap):
+    """A CMU rig and an ACCAD one (a zero pose that is no T-pose, mapped from its first frame)."""
+    obj, fps = mocap_io.import_bvh(mocap / request.param)
+    assert round(fps) == 120
+    scene.render.fps = 120
+    sensors.place(obj, 6)
+    return obj
+
+
+def test_bake_keys_equal_the_model_through_blender(at_120fps, model_path):
+    cmu = at_120fps
     model, _ = checkpoint.load(model_path)
     frame = 200
     user_action = cmu.animation_data.action
@@ -205,11 +216,13 @@ def test_bake_on_generated_rigify_rig(tmp_path):
     assert result["max_foot_mm"] < 5 and result["max_ik_angle"] < 0.15, result
 
 
-def test_bake_range_reconstructs_every_frame(cmu, model_path):
+def test_bake_range_reconstructs_every_frame(at_120fps, model_path):
+    from dualpose.addon.blender import synth
+    cmu = at_120fps
     model, _ = checkpoint.load(model_path)
     user_action = cmu.animation_data.action
+    clip_frames = synth.synthesize(cmu, recipe=model.synthesis)["imu"].shape[0]   # 170 for 02_01
     summary = bake.reconstruct_range(cmu, model)
-    clip_frames = 170   # 02_01 at 60 Hz, interior frames
     assert summary["frames_baked"] == clip_frames - 49
     action = cmu.animation_data.action
     assert action != user_action

@@ -187,7 +187,7 @@ def test_random_rest_rotations_synthesize_as_the_original(scene, mocap, tmp_path
     (tmp_path / "turned.bvh").write_text(write(joints, head, frames, turned))
     b0, original = synthesized(tmp_path / "original.bvh")
     b1, rewritten = synthesized(tmp_path / "turned.bvh")
-    assert b1.reference_pose.startswith("first frame (rest pose not a T-pose")   # the rest was unusable
+    assert b1.reference_pose.startswith("first frame of")   # the rest was unusable
     assert "thighs" not in b1.reference_pose or not lead_with_rest
     assert b0.reference_pose.startswith("rest" if lead_with_rest else "first frame")
     assert original["imu"].shape == rewritten["imu"].shape
@@ -205,8 +205,8 @@ def test_a_rig_upside_down_is_refused_in_one_line(scene, mocap):
     obj.rotation_euler = (math.pi, 0.0, 0.0)   # a Y-up file read as Z-up the other way round
     bpy.context.view_layer.update()
     sensors.place(obj, 6)
-    with pytest.raises(DualPoseError, match=r"'02_01' does not map onto a human skeleton: its head is below its "
-                                            r"pelvis in \d+% of the frames"):
+    with pytest.raises(DualPoseError, match=r"'02_01' does not map onto a human skeleton: its head is its lowest "
+                                            r"joint, below the pelvis, in \d+% of the frames"):
         synth.synthesize(obj, fps=fps)
 
 
@@ -226,7 +226,7 @@ def test_accad_walk_maps_upright_with_hands_in_line(scene, mocap):
     """ACCAD's zero pose lies along +X with the chest turned 180 degrees: the first frame is the
     reference, the pelvis reads the torso, and the hands follow their forearms at the reference."""
     b, clip = synthesized(mocap / "accad_male2_bvh/Male2_B3_Walk.bvh")
-    assert b.reference_pose.startswith("first frame (rest pose not a T-pose: shoulder axis")
+    assert "(rest pose not a T-pose: shoulder axis" in b.reference_pose
     glob = retarget.to_global(clip["rotations"].double())
     up = glob[:, skeleton.INDEX["pelvis"], 2, 2]   # the canonical pelvis's up axis, world z
     assert float(up.mean()) > 0.9

@@ -21,11 +21,29 @@ def src(name):
     ("hdm05_asfamc/HDM_bk_sneak2StepsLStart_006_120.AMC", "hdm_bk", "walk"),
     ("hdm05_asfamc/HDM_mm_jogLeftCircle4StepsRstart_001_120.amc", "hdm_mm", "run"),
     ("cmu_daz_aclstm/indian_07.bvh", "indian", "indian"),
+    ("accad_male2_bvh/Male2_B3_Walk.bvh", "accad_male2", "walk"),       # ACCAD: performer, take code
+    ("accad_male2_bvh/Male2_C20_RunToPickupBox.bvh", "accad_male2", "everyday"),
+    ("accad_male2_bvh/Male2_C3_Run.bvh", "accad_male2", "run"),
+    ("accad_male2_bvh/Male2_A9_Lie.bvh", "accad_male2", "floor"),
+    ("accad_male2_bvh/Male2_A2_Sway.bvh", "accad_male2", "everyday"),
+    ("accad_male2_bvh/Male2_Extended_1.bvh", "accad_male2", "kicks_sports"),
+    ("holdout/Female1_B3_Walk.bvh", "accad_female1", "walk"),
     ("mystery.bvh", "mystery", "other"),
 ])
 def test_subject_and_kind(name, subject, kind):
     assert data.subject_of(src(name)) == subject
     assert data.kind_of(src(name)) == kind
+
+
+@pytest.mark.parametrize("path, licence", [
+    ("../shared/mocap/accad_male2_bvh/Male2_B3_Walk.bvh", "CC-BY"), ("elsewhere/Female1_A1_Stand.bvh", "CC-BY"),
+    ("../shared/mocap/hdm05_asfamc/HDM_bd_squat1Reps_001_120.amc", "CC-BY-SA"),
+    ("../shared/mocap/bandai_namco_nc/dataset-1_bow_active_001.bvh", "CC-BY-NC"),
+    ("../shared/mocap/cmu_daz_przestr/08_04.bvh", "CMU"), ("male_walk.bvh", "CMU")])
+def test_licence_of_each_source(path, licence):
+    from dualpose.model.base import dataset
+    assert dataset.licence_tag(path) == licence
+    assert licence == "CMU" or licence in dataset.ATTRIBUTION
 
 
 def _clips(names_frames):

@@ -149,12 +149,14 @@ def test_live_posing_on_every_rig_family(family, scene, mocap):
     Blender evaluates it: each mapped bone's world rotation is the canonical pose through FK."""
     from dualpose.addon.blender import mocap as mocap_io
     from dualpose.addon.blender import rig
+    from dualpose.addon.blender.binding import Binding
     from dualpose.addon.blender.keying import Applier
     from dualpose.model.base import retarget
     from dualpose.model.base.rotations import matrix_from_axis_angle
     obj, _ = mocap_io.import_bvh(mocap / FAMILIES[family])
     if family == "mixamo_named":
         mixamo_names(obj)
+    Binding(obj)   # a rest that is not a T-pose (CC3, Bandai, ACCAD): the reference is taken now and kept
     obj.animation_data_clear()   # the pose the applier writes, not the imported action's
     applier = Applier(obj)
     g = torch.Generator().manual_seed(5)

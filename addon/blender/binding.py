@@ -20,12 +20,16 @@ class Binding:
         self.reference_pose = "rest"
         why = self._unusable_rest(names)
         if why:
-            if animdata.action_of(obj) is None:
-                raise DualPoseError(f"'{obj.name}': the rest pose is not a T-pose ({why}) and the armature has no "
-                                    "action to take a reference pose from: assign its action, or pose it in a "
-                                    "T-pose and apply that as the rest (Pose > Apply > Apply Pose as Rest Pose)")
-            self.reference = first_frame_matrices(obj, names)
-            self.reference_pose = f"first frame (rest pose not a T-pose: {why})"
+            self.reference, self.reference_pose = stored_reference(obj, names)
+            if self.reference is None:
+                action = animdata.action_of(obj)
+                if action is None:
+                    raise DualPoseError(f"'{obj.name}': the rest pose is not a T-pose ({why}) and the armature has "
+                                        "no action to take a reference pose from: assign its action, or pose it in "
+                                        "a T-pose and apply that as the rest (Pose > Apply > Apply Pose as Rest Pose)")
+                self.reference = first_frame_matrices(obj, names)
+                self.reference_pose = f"first frame of '{action.name}' (rest pose not a T-pose: {why})"
+                store_reference(obj, self.reference, self.reference_pose)
         self.rest_world = torch.stack([self.reference[b] if b else torch.eye(4, dtype=torch.float64)
                                        for b in self.bones])
         self.rest_rot = torch.stack([_rotation_part(m) for m in self.rest_world])
@@ -42,6 +46,27 @@ class Binding:
                              for b in self.bones])
         ok, (what, deg) = tpose_like(heads, self.mapped)
         return None if ok else f"{what} {deg:.0f} degrees off"
+
+
+REFERENCE = "dualpose_reference"   # the armature's reference pose, once taken from its motion
+
+
+def store_reference(obj, reference, what):
+    """Keep the reference on the armature (armature space, saved with the .blend): a bake's new
+    action or a live run without one keeps the mapping the first action gave."""
+    inv = torch.linalg.inv(rig.world_matrix(obj))
+    obj[REFERENCE] = {"pose": what, "bones": {n: (inv @ m).flatten().tolist() for n, m in reference.items()}}
+
+
+def stored_reference(obj, names):
+    """(world matrices, description) of the stored reference, or (None, None) when there is none
+    for these bones."""
+    stored = obj.get(REFERENCE)
+    bones = stored.get("bones") if stored else None
+    if not bones or any(n not in bones for n in names):
+        return None, None
+    world = rig.world_matrix(obj)
+    return {n: world @ torch.tensor(list(bones[n]), dtype=torch.float64).view(4, 4) for n in names}, stored["pose"]
 
 
 def rest_matrices(obj, names):

@@ -67,7 +67,8 @@ def _with_action(obj, action, fn):
 # One clip per rig family, read from the shared mocap: the synthesis a checkpoint was trained
 # on is pinned by their IMU statistics (checkpoint meta "synthesis_reference").
 REFERENCE_CLIPS = ("cmu_cgspeed_mb/02_01.bvh", "cmu_iclone_cc3/001_08.bvh", "cmu_daz_przestr/08_01.bvh",
-                   "cmu_daz21_humanrobotgym/62_01.bvh", "bandai_namco_nc/dataset-1_bow_active_001.bvh")
+                   "cmu_daz21_humanrobotgym/62_01.bvh", "bandai_namco_nc/dataset-1_bow_active_001.bvh",
+                   "accad_male2_bvh/Male2_B9_WalkTurnLeft90.bvh")
 REFERENCE_FRAMES = 240
 
 

@@ -111,15 +111,16 @@ IMPLAUSIBLE_DEG = 60.0   # a mapped frame this far, on average, from the rig's o
 
 def implausible(local, joints, mapped):
     """Why the canonical pose of a clip cannot be a person's (None when it can), from its local
-    rotations [T, J, 3, 3] and the rig's joint positions [T, J, 3]: the head below the pelvis
-    through most of the clip, or the canonical pelvis or chest turned away from the rig's own
+    rotations [T, J, 3, 3] and the rig's joint positions [T, J, 3]: the head lowest of all, under
+    the pelvis, through most of the clip (upside down), or the canonical pelvis or chest turned away from the rig's own
     hips, spine or shoulders (a wrong bone map, left and right swapped, a rest misread)."""
     glob = to_global(local.double())
     joints = joints.double()
     i = skeleton.INDEX
-    below = (joints[:, i["head"], 2] < joints[:, i["pelvis"], 2] - 0.1).double().mean()
-    if mapped[i["head"]] and float(below) > 0.9:
-        return f"its head is below its pelvis in {float(below):.0%} of the frames (upside down?)"
+    heights = joints[:, [j for j in range(J) if mapped[j]], 2]
+    lowest = (joints[:, i["head"], 2] <= heights.amin(-1) + 1e-6) & (joints[:, i["head"], 2] < joints[:, 0, 2] - 0.1)
+    if mapped[i["head"]] and float(lowest.double().mean()) > 0.9:   # a handstand or a cartwheel stands on the hands
+        return f"its head is its lowest joint, below the pelvis, in {float(lowest.double().mean()):.0%} of the frames"
     up = torch.tensor((0.0, 0.0, 1.0), dtype=joints.dtype)
     torso = joints[:, i["neck"]] - joints[:, i["pelvis"]]
     upright = torch.nn.functional.cosine_similarity(torso, up.expand_as(torso), dim=-1) > math.cos(math.radians(30))

@@ -15,7 +15,7 @@ import bpy
 import pytest
 import torch
 from dualpose.addon.blender import mocap as importer
-from dualpose.addon.blender import sensors, synth
+from dualpose.addon.blender import rig, sampling, sensors, synth
 from dualpose.addon.blender.binding import Binding
 from dualpose.model.base import retarget, rotations, skeleton
 from dualpose.model.base.errors import DualPoseError
@@ -204,10 +204,16 @@ def test_a_rig_upside_down_is_refused_in_one_line(scene, mocap):
     obj, fps = importer.import_bvh(mocap / "cmu_cgspeed_mb/02_01.bvh")
     obj.rotation_euler = (math.pi, 0.0, 0.0)   # a Y-up file read as Z-up the other way round
     bpy.context.view_layer.update()
-    sensors.place(obj, 6)
     with pytest.raises(DualPoseError, match=r"'02_01' does not map onto a human skeleton: its head is its lowest "
-                                            r"joint, below the pelvis, in \d+% of the frames"):
-        synth.synthesize(obj, fps=fps)
+                                            r"joint, below the pelvis, in 100% of the frames"):
+        sensors.place(obj, 6)   # placing, a bake and a live run bind the rig first: the reference is checked
+    binding = Binding.__new__(Binding)   # the clip-wide check, on the motion: Blender's own evaluation
+    binding.obj, binding.mapped, binding.reference_pose = obj, [True] * 22, "rest"
+    names = [rig.joint_map(obj)[j] for j in skeleton.JOINTS]
+    world = sampling.sample_fast(obj, obj.animation_data.action, names, list(range(2, 200, 4)))
+    glob = world[..., :3, :3] @ world[:1, :, :3, :3].transpose(-1, -2)   # the first sample as reference
+    with pytest.raises(DualPoseError, match=r"head is its lowest joint, below the pelvis, in 100% of the frames"):
+        binding.check(retarget.to_local(glob.double()), world[..., :3, 3].double())
 
 
 def test_left_and_right_swapped_in_the_bone_map_are_refused(scene, mocap):
@@ -217,9 +223,9 @@ def test_left_and_right_swapped_in_the_bone_map_are_refused(scene, mocap):
                         ("left_foot", "RightToeBase"), ("right_foot", "LeftToeBase")):
         e = obj.dualpose.bone_map.add()
         e.joint, e.bone = joint, bone
-    sensors.place(obj, 6)
-    with pytest.raises(DualPoseError, match=r"canonical chest is turned 1[5-8]\d degrees from its shoulders"):
-        synth.synthesize(obj, fps=fps)
+    with pytest.raises(DualPoseError, match=r"'Male2_B3_Walk' does not map onto a human skeleton: its canonical "
+                                            r"chest is turned 1[5-8]\d degrees from its shoulders"):
+        sensors.place(obj, 6)
 
 
 def test_accad_walk_maps_upright_with_hands_in_line(scene, mocap):

@@ -3,7 +3,7 @@ import torch
 
 from ...model.base import skeleton
 from ...model.base.errors import DualPoseError
-from ...model.base.retarget import Retarget, tpose_like
+from ...model.base.retarget import Retarget, implausible, to_local, tpose_like
 from . import animdata, rig
 
 
@@ -35,7 +35,16 @@ class Binding:
         self.rest_rot = torch.stack([_rotation_part(m) for m in self.rest_world])
         self.rest_head = self.rest_world[:, :3, 3]
         self.retarget = Retarget(self.rest_rot, self.rest_head, self.mapped)
+        # At the reference every bone sits at its reference rotation: the canonical pose there is C.
+        self.check(to_local(self.retarget.C[None]), self.rest_head[None])
 
+    def check(self, local, joints):
+        """One line naming the rig when a canonical pose [T, J, 3, 3] (local) over the rig's
+        joints [T, J, 3] cannot be a person's (retarget.implausible)."""
+        why = implausible(local, joints, self.mapped)
+        if why:
+            raise DualPoseError(f"'{self.obj.name}' does not map onto a human skeleton: {why} (reference: "
+                                f"{self.reference_pose}); check its bone map (DualPose > Bones) and its rest pose")
 
     def _unusable_rest(self, names):
         """Why the rest pose cannot be the reference (None when it can): the joints' directions

@@ -1,8 +1,6 @@
 """Synthesizing a training clip from an armature's action (glue over model/)."""
 import time
 
-from ...model.base import retarget
-from ...model.base.errors import DualPoseError
 from ...model.synthesis import imu, synthesis
 from . import animdata, rig, sampling, sensors
 from .binding import Binding
@@ -39,10 +37,7 @@ def synthesize(obj, action=None, fps=None, method="auto", progress=None, source=
     joint_idx = [index[b] if b else index[joint_bones[0]] for b in binding.bones]
     clip = synthesis.synthesize(world, fps, [index[b] for b in sensor_bones], offsets, joint_idx,
                                 binding.mapped, binding.rest_rot, binding.rest_head, drop_leading, recipe)
-    why = retarget.implausible(clip["rotations"], clip["joints"], binding.mapped)
-    if why:
-        raise DualPoseError(f"'{obj.name}' does not map onto a human skeleton: {why} (reference: "
-                            f"{binding.reference_pose}); check its bone map (DualPose > Bones) and its rest pose")
+    binding.check(clip["rotations"], clip["joints"])
     clip.update(sites=sites, source=dict(source or {}, rig=obj.name, action=action.name, fps=float(fps),
                                          method=method, frames=len(frames),
                                          synthesis=dict(recipe or imu.RECIPE)))

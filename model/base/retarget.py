@@ -1,4 +1,4 @@
-"""Rig <-> canonical skeleton, in world space from rest-relative rotations.
+"""Rig <-> canonical skeleton, in world space from reference-relative rotations.
 
 For canonical joint j played by rig bone b:
   G_j(t) = P_b(t) R_b^T                 the bone's rotation away from its reference, world frame
@@ -49,9 +49,7 @@ def body_frame(left_hip, right_hip):
 
 
 LIMIT_DEG = 60.0   # a T- or A-pose rest keeps every segment within this of the canonical T-pose
-
-
-TORSO_DEG = 45.0
+TORSO_DEG = 45.0   # a pelvis segment further than this from the torso is a lumbar joint set aside
 
 
 def rig_directions(rest_head, mapped, B, canon):
@@ -82,9 +80,9 @@ def departures(rest_head, mapped):
     each mapped segment's direction, and the shoulders' left-right axis against the hips' (a rest
     twisted about the spine). ACCAD's zero pose lies along +X with the chest turned 180 degrees."""
     B = body_frame(rest_head[skeleton.INDEX["left_hip"]], rest_head[skeleton.INDEX["right_hip"]])
-    canon = B @ canonical_directions(rest_head.dtype).T
-    dirs = rig_directions(rest_head, mapped, B, canonical_directions(rest_head.dtype))
-    out = {name: _degrees(dirs[j], canon[:, j]) for j, name in enumerate(skeleton.JOINTS)
+    canon = canonical_directions(rest_head.dtype)
+    dirs = rig_directions(rest_head, mapped, B, canon)
+    out = {name: _degrees(dirs[j], B @ canon[j]) for j, name in enumerate(skeleton.JOINTS)
            if mapped[j] and skeleton.SEGMENT_CHILD.get(name)}
     for left, right in (("left_shoulder", "right_shoulder"), ("left_collar", "right_collar")):
         li, ri = skeleton.INDEX[left], skeleton.INDEX[right]
@@ -112,15 +110,17 @@ IMPLAUSIBLE_DEG = 60.0   # a mapped frame this far, on average, from the rig's o
 def implausible(local, joints, mapped):
     """Why the canonical pose of a clip cannot be a person's (None when it can), from its local
     rotations [T, J, 3, 3] and the rig's joint positions [T, J, 3]: the head lowest of all, under
-    the pelvis, through most of the clip (upside down), or the canonical pelvis or chest turned away from the rig's own
-    hips, spine or shoulders (a wrong bone map, left and right swapped, a rest misread)."""
+    the pelvis, through most of the clip (upside down; a handstand stands on the hands), or the
+    canonical pelvis or chest turned away from the rig's own hips, spine or shoulders (a wrong
+    bone map, left and right swapped, a rest misread)."""
     glob = to_global(local.double())
     joints = joints.double()
     i = skeleton.INDEX
-    heights = joints[:, [j for j in range(J) if mapped[j]], 2]
-    lowest = (joints[:, i["head"], 2] <= heights.amin(-1) + 1e-6) & (joints[:, i["head"], 2] < joints[:, 0, 2] - 0.1)
-    if mapped[i["head"]] and float(lowest.double().mean()) > 0.9:   # a handstand or a cartwheel stands on the hands
-        return f"its head is its lowest joint, below the pelvis, in {float(lowest.double().mean()):.0%} of the frames"
+    head = joints[:, i["head"], 2]
+    lowest = (head <= joints[:, [j for j in range(J) if mapped[j]], 2].amin(-1) + 1e-6) & (head < joints[:, 0, 2] - 0.1)
+    share = float(lowest.double().mean())
+    if mapped[i["head"]] and share > 0.9:
+        return f"its head is its lowest joint, below the pelvis, in {share:.0%} of the frames"
     up = torch.tensor((0.0, 0.0, 1.0), dtype=joints.dtype)
     torso = joints[:, i["neck"]] - joints[:, i["pelvis"]]
     upright = torch.nn.functional.cosine_similarity(torso, up.expand_as(torso), dim=-1) > math.cos(math.radians(30))

@@ -635,6 +635,8 @@ def test_end_to_end_over_ptys(scene, mocap, clip, tmp_path, protocol):
     last = ta.index - 1
     assert got[-1][0] == last  # the last tick is shown
     shown = [(k - last + n - 1, rots[SEG]) for k, rots in got if k is not None and k > last - n]
+    # With an offset, the first `slack` of them may be ticks of the calibration hold (a T-pose).
+    shown = [(j, rots) for j, rots in shown if j >= slack]
     assert len(shown) > n / 3, (len(shown), n)
     for j, rots in shown:
         near = gt[max(0, j - 1 - slack):j + 2]

@@ -92,7 +92,7 @@ def degenerate_rest(rest, hip, knee):
 
 
 def first_frame_matrices(obj, names):
-    """The named fallback for a degenerate rest pose: the action's first frame (standing)."""
+    """The reference for a rest that is not a T-pose: the named bones at the action's first frame."""
     from .sampling import sample_fast
     action = animdata.action_of(obj)
     first = sample_fast(obj, action, list(names), rig.frame_range(obj, action)[:1])[0]

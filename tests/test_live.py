@@ -642,7 +642,8 @@ def test_end_to_end_over_ptys(scene, mocap, clip, tmp_path, protocol):
         near = gt[max(0, j - 1 - slack):j + 2]
         err = angle_deg(rots.expand_as(near), near).amin(0)  # per segment, its best frame
         assert err.max() < BOUND_DEG, (j, slack, err.tolist())
-    assert angle_deg(shown[-1][1], gt[-1]).max() < BOUND_DEG  # the end is exact: no lasting shift
+    # The end has no lasting shift: the last clip frame, or its last sample held a tick.
+    assert angle_deg(shown[-1][1].expand_as(gt[-2:]), gt[-2:]).amin(0).max() < BOUND_DEG
     # Gravity removed and gyro in the virtual sensor frame, as synthesis: the recorded frames.
     tk = lp.take
     assert tk["raw"]["sensor"].shape[0] == sum(sent.values())  # every sample received is recorded

@@ -98,8 +98,9 @@ def test_bvh_importer_rejects_what_check_refuses(mocap, tmp_path):
 def test_nan_checkpoint_refused_by_bake_eval_and_demo(capsys, mocap, tmp_path):
     """Found: a NaN checkpoint baked 30 rest-pose keys; eval and demo reported NaN with exit 0."""
     bad = _model(tmp_path, "nan.pt", fill=float("nan"))
-    out = tmp_path / "out.blend"
-    out.write_bytes(b"the user's file")
+    out = tmp_path / "out.blend"   # the user's .blend: a bake may replace it, a failed one never does
+    import bpy
+    bpy.ops.wm.save_as_mainfile(filepath=str(out), copy=True)
     before = digest(out)
     failed(capsys, 1, ["non-finite", "nan.pt"], "bake", "--bvh", mocap / CMU, "--frame", 200, "--model", bad,
            "--out", out)

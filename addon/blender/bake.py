@@ -101,7 +101,8 @@ SUFFIX = " predicted"
 def use_source_action(obj, mode):
     """For new-action, the action a bake reads: a bake left its predicted action active, and a
     second bake of the same file would read the prediction ("clip predicted predicted"). The
-    action it was baked from is made active again; insert/replace key the active action as asked."""
+    action it was baked from is made active again, the earlier bake kept (a fake user: it had no
+    other); insert/replace key the active action as asked."""
     ad = obj.animation_data
     action = ad.action if ad else None
     if mode != "new-action" or action is None:
@@ -110,6 +111,7 @@ def use_source_action(obj, mode):
     if source is None and action.name.endswith(SUFFIX):   # baked before the mark was kept
         source = bpy.data.actions.get(action.name[:-len(SUFFIX)])
     if source is not None and source != action:
+        action.use_fake_user = True   # the earlier bake stays in the saved file beside the new one
         ad.action = source
         if ad.action_slot is None and source.slots:
             ad.action_slot = source.slots[0]

@@ -8,14 +8,11 @@ The command modules import neither bpy nor torch at the top: the venv's entry pa
 arguments (and answers --help and usage errors) before Blender or torch loads.
 """
 import argparse
-import contextlib
 import json
 import os
-import signal
 import sys
-import threading
 
-from . import bake, bench, chatter, demo, info, live, package, replay, synth, table, train
+from . import bake, bench, chatter, demo, info, live, outputs, package, replay, signals, synth, table, train
 from .common import UsageError, check_outputs, strict_json
 
 PROG = "dualpose"
@@ -51,6 +48,7 @@ def parse(argv):
         check = getattr(args, "check", None)
         if check is not None:
             check(args)
+        outputs.check_names(args)   # names the file system can hold, before it is asked about them
         check_outputs(args)   # no command writes over one of its inputs
     except UsageError as exc:
         print(exc.line(), file=sys.stderr)
@@ -60,39 +58,16 @@ def parse(argv):
     return args
 
 
-@contextlib.contextmanager
-def _stop_signals_as_ctrl_c():
-    """SIGTERM (a service manager, `kill`, a closed terminal's SIGHUP) stops a command as Ctrl-C
-    does: a recording keeps its take and its .blend, replay removes its links. Only where the
-    signal was left at its default (not inside a Blender that handles it)."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-
-    def interrupt(signum, frame):
-        signal.signal(signum, signal.SIG_IGN)   # once: a second SIGTERM must not cut the save short
-        raise KeyboardInterrupt(signal.Signals(signum).name)
-
-    saved = {}
-    for name in ("SIGTERM", "SIGHUP"):
-        sig = getattr(signal, name, None)
-        if sig is not None and signal.getsignal(sig) is signal.SIG_DFL:
-            saved[sig] = signal.signal(sig, interrupt)
-    try:
-        yield
-    finally:
-        for sig, handler in saved.items():
-            signal.signal(sig, handler)
-
-
 def run(args):
-    """Run parsed arguments; the exit code (0, or 1 after one line on stderr)."""
+    """Run parsed arguments; the exit code (0, or 1 after one line on stderr; 130/143 when stopped)."""
     try:
-        with chatter.caught(getattr(args, "verbose", False)), _stop_signals_as_ctrl_c():
+        outputs.check(args)   # every output's place and what it would replace, before any work
+        with chatter.caught(getattr(args, "verbose", False)), signals.stop_as_ctrl_c():
             summary = args.run(args)
-    except KeyboardInterrupt:
-        print(f"{PROG} {args.command}: interrupted", file=sys.stderr)
-        return 1
+    except KeyboardInterrupt as exc:   # exit 130 after Ctrl-C, 143 after SIGTERM, as a shell's
+        note = getattr(exc, "note", "")
+        print(f"{PROG} {args.command}: interrupted" + (f": {note}" if note else ""), file=sys.stderr)
+        return signals.exit_code(exc)
     except UsageError as exc:   # a usage rule only the run could check
         print(exc.line(), file=sys.stderr)
         return 2

@@ -2,7 +2,7 @@
 
 from ..core.options import BAKE_MODES
 from .argtypes import int_in
-from .common import UsageError, add_json_flag, existing_file, saved_blend, writable_output
+from .common import UsageError, add_json_flag, existing_file, saved_blend
 
 
 def add_parser(sub):
@@ -38,7 +38,6 @@ def check(args):
 
 def run(args):
     from ..blender import bake, sensors, sources
-    writable_output(args.out)   # inputs and output checked before the model loads
     for given in (args.bvh, args.blend, args.model):   # a take may be only its recovery journal
         if given:
             existing_file(given)

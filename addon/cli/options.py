@@ -21,6 +21,7 @@ def add_train_arguments(p):
                         "default: whole subjects drawn by --seed until 10%% of the frames")
     p.add_argument("--threads", type=int_in(1), default=None, help="CPU threads for torch")
     p.add_argument("--resume", action="store_true", help="continue from OUT.last if it exists")
+    p.add_argument("--force", action="store_true", help="replace a checkpoint already at --out")
     p.add_argument("--no-heading", action="store_true", help="do not normalise inputs to the pelvis heading")
     p.add_argument("--sensed", choices=SENSED_MODES, default="decay",
                    help="output step: sensed segments set to what the sensors measure, for the current frame "

@@ -1,11 +1,11 @@
 """`dualpose synth`: IMU streams + ground truth from BVH files or a .blend's armature."""
-import pathlib
 import time
 
 from ...model.base.errors import DualPoseError
 from ..core import torch_env
 from ..core.progress import Progress
-from .common import add_json_flag, existing_file, writable_output
+from . import signals
+from .common import add_json_flag, existing_file
 
 
 def add_parser(sub):
@@ -60,10 +60,6 @@ def run(args):
         existing_file(args.asf)
     for path in inputs or ():   # every input and the output folder checked before any work
         existing_file(path)
-    if pathlib.Path(args.out).exists() and not pathlib.Path(args.out).is_dir():
-        raise DualPoseError(f"--out {args.out} is a file, not a folder: give a folder for the clips")
-    if args.plot:   # its folder, before the clips are written (the chart comes after the first)
-        writable_output(args.plot)
     torch_env.require_torch()
     from ...model.base import dataset
     from ...model.synthesis import imu
@@ -75,20 +71,26 @@ def run(args):
     count = len(inputs) if inputs else 1
     # One output file per clip: names that would collide get a suffix (decided before any work).
     names = dataset.unique_names([{"file": str(p)} for p in inputs]) if inputs else [None]
-    with Progress("synth", count) as progress:
-        for i, (obj, action, fps, source) in enumerate(sources):
-            clip = synth.synthesize(obj, action=action, fps=fps, method=args.method, source=source,
-                                    recipe=imu.PAPER if args.imu == "paper" else imu.RECIPE)
-            if args.noise:
-                from ...model.training import augment
-                clip["imu"] = augment.corrupt(clip["imu"], seed=i)
-            files.append(str(dataset.save_clip(clip, args.out, names[i])))
-            frames += clip["imu"].shape[0]
-            seconds += clip["imu"].shape[0] / clip["fps"]
-            if args.plot and i == 0:
-                from ..core import charts
-                plot = str(charts.streams(clip, args.plot))
-            progress.update(i + 1, obj.name)
+    try:
+        with Progress("synth", count) as progress:
+            for i in range(count):
+                with signals.whole():   # a stop waits for the clip in hand: written whole, or not begun
+                    obj, action, fps, source = next(sources)
+                    clip = synth.synthesize(obj, action=action, fps=fps, method=args.method, source=source,
+                                            recipe=imu.PAPER if args.imu == "paper" else imu.RECIPE)
+                    if args.noise:
+                        from ...model.training import augment
+                        clip["imu"] = augment.corrupt(clip["imu"], seed=i)
+                    files.append(str(dataset.save_clip(clip, args.out, names[i])))
+                    frames += clip["imu"].shape[0]
+                    seconds += clip["imu"].shape[0] / clip["fps"]
+                    if args.plot and i == 0:
+                        from ..core import charts
+                        plot = str(charts.streams(clip, args.plot))
+                progress.update(i + 1, obj.name)
+    except KeyboardInterrupt as exc:
+        exc.note = f"{len(files)} of {count} clips written whole to {args.out}, none half-written"
+        raise
     elapsed = time.perf_counter() - t0
     summary = {"clips": len(files), "frames": frames, "seconds": round(seconds, 2),
                "frames_per_s": round(frames / elapsed, 1), "files": files}

@@ -6,7 +6,7 @@ from ...model.base.errors import DualPoseError
 from ..core import torch_env
 from ..core.progress import Progress
 from .argtypes import float_in, int_in
-from .common import add_json_flag, existing_file, strict_json, writable_output
+from .common import add_json_flag, existing_file, strict_json
 
 
 def add_parser(sub):
@@ -120,8 +120,6 @@ def run_eval(args):
     clips = [c for c in clips if c["imu"].shape[0] >= data.WINDOW + data.FUTURE]
     if not clips:
         raise DualPoseError("no clip is long enough to evaluate (80 frames at 60 Hz)")
-    if args.root_plot:
-        writable_output(args.root_plot)   # before the work: a bad path fails now
     report = evaluate.evaluate(model, clips, runs=args.runs)
     print(evaluate.table(report))
     if args.root_plot:

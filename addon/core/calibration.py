@@ -114,8 +114,8 @@ class Calibration:
 
     # --- from a hold ---
     @classmethod
-    def from_hold(cls, sites, quats, accs, pose="tpose", heading="mean"):
-        """Calibrate from ~2 s of a held pose.
+    def from_hold(cls, sites, quats, accs, pose="tpose", heading="mean", seconds=None):
+        """Calibrate from ~2 s of a held pose (``seconds``: its length, for the messages).
 
         quats: per sensor [K, 4] w-first S->I quaternions; accs: per sensor [K, 3] specific
         force (m/s²) or None. heading: "mean" (least-squares yaw over all sensors), "pelvis"
@@ -126,7 +126,7 @@ class Calibration:
         want = targets(sites, pose)
         r_is = []
         for site, q, a in zip(sites, quats, accs, strict=True):
-            r_is.append(_check_hold(site, q, a))
+            r_is.append(_check_hold(site, q, a, seconds))
         r_is = torch.stack(r_is)
         h = torch.eye(3, dtype=torch.float64)
         if heading != "none":
@@ -152,7 +152,7 @@ class Calibration:
         return {"heading": self.heading.clone(), "mount": self.mount.clone(), "pose": self.pose or ""}
 
 
-def _check_hold(site, q, a):
+def _check_hold(site, q, a, seconds=None):
     """Mean R_IS [3, 3] of a hold, after checking it is still, non-empty and Z up."""
     q = torch.as_tensor(q, dtype=torch.float64).reshape(-1, 4)
     if q.shape[0] < 5:
@@ -162,7 +162,8 @@ def _check_hold(site, q, a):
     spread = float(angle_deg(quat_to_matrix(q), mean).max())
     if spread > MAX_SPREAD_DEG:
         raise CalibrationError(f"calibration: the {site} sensor turned {spread:.0f} degrees during the hold: "
-                               "hold the pose still for the whole 2 s and calibrate again")
+                               "hold the pose still for the whole "
+                               + (f"{seconds:g} s" if seconds is not None else "hold") + " and calibrate again")
     if a is not None:
         a = torch.as_tensor(a, dtype=torch.float64).reshape(-1, 3).mean(0)
         g = float(a.norm())

@@ -230,7 +230,8 @@ class LiveSession:
             else:
                 cal = Calibration.from_hold(self.sites, quats,
                                             [torch.tensor(a, dtype=torch.float64).reshape(-1, 3)
-                                             for a in hold["accs"]], hold["pose"], hold["heading"])
+                                             for a in hold["accs"]], hold["pose"], hold["heading"],
+                                            hold["length"])
         except CalibrationError as exc:
             self.failure = str(exc)
             self._say(now, "error", self.failure)

@@ -3,6 +3,7 @@ online access before Install PyTorch downloads), live's port map read from the m
 layout, the calibration message naming the real hold, and `replay --bvh` quiet without --verbose."""
 import math
 import pathlib
+import subprocess
 import sys
 
 import pytest
@@ -37,3 +38,21 @@ def test_a_moving_hold_names_its_real_length(hold):
         s.step(t, [Packet(i, _sample(k if i == 0 else 0.0), t) for i in range(6)])
     assert s.failure and "pelvis sensor turned" in s.failure, s.failure
     assert f"for the whole {hold:g} s" in s.failure, s.failure
+
+
+# --- item 16: replay --bvh keeps Blender's importer quiet unless --verbose ----------------------
+
+@pytest.mark.slow
+def test_replay_bvh_prints_the_importers_lines_only_with_verbose(mocap):
+    """Over the real CLI: the importer writes at C level, so the process's own stdout and stderr.
+    With --verbose the lines come (on stderr): the check can see them."""
+    bvh = mocap / "cmu_cgspeed_mb" / "02_01.bvh"
+    for verbose in (False, True):
+        argv = [str(DUALPOSE), "replay", "--bvh", str(bvh), "--seconds", "0.2"] + (["--verbose"] * verbose)
+        proc = subprocess.run(argv, capture_output=True, text=True, timeout=300)
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        out = proc.stdout.splitlines()
+        assert len(out) == 1 and out[0].startswith("/dev/pts/"), proc.stdout[-2000:]   # hub-bin: its one port
+        chatter = [line for line in proc.stderr.splitlines() if "parsing bvh" in line or "zero length" in line]
+        assert bool(chatter) is verbose, (verbose, proc.stderr[-2000:])
+        assert "replayed" in proc.stderr

@@ -7,7 +7,6 @@ sensor reports (live/emulate.py: gravity added back, sensor frame, that protocol
 The stream opens with a hold of the calibration pose (default 2.5 s, longer than live's
 2 s calibration hold, so the hold never takes in the first moving frame).
 """
-import contextlib
 import os
 import sys
 import threading
@@ -56,21 +55,6 @@ def check(args):
                          "dualpose replay")
 
 
-@contextlib.contextmanager
-def _stdout_to_stderr():
-    """Blender's importer chats on stdout; stdout is for the port paths (scripts read them)."""
-    sys.stdout.flush()
-    saved = os.dup(1)
-    os.dup2(2, 1)
-    try:
-        with contextlib.redirect_stdout(sys.stderr):
-            yield
-    finally:
-        sys.stdout.flush()
-        os.dup2(saved, 1)
-        os.close(saved)
-
-
 def bvh_frames(path, hold_pose="tpose", mount_seed=0, gyro=True):
     """(sites, frames for the emulator) from a BVH clip; the first frame is the hold pose."""
     import torch
@@ -78,8 +62,7 @@ def bvh_frames(path, hold_pose="tpose", mount_seed=0, gyro=True):
     from ..blender import sources
     from ..core import calibration
     from ..core.sim import emulate
-    with _stdout_to_stderr():
-        clip = sources.clip_from_bvh(existing_file(path), 6)
+    clip = sources.clip_from_bvh(existing_file(path), 6)   # its importer's chatter: cli/chatter.py
     sites = list(clip["sites"])
     imu = clip["imu"].to(torch.float64)
     t, n = imu.shape[:2]

@@ -5,12 +5,16 @@ import math
 import pathlib
 import subprocess
 import sys
+import tomllib
 
+import bpy
 import pytest
 import torch
-from dualpose.addon.core import calibration, session
+from cli_helpers import cli
+from dualpose.addon.core import calibration, session, torch_env
 from dualpose.addon.core.protocols import Packet, RawSample
 from dualpose.model.base import skeleton
+from dualpose.model.base.errors import DualPoseError
 from dualpose.model.base.rotations import euler_to_matrix, matrix_to_quat
 from dualpose.model.network.direct import DirectPredictor
 
@@ -18,6 +22,62 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 DUALPOSE = pathlib.Path(sys.executable).parent / "dualpose"
 
 pytestmark = pytest.mark.usefixtures("registered")
+
+
+# --- item 8: the network permission, and online access before any download ----------------------
+
+def test_manifest_declares_network_and_blenders_tool_validates_it(capsys):
+    manifest = tomllib.loads((ROOT / "blender_manifest.toml").read_text())
+    reason = manifest["permissions"].get("network", "")
+    assert "PyTorch" in reason, manifest["permissions"]
+    rc, out, err = cli(capsys, "validate", "--json")   # Blender's own blender_ext.py, strict
+    assert rc == 0, err
+
+
+@pytest.fixture
+def online(monkeypatch):
+    """Set Allow Online Access (bpy.app.online_access follows it when no --online-mode /
+    --offline-mode overrides it); pip replaced by a harmless child that leaves a mark."""
+    system = bpy.context.preferences.system
+    assert not bpy.app.online_access_override
+    monkeypatch.setattr(system, "use_online_access", system.use_online_access)   # restored afterwards
+    started = []
+
+    def command(target):
+        mark = pathlib.Path(target) / "pip-ran"
+        started.append(mark)
+        return [sys.executable, "-c", f"open({str(mark)!r}, 'w').close()"]
+
+    monkeypatch.setattr(torch_env, "pip_install_command", command)
+
+    def set_to(value):
+        system.use_online_access = value
+        assert bpy.app.online_access is value
+        return started
+    return set_to
+
+
+def test_install_torch_runs_pip_only_while_online_access_is_on(online):
+    import time
+    started = online(False)
+    with pytest.raises(RuntimeError) as info:
+        bpy.ops.dualpose.install_torch()
+    message = str(info.value)
+    assert "online access is off" in message and "Allow Online Access" in message and "--online-mode" in message
+    assert len(message.strip().splitlines()) == 1 and not started   # nothing ran
+    online(True)
+    assert bpy.ops.dualpose.install_torch() == {"RUNNING_MODAL"}
+    assert len(started) == 1
+    end = time.monotonic() + 60
+    while not started[0].exists() and time.monotonic() < end:
+        time.sleep(0.05)
+    assert started[0].exists()
+
+
+def test_offline_mode_on_the_command_line_is_named():
+    with pytest.raises(DualPoseError, match="started with --offline-mode"):
+        torch_env.check_online(False, overridden=True)
+    torch_env.check_online(True, overridden=True)   # --online-mode
 
 
 # --- item 14: the calibration message names the hold that was asked for -------------------------

@@ -117,8 +117,24 @@ def pip_install_command(target):
     return [sys.executable, "-m", "pip", "install", "--upgrade", "--target", str(target), "torch"]
 
 
-def start_install():
-    """Start pip in a child process (the UI keeps running); returns the Popen."""
+def check_online(online_access, overridden=False):
+    """Blender's rule for extensions: no download unless online access is allowed
+    (bpy.app.online_access, and online_access_override when the command line set it)."""
+    if online_access:
+        return
+    if overridden:
+        how = "Blender was started with --offline-mode: start it without that option, or with --online-mode"
+    else:
+        how = ("turn on Edit > Preferences > System > Network > Allow Online Access (or start Blender "
+               "with --online-mode)")
+    raise DualPoseError(f"Install PyTorch downloads several GB, but Blender's online access is off: {how}; "
+                        "then try again")
+
+
+def start_install(online_access, overridden=False):
+    """Start pip in a child process (the UI keeps running); returns the Popen. Refused, before
+    anything runs, when Blender's online access is off."""
+    check_online(online_access, overridden)
     target = site_dir(create=True)
     return subprocess.Popen(pip_install_command(target), stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True)

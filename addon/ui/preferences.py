@@ -1,7 +1,9 @@
 """Add-on preferences: torch status, Install PyTorch, compute device."""
 import bpy
 
+from ...model.base.errors import DualPoseError
 from ..core import paths, torch_env
+from .ops_sensors import fail
 
 
 def _device_items(self, context):
@@ -17,7 +19,10 @@ class DUALPOSE_OT_install_torch(bpy.types.Operator):
     _timer = None
 
     def execute(self, context):
-        self._proc = torch_env.start_install()
+        try:
+            self._proc = torch_env.start_install(bpy.app.online_access, bpy.app.online_access_override)
+        except DualPoseError as exc:
+            return fail(self, exc)
         self._timer = context.window_manager.event_timer_add(0.5, window=context.window)
         context.window_manager.modal_handler_add(self)
         self.report({"INFO"}, "Installing PyTorch (this downloads several GB)...")
@@ -56,6 +61,9 @@ class DualPosePreferences(bpy.types.AddonPreferences):
         else:
             layout.label(text="PyTorch is missing: the model cannot run", icon="ERROR")
             layout.operator(DUALPOSE_OT_install_torch.bl_idname, icon="IMPORT")
+            if not bpy.app.online_access:   # the button would refuse: say why now
+                layout.label(text="Needs online access: Preferences > System > Network > Allow Online Access",
+                             icon="INFO")
 
 
 def preferences(context=None):

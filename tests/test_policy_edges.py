@@ -11,12 +11,14 @@ import bpy
 import pytest
 import torch
 from cli_helpers import cli
-from dualpose.addon.core import calibration, session, torch_env
+from dualpose.addon.core import calibration, portmap, session, torch_env
 from dualpose.addon.core.protocols import Packet, RawSample
 from dualpose.model.base import skeleton
 from dualpose.model.base.errors import DualPoseError
 from dualpose.model.base.rotations import euler_to_matrix, matrix_to_quat
+from dualpose.model.network import checkpoint, networks
 from dualpose.model.network.direct import DirectPredictor
+from dualpose.model.network.posemodel import PoseModel
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 DUALPOSE = pathlib.Path(sys.executable).parent / "dualpose"
@@ -78,6 +80,72 @@ def test_offline_mode_on_the_command_line_is_named():
     with pytest.raises(DualPoseError, match="started with --offline-mode"):
         torch_env.check_online(False, overridden=True)
     torch_env.check_online(True, overridden=True)   # --online-mode
+
+
+# --- item 13: the port map reads the model's sites ---------------------------------------------
+
+@pytest.fixture(scope="module")
+def model8(tmp_path_factory):
+    """An untrained 8-sensor checkpoint, saved as training saves one."""
+    torch.manual_seed(0)
+    path = tmp_path_factory.mktemp("m8") / "m8.pt"
+    return checkpoint.save(path, PoseModel(networks.model_config(arch="seq", layers=1, sensors=8),
+                                           skeleton.layout(8)))
+
+
+def test_live_binds_eight_ports_to_an_eight_sensor_model(model8):
+    """Found: `--model m8.pt` with 8 ports said "8 port(s) for 6 sites"."""
+    from dualpose.addon.cli import parse
+    ports = [f"/dev/ttyDP{i}" for i in range(8)]
+    args = parse(["live", "--model", str(model8)] + [a for p in ports for a in ("--port", p)])
+    assert not isinstance(args, int), "usage error"
+    assert args.sites == list(skeleton.layout(8))
+    assert args.bound == {p: k for k, p in enumerate(ports)}
+
+
+def test_a_wrong_port_count_names_the_models_sites_before_torch_loads(model8):
+    """Six ports for the 8-sensor model: one usage line naming its 8 sites, with torch and bpy
+    unimportable (the check reads the checkpoint's sites without them)."""
+    code = ("import runpy, sys\nsys.modules['torch'] = sys.modules['bpy'] = None\n"
+            "sys.argv = [sys.argv[0]] + sys.argv[1:]\n"
+            f"runpy.run_path({str(DUALPOSE)!r}, run_name='__main__')\n")
+    argv = ["live", "--model", str(model8)] + ["--port", "/dev/null"] * 6
+    proc = subprocess.run([sys.executable, "-c", code, *argv], capture_output=True, text=True, timeout=60)
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and len(lines) == 1, proc.stderr[-2000:]
+    assert "6 port(s) for 8 sites" in lines[0] and "left_upper_arm" in lines[0], lines[0]
+
+
+@pytest.mark.parametrize("legacy", [False, True])
+def test_an_eight_sensor_model_drives_live_over_eight_ports(capsys, model8, tmp_path, legacy):
+    """The whole run, in-process, over 8 emulated WitMotion ports. legacy: a checkpoint in torch's
+    old (non-zip) format, whose sites the usage check cannot read: the run reads them instead."""
+    import json
+
+    from dualpose.addon.core.devices.emulator import Emulator
+    from dualpose.addon.core.sim import emulate
+    path = model8
+    if legacy:
+        path = tmp_path / "legacy.pt"
+        torch.save(torch.load(model8, weights_only=True), path, _use_new_zipfile_serialization=False)
+        assert portmap.model_sites(path) is None
+    sites = list(skeleton.layout(8))
+    emu = Emulator([emulate.pose_readings(sites, "tpose")], "witmotion", per_sensor_ports=True, loop=True)
+    ports = emu.open()
+    emu.start()
+    try:
+        rc, out, err = cli(capsys, "live", "--model", path, "--calibrate", "none", "--seconds", "0.5", "--json",
+                           *[a for p in ports for a in ("--port", p)])
+    finally:
+        emu.stop()
+    assert rc == 0, err[-2000:]
+    assert list(json.loads(out.strip().splitlines()[-1])["frames_received"]) == sites
+
+
+def test_model_sites_of_a_file_that_is_no_checkpoint_is_none(tmp_path):
+    (tmp_path / "x.pt").write_bytes(b"not a zip")
+    assert portmap.model_sites(tmp_path / "x.pt") is None   # the full load names the problem later
+    assert portmap.model_sites(tmp_path / "missing.pt") is None
 
 
 # --- item 14: the calibration message names the hold that was asked for -------------------------

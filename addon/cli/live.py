@@ -22,7 +22,7 @@ def add_parser(sub):
                    help="serial port or pyserial URL; repeat it: ports bind to --sites in order")
     p.add_argument("--protocol", choices=protocols.NAMES, default="witmotion")
     p.add_argument("--baud", type=int_in(1), default=None, help="baud rate (default: the protocol's usual)")
-    p.add_argument("--sites", default=None, help="comma-separated sites (default: the 6-sensor layout)")
+    p.add_argument("--sites", default=None, help="comma-separated sites (default: the model's own, in its order)")
     p.add_argument("--ids", default=None, help="hub sensor ids per site, comma-separated (default 0,1,2...)")
     p.add_argument("--blend", metavar="IN.blend", help="a .blend holding the armature to drive")
     p.add_argument("--armature", help="armature object name (with --blend)")
@@ -61,14 +61,18 @@ def check(args):
         return
     if args.direct and args.model:
         raise UsageError("--direct runs no network: drop --model, or drop --direct", "dualpose live")
-    args.sites = [s.strip() for s in args.sites.split(",")] if args.sites else list(skeleton.layout(6))
+    args.sites = [s.strip() for s in args.sites.split(",")] if args.sites else _model_sites(args)
     try:
         args.ids = [int(i) for i in args.ids.split(",")] if args.ids else None
     except ValueError:
         raise UsageError(f"--ids {args.ids}: give whole numbers separated by commas, e.g. 0,1,2,3,4,5",
                          "dualpose live") from None
+    args.bound = None   # a model unreadable before torch: bound by run() once it is read
     try:
-        args.bound = portmap.bind(args.sites, args.port, args.protocol, args.ids)
+        if args.sites is not None:
+            args.bound = portmap.bind(args.sites, args.port, args.protocol, args.ids)
+        elif not [p for p in args.port if p]:
+            portmap.bind(skeleton.layout(6), args.port, args.protocol, args.ids)   # "no port given", now
     except DualPoseError as exc:
         raise UsageError(str(exc), "dualpose live") from None
     if not args.force:   # a recording never silently replaces a file (a take's journal included)
@@ -80,6 +84,15 @@ def check(args):
             if there:
                 raise UsageError(f"{flag} {out}: {there[0]} already exists; give a new name, or add --force "
                                  "to replace it", "dualpose live")
+
+
+def _model_sites(args):
+    """The sites of the model that will run (--model, or the bundled one), without torch;
+    --direct: the 6-sensor layout. None when the file cannot be read that way."""
+    from ..core import paths, portmap
+    if args.direct:
+        return list(skeleton.layout(6))
+    return portmap.model_sites(args.model or paths.bundled("dualpose.pt"))   # blender/sources.BUNDLED
 
 
 def list_ports(args):
@@ -123,6 +136,12 @@ def run(args):
     from ..blender import live
     from ..blender.keying import record_action
     sites, bound = args.sites, args.bound   # bound by check(), before any work
+    if sites is None:   # check() could not read the model's sites: its full load says why, or gives them
+        from ...model.network import checkpoint
+        from ..blender import sources
+        from ..core import portmap
+        sites = list(checkpoint.read(sources.resolve(args.model))["sites"])
+        bound = portmap.bind(sites, args.port, args.protocol, args.ids)
     for out in (args.record, args.take):   # a bad output path fails now, not after the performance
         if out:
             writable_output(out)

@@ -1,4 +1,7 @@
 """Which port (and hub sensor id) feeds which site, checked before anything opens."""
+import pickle
+import zipfile
+
 from ...model.base import skeleton
 from ...model.base.errors import DualPoseError
 from . import protocols
@@ -44,3 +47,43 @@ def bind(sites, ports, protocol, ids=None):
 def _hint():
     from .devices.ports import LIST_HINT
     return LIST_HINT
+
+
+class _Stub(dict):
+    """Stands in for every class a checkpoint's pickle names: nothing is imported or run."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__()
+
+    def __setstate__(self, state):
+        pass
+
+    def append(self, item):
+        pass
+
+    def extend(self, items):
+        pass
+
+
+class _SitesOnly(pickle.Unpickler):
+    def find_class(self, module, name):
+        return _Stub
+
+    def persistent_load(self, pid):   # tensor storages: not read
+        return None
+
+
+def model_sites(path):
+    """The sites a checkpoint was trained for, read before torch loads (a usage check needs
+    them in a tenth of a second); None when the file cannot be read so (the full load names why)."""
+    try:
+        with zipfile.ZipFile(path) as archive:
+            name = next(n for n in archive.namelist() if n.endswith("/data.pkl"))
+            with archive.open(name) as f:
+                ckpt = _SitesOnly(f).load()
+        sites = ckpt["sites"]
+    except Exception:   # not a torch zip, damaged, not a checkpoint: checkpoint.read says which
+        return None
+    if isinstance(sites, list) and sites and all(isinstance(x, str) for x in sites):
+        return sites
+    return None

@@ -59,9 +59,10 @@ class PoseModel(nn.Module):
 
     def _output(self, out, h, x):
         """World-frame root, the sensed segments set to what the sensors measure, the forecast
-        anchored to the current frame (smoothing.anchor), then the knees made hinges (model/output/hinge.py)."""
+        anchored to the current frame (smoothing.anchor) and held at rest while the body is
+        (smoothing.hold_still), then the knees made hinges (model/output/hinge.py)."""
         out = sensed.impose_sixd(self._unhead(out, h), x, self.sites, self.sensed, self.spread)
-        out = smoothing.anchor(out, self.anchor)
+        out = smoothing.hold_still(smoothing.anchor(out, self.anchor), x)
         return hinge.knees_sixd(out) if self.knee_hinge else out
 
     def forward_root(self, x):

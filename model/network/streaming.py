@@ -9,6 +9,7 @@ from ..base import accfilter
 from ..base.constants import WINDOW
 from ..base.dataset import ACC
 from ..output.smoothing import OutputFilter
+from ..root import stillness
 
 
 class StreamingPredictor:
@@ -149,7 +150,7 @@ class FastStreamingPredictor(StreamingPredictor):
             if probe is not None:
                 probe.mark("network")
             if self.cache is not None and self.steps is not None:
-                pose = self.steps(pose, raw[-1], probe)
+                pose = self.steps(pose, raw, probe)
             pose = self._filtered(pose)
             if probe is not None:
                 probe.mark("filter")
@@ -157,7 +158,7 @@ class FastStreamingPredictor(StreamingPredictor):
 
 
 class LiveSteps:
-    """PoseModel._output's steps (sensed, anchor, knee hinge) for one window's output [1 + future,
+    """PoseModel._output's steps (sensed, anchor, still hold, knee hinge) for one window's output [1 + future,
     J, 6] in the world frame: the sensed step as sensed.LiveSensed, the anchor's weights made
     once, the hinge as a traced graph. ``of(model)`` is None where the model's output steps are
     not PoseModel's own (they then run inside the network's graph, as before)."""
@@ -181,15 +182,17 @@ class LiveSteps:
             return None
         return cls(model, future)
 
-    def __call__(self, pose, last, probe=None):
-        """pose [1 + future, J, 6] (a new tensor: changed in place), last [N, F] the newest raw frame."""
+    def __call__(self, pose, raw, probe=None):
+        """pose [1 + future, J, 6] (a new tensor: changed in place), raw [S, N, F] the raw window."""
         if self.sensed is not None:
-            pose = self.sensed(pose, last)
+            pose = self.sensed(pose, raw[-1])
         if probe is not None:
             probe.mark("sensed")
         if self.anchor is not None:
             cur = pose[:1]
             pose[1:].sub_(cur).mul_(self.anchor).add_(cur)   # y0 + b (y - y0), as smoothing.anchor
+        if bool(stillness.at_rest(raw[-stillness.HOLD:]).all()):   # smoothing.hold_still
+            pose[1:] = pose[:1]
         if probe is not None:
             probe.mark("anchor")
         if self.hinge is not None:

@@ -1,8 +1,9 @@
 """Output shaping, the same in live mode and in eval: a causal filter over successive outputs,
-and the forecast's anchor to the current frame."""
+the forecast's anchor to the current frame, and a body at rest kept at rest."""
 import torch
 
 from ..base.rotations import orthonormal_sixd
+from ..root import stillness
 
 
 def anchor(out, frames):
@@ -16,6 +17,16 @@ def anchor(out, frames):
     b = anchor_weights(out.shape[-3], frames, out.dtype, out.device)
     cur = out[..., :1, :, :]
     return torch.cat((cur, cur + b * (out[..., 1:, :, :] - cur)), -3)
+
+
+def hold_still(out, x):
+    """Still in, still out: where every sensor has been at rest for the window's last
+    stillness.HOLD frames, the forecast of out [B, 1 + future, J, 6] is its current frame. The
+    network saw few long rests in training: on a standing pose held 10 s its forecast walked
+    54.5 mm off its own reconstruction by +30 (docs/benchmarks.md, still in, still out).
+    x [B, S, N, 15] the raw window. Live: LiveSteps keeps a stillness.Stillness instead."""
+    still = stillness.still_windows(x)[:, None, None, None]
+    return torch.where(still, out[:, :1].expand_as(out), out)
 
 
 _WEIGHTS = {}

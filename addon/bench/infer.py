@@ -49,11 +49,10 @@ def bench_infer(runs, threads=2):
     import torch
 
     from ...model.base import skeleton
-    from ...model.network import checkpoint, networks
+    from ...model.network import checkpoint, networks, timing
     from ...model.network.fastnet import FastPoseModel
     from ...model.network.posemodel import PoseModel
     from ...model.network.streaming import FastStreamingPredictor
-    from ...model.training import bench
     from ..core import paths
     before = _peak(threads)
     rows = []
@@ -77,7 +76,7 @@ def bench_infer(runs, threads=2):
             model = _Tick(FastStreamingPredictor(model))
         elif fast:
             model = FastPoseModel(model, imu=fast)
-        t = bench.benchmark_inference(model, 6, runs=runs, threads=threads)
+        t = timing.benchmark_inference(model, 6, runs=runs, threads=threads)
         rows.append({"arch": arch, "layers": layers, "variant": variant,
                      "median_ms": round(t["median_ms"], 3), "p90_ms": round(t["p90_ms"], 3),
                      "mflops": round(cost["flops"] / 1e6, 1), "params": cost["params"],

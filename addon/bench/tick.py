@@ -19,6 +19,8 @@ import queue
 import statistics
 import time
 
+from ...model.base.stats import nearest_rank
+
 STAGES = ("hand-over", "network", "sensed", "anchor", "hinge", "filter", "tracker", "foot lock", "hand-off")
 
 
@@ -48,7 +50,7 @@ def _stats(xs):
     if not xs:
         return {"median": None, "p99": None, "mean": None}
     return {"median": round(statistics.median(xs) * 1e6, 1),
-            "p99": round(xs[min(len(xs) - 1, int(0.99 * len(xs)))] * 1e6, 1),
+            "p99": round(nearest_rank(xs, 99) * 1e6, 1),
             "mean": round(statistics.fmean(xs) * 1e6, 2)}
 
 

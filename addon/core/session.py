@@ -15,6 +15,7 @@ import torch
 
 from ...model.base.constants import RATE
 from ...model.base.rotations import matrix_from_sixd
+from ...model.base.stats import nearest_rank
 from . import frames
 from .calibration import Calibration, CalibrationError
 from .protocols import PortEvent
@@ -38,10 +39,9 @@ class Pose:
 
 def ms_percentiles(seconds):
     """{p50, p99} in ms of a sequence of durations in seconds (None when empty)."""
-    xs = sorted(seconds)
-    if not xs:
+    if not seconds:
         return {"p50": None, "p99": None}
-    return {f"p{p}": round(xs[min(len(xs) - 1, int(p / 100 * len(xs)))] * 1e3, 3) for p in (50, 99)}
+    return {f"p{p}": round(nearest_rank(seconds, p) * 1e3, 3) for p in (50, 99)}
 
 
 class Stats:
@@ -65,8 +65,7 @@ class Stats:
         self.recent = collections.deque(maxlen=600)  # the last 10 s, cheap enough for a panel redraw
 
     def percentile(self, p, recent=False, of=None):
-        xs = sorted(of if of is not None else self.recent if recent else self.latency)
-        return xs[min(len(xs) - 1, int(p / 100 * len(xs)))] if xs else None
+        return nearest_rank(of if of is not None else self.recent if recent else self.latency, p)
 
 
 class LiveSession:

@@ -9,10 +9,10 @@ import torch
 from ..base import fk, skeleton
 from ..base.constants import RATE
 from ..base.rotations import matrix_from_sixd
+from ..network.timing import benchmark_inference
 from ..output.smoothing import OutputFilter
 from ..root import rootmetrics
 from . import data
-from .bench import benchmark_inference
 
 HORIZONS = (5, 10, 20, 30)
 # A pop: a shown frame in which some joint's local rotation turns more than this from the frame
@@ -40,8 +40,10 @@ def evaluate(model, clips, batch=256, runs=200, threads=2, groups=True):
     bench = benchmark_inference(model, len(model.sites), runs=runs, threads=threads)
     report.update(inference_ms=bench["median_ms"], inference_threads=bench["threads"],
                   arch=model.config["arch"], layers=model.config["layers"], sensors=model.config["sensors"])
-    parts = [rootmetrics.clip_parts(model, c) for c in clips]   # root translation (issue 12)
-    report.update(rootmetrics.pool(parts))
+    moving = [rootmetrics.has_root_motion(c) for c in clips]   # motion in place: no root figures
+    parts = [rootmetrics.clip_parts(model, c) if m else None for c, m in zip(clips, moving, strict=True)]
+    report.update(rootmetrics.pool(parts))   # root translation (issue 12)
+    report["no_root_motion"] = [str(c["source"].get("file", "?")) for c, m in zip(clips, moving, strict=True) if not m]
     if groups:
         report["groups"] = _grouped(rows, recon, truth, clips, data.subject_of)
         kinds = _grouped(rows, recon, truth, clips, data.kind_of)
@@ -167,10 +169,13 @@ def _jitter(recon, fps=RATE):
 def table(report):
     """The report as aligned text lines."""
     rows = [(k, v) for k, v in report.items()
-            if k not in ("horizons_mm", "hold_horizons_mm", "joints_mm", "groups", "kinds", "macro")]
+            if k not in ("horizons_mm", "hold_horizons_mm", "joints_mm", "groups", "kinds", "macro", "no_root_motion")]
     rows[2:2] = [(f"horizon {k}", v) for k, v in report["horizons_mm"].items()]
     rows += [(f"macro {k}", v) for k, v in report.get("macro", {}).items()]
     lines = [f"{k:24s} {v:10.2f}" if isinstance(v, float) else f"{k:24s} {v!s:>10}" for k, v in rows]
+    if report.get("no_root_motion"):
+        lines.append(f"{'no root motion':24s} {len(report['no_root_motion']):10d} clips (motion in place: "
+                     "no root figures for them)")
     if report.get("kinds"):
         lines.append(f"{'kind':14s} {'windows':>8s} {'recon':>8s} {'pred':>8s} {'hold':>8s} {'zero-v':>8s} "
                      f"{'jitter':>8s} {'truth':>8s} {'pops/min':>8s} {'transl':>8s}")

@@ -4,6 +4,8 @@ import time
 
 import torch
 
+from ..base.stats import nearest_rank
+
 
 def benchmark_inference(model, sensors, runs=200, threads=2, warmup=30):
     """Median and 90th-percentile ms of one forward on a random window.
@@ -27,9 +29,8 @@ def benchmark_inference(model, sensors, runs=200, threads=2, warmup=30):
     finally:
         torch.set_num_threads(before)
         model.train(was_training)
-    times.sort()
     return {
         "median_ms": statistics.median(times),
-        "p90_ms": times[min(len(times) - 1, int(0.9 * len(times)))],
+        "p90_ms": nearest_rank(times, 90),
         "threads": threads,
     }

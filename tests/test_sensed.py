@@ -217,7 +217,7 @@ def test_capped_filter_turns_a_one_frame_flip_into_a_turn_over_several_frames():
 
 
 def test_zero_phase_filter_has_no_lag_and_caps_each_pass():
-    from dualpose.model.root import zerophase
+    from dualpose.model.output import zerophase
     x = torch.zeros(40, 1, 6, dtype=torch.float64)
     x[20:, 0, 0] = 1.0                                                  # a step at frame 20 of 40
     y = zerophase.smooth(x, 0.4)[:, 0, 0]

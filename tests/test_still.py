@@ -3,9 +3,8 @@ stays within 20 mm of its own reconstruction at +30, offline and on the live tic
 never taken for a rest. Real BVH, the bundled model."""
 import pytest
 import torch
-from dualpose.model.base import fk, skeleton
+from dualpose.model.base import fk, skeleton, stillness
 from dualpose.model.base.rotations import matrix_from_sixd
-from dualpose.model.root import stillness
 from dualpose.model.training import data
 
 pytestmark = pytest.mark.usefixtures("registered")

@@ -100,10 +100,11 @@ def future_path(local, contact, vel, start, source="heads"):
 
 def range_outputs(model, windows):
     """(local [W, J, 3, 3] with the planted feet locked, fused path [W, 3], source) of every
-    window's current frame, through the output filter without its lag (model/root/zerophase.py: the
+    window's current frame, through the output filter without its lag (model/output/zerophase.py: the
     whole take is known, nothing need be causal)."""
-    from ...model.root import footlock, stillness, zerophase
-    local, contact, vel, source = zerophase.current_outputs(model, windows)
+    from ...model.base import stillness
+    from ...model.root import footlock, translation
+    local, contact, vel, source = translation.current_outputs(model, windows, zero_phase=True)
     vel = stillness.zero_at_rest(windows, vel)   # every sensor at rest: the root stays put
     path, shown = footlock.fuse_and_lock(local, contact, vel, source)
     return shown, path, source

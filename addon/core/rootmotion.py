@@ -7,7 +7,8 @@ checkpoints or the direct predictor, the fallback plants the lower foot (velocit
 ``reset`` puts the root back on the origin; a calibration does the same. In world mode the
 shown pose's planted feet are held where they landed (model/root/footlock.py).
 """
-from ...model.root import footlock, stillness, translation
+from ...model.base import stillness
+from ...model.root import footlock, translation
 
 MODES = ("world", "in_place")
 

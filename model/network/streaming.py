@@ -5,11 +5,10 @@ Both predictors pass their outputs through the model's causal output filter
 """
 import torch
 
-from ..base import accfilter
+from ..base import accfilter, stillness
 from ..base.constants import WINDOW
 from ..base.dataset import ACC
 from ..output.smoothing import OutputFilter
-from ..root import stillness
 
 
 class StreamingPredictor:

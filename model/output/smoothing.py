@@ -2,8 +2,8 @@
 the forecast's anchor to the current frame, and a body at rest kept at rest."""
 import torch
 
+from ..base import stillness
 from ..base.rotations import orthonormal_sixd
-from ..root import stillness
 
 
 def anchor(out, frames):

@@ -10,18 +10,21 @@ window, fused into a trajectory (model/root/translation.py) and compared with th
   in contact; foot_skate_truth_mm_s:
   the same measured on the truth's own feet.
 * contact_accuracy / contact_f1: contact probability > 0.5 against the labels.
+
+A clip without root motion (``has_root_motion``: a file with its motion in place) has none of them.
 """
 import math
 
 import torch
 
-from ..base import accfilter, fk
+from ..base import accfilter, fk, stillness
 from ..base.constants import RATE, WINDOW
 from ..base.heading import heading
-from . import contacts, footlock, stillness, translation
+from . import contacts, footlock, translation
 
 SEGMENT = 120
 STRIDE = 30   # segments start every 0.5 s (overlapping): short mocap walks still give several
+STILL = 1e-5   # m: a root that moves less over a whole clip is a file's motion in place, not a person standing
 
 
 def _yaw(rot):
@@ -52,6 +55,16 @@ def trajectories(model, clip, batch=256):
     return {"est": est, "true": true, "est_rot": local[:, 0], "true_rot": true_rot, "est_feet": est_feet,
             "true_feet": true_feet, "contact": contact, "labels": None if labels is None else labels[first:].double(),
             "source": source}
+
+
+def has_root_motion(clip):
+    """False for a clip whose file has no root motion: its source says so (``root_motion``: a BVH
+    root without position channels) or its root never moves. Its truth stands while the person
+    walks, so the root figures would measure the file, not the model."""
+    if (clip.get("source") or {}).get("root_motion") is False:
+        return False
+    root = clip["root"][:, :3, 3].double()
+    return bool(root.shape[0] and float((root.amax(0) - root.amin(0)).amax()) > STILL)
 
 
 def segment_errors(est, true, est_rot, true_rot, segment=SEGMENT, stride=STRIDE):

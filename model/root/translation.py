@@ -172,12 +172,15 @@ def root_outputs(model, windows, smoother=None):
     return local, contact.double(), velocity.double(), "heads"
 
 
-def current_outputs(model, windows, batch=256):
+def current_outputs(model, windows, batch=256, zero_phase=False):
     """root_outputs' current frame (index 0) of many successive windows [W, S, N, F] of one take,
-    in batches, their poses through the model's output filter as live runs it:
+    in batches, their poses through the model's output filter as live runs it, or with
+    zero_phase through the same filter without its lag (output/zerophase.py; bake --range):
     (local [W, J, 3, 3], contact [W, 2], velocity [W, 3], source)."""
+    from ..base.rotations import matrix_from_sixd, sixd_from_matrix
+    from ..output import zerophase
     from ..output.smoothing import OutputFilter
-    smoother = OutputFilter.of(model)
+    smoother = None if zero_phase else OutputFilter.of(model)
     locs, cons, vels, source = [], [], [], None
     with torch.no_grad():
         for lo in range(0, windows.shape[0], batch):
@@ -185,7 +188,11 @@ def current_outputs(model, windows, batch=256):
             locs.append(local[:, 0])
             cons.append(contact[:, 0])
             vels.append(vel[:, 0])
-    return torch.cat(locs), torch.cat(cons), torch.cat(vels), source
+    local = torch.cat(locs)
+    if zero_phase:
+        local = matrix_from_sixd(zerophase.smooth(sixd_from_matrix(local), getattr(model, "smooth", 1.0),
+                                                  getattr(model, "max_step", 0.0)))
+    return local, torch.cat(cons), torch.cat(vels), source
 
 
 CONTACT_WEIGHT, VELOCITY_WEIGHT = 0.01, 0.1   # beside Eq. 25's m^2 (docs/model.md, root translation)

@@ -38,6 +38,7 @@ def real_rows(folder=None, acc_lowpass=0.0):
 def synthetic_rows(path, acc_lowpass=0.0):
     from ...model.base import accfilter, retarget, skeleton
     from ...model.base.constants import RATE
+    from ...model.base.dataset import ACC, GYRO
     from ...model.synthesis import fidelity, imu
     from ..blender import sources
     rows = []
@@ -47,15 +48,15 @@ def synthetic_rows(path, acc_lowpass=0.0):
         for site, ours in (("pelvis", "pelvis"), ("lower_leg", "left_ankle")):
             k = clip["sites"].index(ours)
             rows.append({"source": f"{path.stem} ({name})", "site": site,
-                         **fidelity.stats(x[:, k, 9:12], x[:, k, 12:15], RATE)})
+                         **fidelity.stats(x[:, k, ACC], x[:, k, GYRO], RATE)})
             if acc_lowpass and name == "physical":
                 rows.append({"source": f"{path.stem} ({name}, low-pass {acc_lowpass:g} Hz)", "site": site,
-                             **fidelity.stats(accfilter.sequence(x[:, k, 9:12], acc_lowpass), x[:, k, 12:15], RATE)})
+                             **fidelity.stats(accfilter.sequence(x[:, k, ACC], acc_lowpass), x[:, k, GYRO], RATE)})
         foot = skeleton.INDEX["left_foot"]
         rot = retarget.to_global(clip["rotations"].double())[:, foot]
         f = imu.features(rot[:, None], clip["joints"].double()[:, foot, None], RATE, recipe)[:, 0]
         rows.append({"source": f"{path.stem} ({name})", "site": "foot",
-                     **fidelity.stats(f[:, 9:12], f[:, 12:15], RATE)})
+                     **fidelity.stats(f[:, ACC], f[:, GYRO], RATE)})
     return rows
 
 

@@ -16,6 +16,8 @@ import subprocess
 import sys
 import time
 
+from ...model.base.constants import RATE
+
 _CHILD = r"""
 import importlib.util, math, sys
 root = sys.argv[1]
@@ -25,7 +27,7 @@ from dualpose.addon.core.devices import emulator   # loads no torch or bpy: devi
 from dualpose.model.base.constants import G, RATE
 protocol, per_port, seconds, n = sys.argv[2], sys.argv[3] == "1", float(sys.argv[4]), 6
 frames = []
-for k in range(600):  # 10 s of motion, looped: every sensor turning at its own rate
+for k in range(int(10 * RATE)):  # 10 s of motion, looped: every sensor turning at its own rate
     row = []
     for s in range(n):
         a = 0.02 * k * (s + 1)
@@ -86,7 +88,7 @@ def bench_live(seconds=10.0, protocol="witmotion", model=None, pose=True, thread
     obj = None
     if pose:
         from ..blender import avatar, sources
-        sources.empty_scene(fps=60)
+        sources.empty_scene(fps=int(RATE))
         obj = avatar.build_avatar()
     per_port = protocols.get(protocol).per_port
     mem_start = rss_mb()
@@ -123,13 +125,13 @@ def bench_live(seconds=10.0, protocol="witmotion", model=None, pose=True, thread
         "protocol": protocol, "sensors": len(sites), "seconds": round(elapsed, 2), "model": name,
         "worker": worker, "ui_load_ms": ui_load_ms, "ui_load_holds_gil": ui_load_gil,
         "fps": round((stats.applied + stats.warmup) / max(elapsed - 0.05, 1e-9), 2),
-        "applied_fps": round(shown / max(elapsed - 0.05 - stats.warmup / 60.0, 1e-9), 2),
+        "applied_fps": round(shown / max(elapsed - 0.05 - stats.warmup / RATE, 1e-9), 2),
         "frames_received": sum(stats.received), "frames_applied": stats.applied, "poses_shown": shown,
         "frames_dropped": summary["frames_dropped"], "late": stats.late, "gaps": stats.gaps,
         "latency_p50_ms": summary["latency_ms"]["p50"], "latency_p99_ms": summary["latency_ms"]["p99"],
         "latency_ms": summary["latency_ms"], "main_thread_ms": summary["main_thread_ms"],
         "inference_ms": summary["inference_ms"],
-        "frame_ms": round(1000 / 60, 3),
+        "frame_ms": round(1000 / RATE, 3),
         "memory_start_mb": round(mem_start, 1), "memory_warm_mb": round(mem_warm or mem_end, 1),
         "memory_end_mb": round(mem_end, 1),
         "posed": obj is not None, "torch_threads": threads or torch.get_num_threads(),

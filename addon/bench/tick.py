@@ -19,6 +19,8 @@ import queue
 import statistics
 import time
 
+from ...model.base.constants import RATE
+from ...model.base.dataset import ACC, GYRO, ROT
 from ...model.base.stats import nearest_rank
 
 STAGES = ("hand-over", "network", "sensed", "anchor", "hinge", "filter", "tracker", "foot lock", "hand-off")
@@ -73,7 +75,7 @@ def _packets(sites):
     from ..core.sim import emulate
     take = torch.load(paths.bundled("demo_take.pt"), weights_only=True)
     imu = take["imu"][:, [take["sites"].index(s) for s in sites]].double()
-    return emulate.sensor_readings(imu[..., :9].reshape(*imu.shape[:2], 3, 3), imu[..., 9:12], imu[..., 12:15])
+    return emulate.sensor_readings(imu[..., ROT].reshape(*imu.shape[:2], 3, 3), imu[..., ACC], imu[..., GYRO])
 
 
 class Rig:
@@ -91,7 +93,7 @@ class Rig:
         if pose:
             try:
                 from ..blender import avatar, keying, sources
-                sources.empty_scene(fps=60)
+                sources.empty_scene(fps=int(RATE))
                 self.applier = keying.Applier(avatar.build_avatar())
             except ImportError:   # no bpy: the hand-off is the slot alone
                 self.applier = None
@@ -110,7 +112,7 @@ class Rig:
         """One worker round on the next tick's packets -> its seconds (the stages kept in probe)."""
         from ..core.protocols import Packet, RawSample
         fr = self.readings[self.k % len(self.readings)]
-        now = self.k / 60.0
+        now = self.k / RATE
         self.k += 1
         for i, r in enumerate(fr):
             self.inbox.put(Packet(i, RawSample(*r), now))
@@ -134,10 +136,10 @@ def bench_tick(runs=600, seconds=5.0, model=None, pose=True, threads=1):
     steps = [rig.round() for _ in range(runs)]
     stages, step = _summary(rig.probe, steps)
     rig.probe.rounds = []
-    paced, period = [], 1 / 60.0
+    paced, period = [], 1 / RATE
     t0 = time.perf_counter()
     c0 = time.thread_time()
-    n = max(1, int(seconds * 60))
+    n = max(1, int(seconds * RATE))
     for k in range(n):
         paced.append(rig.round())
         wait = t0 + (k + 1) * period - time.perf_counter()
@@ -152,8 +154,8 @@ def bench_tick(runs=600, seconds=5.0, model=None, pose=True, threads=1):
         "model": rig.model, "traced": rig.traced, "posed": rig.applier is not None, "torch_threads": threads,
         "runs": runs, "step_ms": step, "stages": stages,
         "paced": {"ticks": n, "seconds": round(wall, 2), "step_ms": paced_step, "stages": paced_stages},
-        "core_share": round(min(1.0, cpu / wall), 4), "frame_ms": round(1000 / 60, 3),
-        "step_frame_share": round(step["median"] / (1000 / 60), 4),
+        "core_share": round(min(1.0, cpu / wall), 4), "frame_ms": round(1000 / RATE, 3),
+        "step_frame_share": round(step["median"] / (1000 / RATE), 4),
         "matmul_peak_gflops": round(peak, 1), "matmul_peak_before_after": [round(before, 1), round(after, 1)],
         # the step's median in matmul work: the MFLOP the peak does in that time (a machine-free size)
         "step_as_peak_mflop": round(step["median"] * peak, 2),

@@ -18,6 +18,7 @@ from mathutils import Vector
 
 from ...model.base import fk
 from ...model.base.constants import FUTURE, WINDOW
+from ...model.base.dataset import ACC, GYRO, ROT
 from ...model.root import translation
 from ...model.synthesis import resample
 from ...model.training import evaluate
@@ -38,7 +39,7 @@ def bundled_take():
 def _readings(clip):
     imu = clip["imu"].to(torch.float64)
     t, n = imu.shape[:2]
-    frames = emulate.sensor_readings(imu[..., :9].reshape(t, n, 3, 3), imu[..., 9:12], imu[..., 12:15])
+    frames = emulate.sensor_readings(imu[..., ROT].reshape(t, n, 3, 3), imu[..., ACC], imu[..., GYRO])
     frames.insert(0, emulate.pose_readings(clip["sites"], "tpose"))
     return frames
 

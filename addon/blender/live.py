@@ -4,6 +4,7 @@ Shared by the operators and `dualpose live`, so both run the same thing.
 """
 import torch
 
+from ...model.base.constants import FUTURE
 from ...model.base.errors import DualPoseError
 from ...model.network.direct import DirectPredictor
 from ..core import protocols
@@ -34,7 +35,7 @@ def predictor_for(sites, model_path=None, device="cpu", direct=False, fast=True)
         predictor = FastStreamingPredictor(model)
     else:
         predictor = StreamingPredictor(model, model.frames)
-    predictor.future = ckpt["config"].get("future", 30)
+    predictor.future = ckpt["config"].get("future", FUTURE)
     bundled = "" if model_path else "the bundled "
     what = f"{bundled}model {path} ({ckpt['config'].get('arch')}, {len(ckpt['sites'])} sensors)"
     if isinstance(predictor, FastStreamingPredictor) and not predictor.traced:   # slower: say so

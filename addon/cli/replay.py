@@ -59,6 +59,7 @@ def bvh_frames(path, hold_pose="tpose", mount_seed=0, gyro=True):
     """(sites, frames for the emulator) from a BVH clip; the first frame is the hold pose."""
     import torch
 
+    from ...model.base.dataset import ACC, GYRO, ROT
     from ..blender import sources
     from ..core import calibration
     from ..core.sim import emulate
@@ -68,7 +69,7 @@ def bvh_frames(path, hold_pose="tpose", mount_seed=0, gyro=True):
     t, n = imu.shape[:2]
     pose_rot = None if hold_pose == "first" else calibration.targets(sites, hold_pose)
     mount, heading = emulate.random_mounts(n, mount_seed, pose_rot=pose_rot) if mount_seed else (None, None)
-    frames = emulate.sensor_readings(imu[..., :9].reshape(t, n, 3, 3), imu[..., 9:12], imu[..., 12:15],
+    frames = emulate.sensor_readings(imu[..., ROT].reshape(t, n, 3, 3), imu[..., ACC], imu[..., GYRO],
                                      mount, heading, gyro)
     if hold_pose != "first":
         frames.insert(0, emulate.pose_readings(sites, hold_pose, mount, heading, gyro))

@@ -21,6 +21,8 @@ def add_parser(sub):
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--data", nargs="+", metavar="DIR", help="dataset folders")
     src.add_argument("--bvh", nargs="+", metavar="FILE", help="BVH files, synthesized with the model's layout")
+    src.add_argument("--fbx", nargs="+", metavar="FILE", dest="bvh",   # one input path: mocap.py reads by suffix
+                     help="FBX files (Blender's own FBX importer), synthesized with the model's layout")
     p.add_argument("--json", metavar="REPORT.json", nargs="?", const="-",
                    help="write the report as JSON (to a file, and always as the last stdout line)")
     p.add_argument("--runs", type=int_in(1), default=200, help="timed inference runs (median reported)")
@@ -119,7 +121,7 @@ def run_eval(args):
     data.check_sites(clips, model.sites)
     clips = [c for c in clips if c["imu"].shape[0] >= data.WINDOW + data.FUTURE]
     if not clips:
-        raise DualPoseError("no clip is long enough to evaluate (80 frames at 60 Hz)")
+        raise DualPoseError(f"no clip is long enough to evaluate ({data.WINDOW + data.FUTURE} frames at 60 Hz)")
     report = evaluate.evaluate(model, clips, runs=args.runs)
     print(evaluate.table(report))
     if args.root_plot:

@@ -55,9 +55,6 @@ class PortReader:
             self._thread.join(timeout)
             self._thread = None
 
-    def alive(self):
-        return self._thread is not None and self._thread.is_alive()
-
     def _event(self, kind, message):
         self.out.put(PortEvent(self.path, kind, message, time.monotonic(), self.indices))
 

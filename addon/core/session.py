@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import torch
 
-from ...model.base.constants import RATE
+from ...model.base.constants import FUTURE, RATE
 from ...model.base.rotations import matrix_from_sixd
 from ...model.base.stats import nearest_rank
 from . import frames
@@ -74,7 +74,7 @@ class LiveSession:
         self.predictor = predictor
         self.sites = list(sites)
         self.n = len(self.sites)
-        self.future = getattr(predictor, "future", 30)
+        self.future = getattr(predictor, "future", FUTURE)
         self.calibration = calibration or Calibration.identity(self.n)
         self.builder = frames.FrameBuilder(self.calibration, rate)
         self.ticks = TickAssembler(self.n, rate, stale_after, seq_bits=seq_bits)

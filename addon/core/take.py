@@ -24,7 +24,8 @@ import threading
 
 import torch
 
-from ...model.base.constants import RATE
+from ...model.base import skeleton
+from ...model.base.constants import FEATURES, RATE
 from ...model.base.errors import DualPoseError
 from ...model.base.rotations import matrix_to_quat
 
@@ -172,7 +173,7 @@ class TakeWriter:
         if frames:
             t = len(frames)
             posed = [i for i, f in enumerate(frames) if f[4] is not None]
-            j = frames[posed[0]][4].shape[0] if posed else 22
+            j = frames[posed[0]][4].shape[0] if posed else len(skeleton.JOINTS)
             pose = torch.tensor([1.0, 0.0, 0.0, 0.0]).repeat(t, j, 1)   # identity where nothing was shown
             if posed:
                 pose[posed] = matrix_to_quat(torch.stack([frames[i][4] for i in posed])).float()
@@ -180,7 +181,7 @@ class TakeWriter:
                    "index": _enc([f[0] for f in frames], torch.int64, (t,)),
                    "time": _enc([f[1] for f in frames], torch.float64, (t,)),
                    "imu": _enc(torch.stack([f[2] for f in frames]).reshape(-1).tolist(), torch.float32,
-                               (t, self.n, 15)),
+                               (t, self.n, FEATURES)),
                    "gap": _enc([not x for f in frames for x in f[3]], torch.bool, (t, self.n)),
                    "posed": _enc([f[4] is not None for f in frames], torch.bool, (t,)),
                    "filled": _enc([f[5] for f in frames], torch.bool, (t,)),
@@ -220,9 +221,9 @@ def recover(journal):
     raw_keys = {"sensor": (torch.int64, ()), "time": (torch.float64, ()), "quat": (torch.float32, (4,)),
                 "acc": (torch.float32, (3,)), "gyro": (torch.float32, (3,)), "has_gyro": (torch.bool, ()),
                 "seq": (torch.int64, ()), "t_us": (torch.int64, ())}
-    frame_keys = {"index": (torch.int64, ()), "time": (torch.float64, ()), "imu": (torch.float32, (n, 15)),
+    frame_keys = {"index": (torch.int64, ()), "time": (torch.float64, ()), "imu": (torch.float32, (n, FEATURES)),
                   "gap": (torch.bool, (n,)), "posed": (torch.bool, ()), "filled": (torch.bool, ()),
-                  "pose": (torch.float32, (22, 4)), "root": (torch.float64, (3,))}
+                  "pose": (torch.float32, (len(skeleton.JOINTS), 4)), "root": (torch.float64, (3,))}
 
     def cat(chunks, keys):
         return {k: torch.cat([c[k] for c in chunks]) if chunks else torch.zeros((0,) + shape, dtype=dt)

@@ -1,12 +1,13 @@
 """The network's plain config: architectures and defaults, a dict of primitives fit for a
 checkpoint. No torch here, so the CLI builds its parser without it."""
 from .constants import FEATURES, FUTURE, WINDOW
+from .skeleton import JOINTS
 
 ARCHS = ("dual", "seq", "birnn")
 
 DEFAULTS = {
     "arch": "dual", "layers": 3, "sensors": 6, "frames": WINDOW, "features": FEATURES,
-    "joints": 22, "future": FUTURE, "hidden": 256, "ffn": 2, "tail": 4, "basis": 10, "rnn": 512,
+    "joints": len(JOINTS), "future": FUTURE, "hidden": 256, "ffn": 2, "tail": 4, "basis": 10, "rnn": 512,
     # Contact + root-velocity outputs (root translation): "imu", a branch on the IMU window
     # (networks.RootBranch); True, a head on the trunk's features (checkpoints before the
     # branch); False: pose only, as Table 1.

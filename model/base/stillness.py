@@ -7,15 +7,17 @@ acceleration and angular rate stay small for a while; a walk never has that (the
 rad/s, the pelvis bobs at m/s^2), so a rest of HOLD frames on all sensors zeroes the velocity."""
 import torch
 
-ACC, GYRO = 0.5, 0.3   # m/s^2 (gravity-free, a calibration's residual tilt included), rad/s
+from .dataset import ACC, GYRO
+
+REST_ACC, REST_GYRO = 0.5, 0.3   # m/s^2 (gravity-free, a calibration's residual tilt included), rad/s
 HOLD = 30              # frames at 60 Hz (0.5 s) every sensor must be at rest
 
 
 def at_rest(imu):
     """imu [..., N, 15] -> [...] bool: every sensor's acceleration and angular rate below the bounds."""
-    acc = imu[..., 9:12].norm(dim=-1).amax(-1)
-    gyro = imu[..., 12:15].norm(dim=-1).amax(-1)
-    return (acc < ACC) & (gyro < GYRO)
+    acc = imu[..., ACC].norm(dim=-1).amax(-1)
+    gyro = imu[..., GYRO].norm(dim=-1).amax(-1)
+    return (acc < REST_ACC) & (gyro < REST_GYRO)
 
 
 def still_windows(windows, hold=HOLD):
@@ -39,8 +41,8 @@ class Stillness:
 
     def observe(self, frame):
         # squared magnitudes against squared bounds: a few small ops on the worker's tick
-        sq = frame[:, 9:15].reshape(-1, 2, 3).square().sum(-1)
-        rest = bool(((sq[:, 0] < ACC * ACC) & (sq[:, 1] < GYRO * GYRO)).all())
+        sq = frame[:, ACC.start:GYRO.stop].reshape(-1, 2, 3).square().sum(-1)
+        rest = bool(((sq[:, 0] < REST_ACC * REST_ACC) & (sq[:, 1] < REST_GYRO * REST_GYRO)).all())
         self.run = self.run + 1 if rest else 0
 
     @property

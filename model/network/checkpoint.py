@@ -5,6 +5,7 @@ import torch
 
 from ..base import skeleton
 from ..base.config import ANCHOR_FRAMES, MAX_STEP, SMOOTH
+from ..base.constants import FEATURES
 from ..base.errors import DualPoseError
 from ..synthesis import imu
 from .posemodel import PoseModel
@@ -38,8 +39,8 @@ def save(path, model, meta=None, optimizer=None, epoch=None, state=None):
 
 
 # Config values a checkpoint may hold (a huge `hidden` would allocate gigabytes before failing).
-BOUNDS = {"layers": (1, 12), "sensors": (1, 32), "frames": (1, 600), "features": (15, 15), "joints": (1, 64),
-          "future": (0, 120), "hidden": (1, 4096), "ffn": (1, 16), "tail": (0, 64), "basis": (1, 64),
+BOUNDS = {"layers": (1, 12), "sensors": (1, 32), "frames": (1, 600), "features": (FEATURES, FEATURES),
+          "joints": (1, 64), "future": (0, 120), "hidden": (1, 4096), "ffn": (1, 16), "tail": (0, 64), "basis": (1, 64),
           "rnn": (1, 4096)}
 
 

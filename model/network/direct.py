@@ -9,6 +9,7 @@ import torch
 
 from ..base import skeleton
 from ..base.constants import FUTURE
+from ..base.dataset import ROT
 from ..base.retarget import to_local
 from ..base.rotations import sixd_from_matrix
 
@@ -27,7 +28,7 @@ class DirectPredictor:
 
     def push(self, frame):
         """frame [N, 15] -> [1 + future, J, 6] 6D local rotations (the future repeats the present)."""
-        rot = frame[:, :9].reshape(-1, 3, 3)
+        rot = frame[:, ROT].reshape(-1, 3, 3)
         glob = []
         for j, parent in enumerate(skeleton.PARENTS):
             if j in self.driver:

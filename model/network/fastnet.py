@@ -33,6 +33,7 @@ import warnings
 import torch
 import torch.nn.functional as fn
 
+from ..base.constants import FUTURE
 from ..base.dataset import ACC, ROT
 from ..base.heading import heading
 from . import networks
@@ -176,7 +177,7 @@ class FastPoseModel:
         self.model = model
         self.sites, self.config = model.sites, model.config
         self.sensors, self.frames, self.features = model.sensors, model.frames, model.features
-        self.future = model.config.get("future", 30)
+        self.future = model.config.get("future", FUTURE)
         head = net.head
         self.tail = head.tail
         with torch.no_grad():

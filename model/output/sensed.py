@@ -20,6 +20,7 @@ import torch.nn.functional as fn
 from ..base import mat9, skeleton
 from ..base.config import SENSED_MODES
 from ..base.constants import FUTURE
+from ..base.dataset import ROT
 from ..base.rotations import fractions, matrix_from_sixd, sixd_from_matrix
 
 MODES = SENSED_MODES
@@ -261,7 +262,7 @@ class LiveSensed:
         cur6 = out6[0, self.need].tolist()
         rows = {j: _gram(d) for j, d in zip(self.need, cur6, strict=True)}
         cur = dict(rows)
-        measured = [tuple(m) for m in last[:, :9].tolist()]
+        measured = [tuple(m) for m in last[:, ROT].tolist()]
         rows, _ = correct_floats(rows, measured, self.joints, self.spread)
         fixed6, delta = [], []
         for j in self.changed:

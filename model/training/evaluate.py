@@ -82,7 +82,8 @@ def _per_window(model, clips, batch):
     and true joint tracks of each clip (for jitter)."""
     windows = data.Windows(clips, model.sites, stride=1, acc_lowpass=model.acc_lowpass)
     if len(windows) == 0:
-        raise ValueError("no evaluation windows: clips need at least 80 frames at 60 Hz")
+        raise ValueError(f"no evaluation windows: clips need at least {data.WINDOW + data.FUTURE} frames at "
+                         f"{RATE:g} Hz")
     model.eval()
     rows = {k: [] for k in ("rec", "pred", "hold", "angle", "zero", "const", "joints", "clip", "turn")}
     recon, truth = {}, {}

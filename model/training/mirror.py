@@ -8,6 +8,7 @@ so mirrored rotations pose it exactly.
 import torch
 
 from ..base import skeleton
+from ..base.dataset import ACC, GYRO, ROT
 
 _M = torch.diag(torch.tensor([-1.0, 1.0, 1.0]))
 
@@ -29,9 +30,9 @@ def mirror(x, rot, sites):
     m = _M.to(x.dtype)
     b, s, n, _ = x.shape
     x = x[:, :, permutation(sites)]
-    r = m @ x[..., :9].reshape(b, s, n, 3, 3) @ m
-    acc = x[..., 9:12] * m.diagonal()
-    gyro = -x[..., 12:15] * m.diagonal()
+    r = m @ x[..., ROT].reshape(b, s, n, 3, 3) @ m
+    acc = x[..., ACC] * m.diagonal()
+    gyro = -x[..., GYRO] * m.diagonal()
     x = torch.cat((r.reshape(b, s, n, 9), acc, gyro), -1)
     rot = m.to(rot.dtype) @ rot[:, :, permutation(skeleton.JOINTS)] @ m.to(rot.dtype)
     return x, rot

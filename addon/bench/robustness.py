@@ -23,11 +23,10 @@ import pathlib
 import tempfile
 import time
 
-DEFAULT_CLIPS = (   # the validation subjects' kinds: walk, run, kicks, modern, floor, everyday
+DEFAULT_CLIPS = (   # the validation subjects' kinds: walk, run, kicks, floor, everyday (about 22 s)
     "cmu_daz_przestr/08_04.bvh", "cmu_iclone_cc3/003_01.bvh", "cmu_daz_przestr/09_01.bvh",
-    "hdm05_asfamc/HDM_dg_jogLeftCircle4StepsRstart_010_120.amc", "cmu_daz_atelier_10-14/10_01.bvh",
-    "cmu_fbx2bvh_isaacgym/55_01.bvh", "hdm05_asfamc/HDM_dg_lieDownFloor_011_120.amc",
-    "hdm05_asfamc/HDM_dg_grabHighR_015_120.amc",
+    "hdm05_asfamc/HDM_dg_jogLeftCircle4StepsRstart_010_120.amc", "cmu_daz_przestr/10_04.bvh",
+    "hdm05_asfamc/HDM_dg_lieDownFloor_011_120.amc", "hdm05_asfamc/HDM_dg_grabHighR_015_120.amc",
 )
 QUICK_CLIPS = ("cmu_daz_przestr/08_04.bvh", "hdm05_asfamc/HDM_dg_grabHighR_015_120.amc")
 HOLD_S = 2.5          # the stream's calibration hold (replay's default)
@@ -36,7 +35,7 @@ POLL_S = 0.004        # Blender's timer
 RESET_EVERY_S = 60.0  # the yaw reset: the wearer back in the T-pose for a moment, once a minute
 RESET_HOLD_S = 0.7    # of which the session averages 0.5 s (docs/live.md: "half a second")
 DRIFT_S = 300.0
-LOSS_AT = (3.0, 12.0, 24.0)   # s into the session's clips where a lost sensor drops out (each alone)
+LOSS_AT = (3.0, 12.0)   # s into the session's clips where a lost sensor drops out (each alone)
 # The issue's bounds on the cost (macro reconstruction, mm), by row name prefix.
 BOUNDS = {"calibration: arms 20": 5.0, "placement ": 5.0, "turned 90": 2.0, "drift 5 deg/min, yaw reset": 10.0,
           "body ": 5.0}
@@ -157,6 +156,16 @@ def load_clips(files, synth_kw=None, records=None):
     from ..core.sim import perturb
     records = records or [rig_record(f) for f in files]
     return records, [perturb.synth(r, **(synth_kw or {})) for r in records]
+
+
+def reset_times(stream, resets):
+    """The stream times where the yaw-reset holds Program.stream put before clip times ``resets`` begin."""
+    import torch
+    out = []
+    for tr in resets:
+        k = int(torch.nonzero(stream.clip_time[:, 0] >= tr - 1e-9)[0])
+        out.append(float(stream.time[k - int(round(RESET_HOLD_S * 60)), 0]))
+    return out
 
 
 # --- the live session ----------------------------------------------------------------------------
@@ -450,11 +459,7 @@ def bench_robustness(files=None, model=None, quick=False, drift_seconds=None, pr
     out["reset_every_s"] = RESET_EVERY_S if not quick else loop.seconds / 2
     for name, _, p in _drift_rows(quick):
         st = loop.stream(resets=resets if p["reset"] else ())
-        when = []
-        if p["reset"]:   # the reset holds' stream times: where each clip-time cut lands
-            for tr in resets:
-                k = int(torch.nonzero(st.clip_time[:, 0] >= tr - 1e-9)[0])
-                when.append(float(st.time[k - int(round(RESET_HOLD_S * 60)), 0]))
+        when = reset_times(st, resets) if p["reset"] else []
         if p["rate"]:
             st = perturb.drift(st, p["rate"])
         row(name, loop, st, resets=when, clip_resets=resets if p["reset"] else ())

@@ -246,7 +246,7 @@ def at_rate(stream, rate, jitter_ms=2.0, seed=0):
     uniform; per sensor the arrivals stay in order): quaternions slerped, specific force and rate
     interpolated linearly from the 60 Hz rows. Rows of a hold (clip_time -1) stay a hold."""
     g = torch.Generator().manual_seed(seed)
-    t60 = stream.device[:, 0]
+    t60 = stream.device[:, 0].contiguous()
     n = stream.quat.shape[1]
     span = float(t60[-1] - t60[0])
     count = int(math.floor(span * rate)) + 1
@@ -271,14 +271,13 @@ def to_rate(stream, rate=RATE):
     """A host-side resampler, for comparison with the ticks' own rate handling: each sensor's
     samples (at any rate, jittered arrivals) interpolated at ``rate`` Hz on its device clock, each
     row delivered when the sample after it has arrived."""
-    t = stream.device[:, 0]
-    span = float(t[-1] - t[0])
-    count = int(math.floor(span * rate)) + 1
+    first, last = float(stream.device[0].max()), float(stream.device[-1].min())   # every sensor has begun
+    count = int(math.floor((last - first) * rate)) + 1
     n = stream.quat.shape[1]
-    grid = torch.arange(count, dtype=torch.float64) / rate + t[0]
+    grid = torch.arange(count, dtype=torch.float64) / rate + first
     out_q, out_a, out_w, out_t, out_p, out_c = [], [], [], [], [], []
     for s in range(n):
-        dev = stream.device[:, s]
+        dev = stream.device[:, s].contiguous()
         i1 = torch.searchsorted(dev, grid).clamp(1, stream.rows - 1)
         i0 = i1 - 1
         w = ((grid - dev[i0]) / (dev[i1] - dev[i0]).clamp(min=1e-9)).clamp(0, 1).unsqueeze(-1)

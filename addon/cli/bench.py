@@ -1,12 +1,14 @@
 """`dualpose bench synth|infer|tick|live|bake|fidelity|all`: figures measured side by side in one run."""
+import sys
+
 from ..core import torch_env
 from .argtypes import float_in, int_in, positive_float
 from .common import add_json_flag, existing_file
 
 
 def add_parser(sub):
-    p = sub.add_parser("bench", help="benchmarks: synth, infer, tick, live, bake, fidelity (or all)")
-    p.add_argument("what", choices=("synth", "infer", "tick", "live", "bake", "fidelity", "all"))
+    p = sub.add_parser("bench", help="benchmarks: synth, infer, tick, live, bake, fidelity, robustness (or all)")
+    p.add_argument("what", choices=("synth", "infer", "tick", "live", "bake", "fidelity", "robustness", "all"))
     p.add_argument("--bvh", nargs="+", help="clips for the synth and fidelity benchmarks "
                    "(default: a 100-bone CC3 and a 43-bone Daz clip; three CMU walks for fidelity)")
     p.add_argument("--model", help="checkpoint for tick, bake and live (default: the bundled one)")
@@ -23,6 +25,9 @@ def add_parser(sub):
     p.add_argument("--acc-lowpass", type=float_in(0.0, 29.9), metavar="HZ",
                    help="fidelity: also each signal through this input low-pass, as a network trained with "
                    "`train --acc-lowpass HZ` sees it (default: the bundled model's, none today)")
+    p.add_argument("--quick", action="store_true", help="robustness: a smoke run (two clips, one row per kind)")
+    p.add_argument("--drift-seconds", type=positive_float(), metavar="S",
+                   help="robustness: length of the heading-drift runs (default 300; --quick 30)")
     p.add_argument("--runs", type=int_in(1), help="timed runs for infer and bake (default 200), back-to-back "
                    "rounds for tick (default 600)")
     add_json_flag(p)
@@ -55,6 +60,14 @@ def run(args):
         from ..bench import fidelity
         out["fidelity"] = fidelity.bench_fidelity([existing_file(p) for p in args.bvh] if args.bvh else None,
                                                   acc_lowpass=args.acc_lowpass)
+    if args.what == "robustness":   # not part of `all`: a quarter of an hour of CPU
+        from ..bench import robustness
+        out["robustness"] = robustness.bench_robustness(
+            [existing_file(p) for p in args.bvh] if args.bvh else None, model=args.model, quick=args.quick,
+            drift_seconds=args.drift_seconds, progress=lambda line: print(line, file=sys.stderr, flush=True))
+        if not args.json:
+            print(robustness.table(out["robustness"]))
+        return out
     if not args.json:
         _print(out)
     return out

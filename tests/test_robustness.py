@@ -253,6 +253,25 @@ def test_live_path_lost_sensor_is_held_for_the_duration(short):
     assert d["unfilled"] > 0 and d["filled"] > 0
 
 
+def test_five_drive_prototype_keeps_the_others_driving(short):
+    """The lost-sensor fix's prototype: while the left shank's sensor is lost the session shows a pose on
+    every tick (none held), the other sites' segments exact (DirectPredictor), the lost one's last
+    orientation held; after its return the shank is exact again."""
+    prog = _program(short)
+    st = perturb.lose(prog.stream(), SITES.index("left_ankle"), 0.5, 1.0)
+    poses, session = rb.run_session(st, DirectPredictor(SITES), SITES, session_cls=rb.five_drive_session())
+    d = session.details()
+    assert d["unfilled"] == 0 and d["filled"] == 0 and abs(d["gaps"] - 60) <= 2
+    rep, per = rb.score(prog, poses)
+    during = (per["time"] >= 0.7) & (per["time"] < 1.5)
+    after = per["time"] >= 1.7
+    err = per["error"]
+    for j in ("left_wrist", "right_wrist", "head"):
+        assert float(err[during, skeleton.INDEX[j]].max()) < 1.0, j
+    assert float(err[after, skeleton.INDEX["left_ankle"]].max()) < 1.0
+    assert rep["finite"] and rep["max_turn_deg"] < 45.0
+
+
 @pytest.mark.slow
 def test_live_path_yaw_reset_takes_the_drift_out(short):
     """Heading drift fast enough to see in a short clip (5 deg/s, alternating signs): the forearms' error grows

@@ -171,7 +171,37 @@ def reset_times(stream, resets):
 # --- the live session ----------------------------------------------------------------------------
 
 
-def run_session(stream, predictor, sites, resets=()):
+def five_drive_session():
+    """A prototype of the lost-sensor fix, for measuring it before it goes into session.py: a LiveSession
+    that, while a sensor is stale, keeps running the network on every tick instead of showing the last
+    forecast and then holding the pose. The stale sensor's last orientation is held (the tick repeats its
+    last sample), its free acceleration and rate read zero; the other five drive the body."""
+    from ...model.base import mat9
+    from ...model.base.constants import G
+    from ..core.protocols import RawSample
+    from ..core.session import LiveSession
+
+    class FiveDrive(LiveSession):
+        def _process(self, tick, skip=False):
+            stale = list(self.ticks.stale)
+            if not any(stale) or any(x is None for x in tick.samples):
+                return super()._process(tick, skip)
+            samples = list(tick.samples)
+            for k, st in enumerate(stale):
+                if st:   # at rest: the specific force is gravity in its frame, R_ISᵀ g ẑ
+                    q = samples[k].quat
+                    r = mat9.from_quat(q)
+                    samples[k] = RawSample(q, mat9.vec(mat9.t(r), (0.0, 0.0, G)), (0.0, 0.0, 0.0))
+            tick.samples = samples
+            self.ticks.stale = [False] * self.n
+            try:
+                return super()._process(tick, skip)
+            finally:
+                self.ticks.stale = stale
+    return FiveDrive
+
+
+def run_session(stream, predictor, sites, resets=(), session_cls=None):
     """Feed ``stream`` through a LiveSession (the calibration at the start, a yaw reset at each
     stream time in ``resets``) -> (poses [(clip time, local [J, 3, 3], forecast [30, J, 3, 3])], session)."""
     import torch
@@ -179,7 +209,7 @@ def run_session(stream, predictor, sites, resets=()):
     from ..core.protocols import Packet, RawSample
     from ..core.session import LiveSession
     predictor.reset()
-    session = LiveSession(predictor, sites, ghost=True)
+    session = (session_cls or LiveSession)(predictor, sites, ghost=True)
     session.calibrate(now=None, pose="tpose", hold=CAL_HOLD_S, countdown=0.0, heading="mean")
     t, s = stream.time, stream.present
     rows, cols = torch.nonzero(s, as_tuple=True)
@@ -307,6 +337,9 @@ def _rows(quick):
     for site in sites:
         for sec in ((0.5, 3.0) if not quick else (3.0,)):
             rows.append((f"lost {site} for {sec:g} s", "lose", {"site": site, "seconds": sec}))
+    for site in sites:   # the fix's prototype (five_drive_session), measured beside today's behaviour
+        rows.append((f"lost {site} for 3 s, the five driving (prototype)", "lose",
+                     {"site": site, "seconds": 3.0, "five": True}))
     for hz in (50, 100):
         rows.append((f"sensors at {hz} Hz, jitter 2 ms (live ticks)", "rate", {"rate": hz}))
         if not quick:
@@ -362,8 +395,9 @@ def _lost_figures(program, base, run, site, sites, starts, seconds):
             "after_return_growth_mm": mean(after, list(range(len(skeleton.JOINTS))))}
 
 
-def bench_robustness(files=None, model=None, quick=False, drift_seconds=None, progress=print):
-    """{"rows": [...], "clips": [...], ...}: every perturbation beside the clean run (module docstring)."""
+def bench_robustness(files=None, model=None, quick=False, drift_seconds=None, progress=print, only=None):
+    """{"rows": [...], "clips": [...], ...}: every perturbation beside the clean run (module docstring).
+    ``only``: run just the rows whose name holds this text (and the clean runs they are measured against)."""
     import torch
 
     from ...model.base import skeleton
@@ -385,12 +419,12 @@ def bench_robustness(files=None, model=None, quick=False, drift_seconds=None, pr
     out = {"model": path, "clips": [str(f) for f in files], "clip_seconds": round(program.seconds, 2),
            "hold_s": HOLD_S, "calibration_hold_s": CAL_HOLD_S, "poll_ms": POLL_S * 1e3, "rows": []}
 
-    def row(name, prog, stream, resets=(), extra=None, clip_resets=()):
+    def row(name, prog, stream, resets=(), extra=None, clip_resets=(), session_cls=None):
         t0 = time.perf_counter()
         bad = [k for k in ("quat", "acc", "gyro") if not torch.isfinite(getattr(stream, k)).all()]
         if bad:   # the session would drop those samples and hold the sensor: a broken model, not a cost
             raise RuntimeError(f"robustness: {name}: the perturbed stream has non-finite {', '.join(bad)}")
-        poses, session = run_session(stream, predictor, sites, resets)
+        poses, session = run_session(stream, predictor, sites, resets, session_cls)
         rep, per = score(prog, poses, clip_resets)
         d = session.details()
         r = {"name": name, "reconstruction_mm": rep["macro"]["reconstruction_mm"],
@@ -410,6 +444,8 @@ def bench_robustness(files=None, model=None, quick=False, drift_seconds=None, pr
 
     base_per = None
     for name, kind, p in _rows(quick):
+        if only and kind != "clean" and only not in name:
+            continue
         extra = {}
         if kind == "clean":
             _, base_per = row(name, program, program.stream())
@@ -439,7 +475,7 @@ def bench_robustness(files=None, model=None, quick=False, drift_seconds=None, pr
             starts = [s for s in LOSS_AT if s + p["seconds"] + 1.5 < program.seconds] or [1.0]
             for s0 in starts:
                 st = perturb.lose(st, k, s0, p["seconds"])
-            r, per = row(name, program, st)
+            r, per = row(name, program, st, session_cls=five_drive_session() if p.get("five") else None)
             r.update(_lost_figures(program, base_per, per, p["site"], sites, starts, p["seconds"]), loss_at=starts)
             continue
         elif kind == "rate":
@@ -451,6 +487,7 @@ def bench_robustness(files=None, model=None, quick=False, drift_seconds=None, pr
             row(name, program, Program(scaled, sites).stream())
             continue
         row(name, program, st, extra=extra)
+    drifting = not only or any(only in n for n, _, _ in _drift_rows(quick))
     long_s = drift_seconds or (DRIFT_S if not quick else 30.0)
     loop = program.looped(long_s)
     out["drift_seconds"] = round(loop.seconds, 1)
@@ -458,6 +495,8 @@ def bench_robustness(files=None, model=None, quick=False, drift_seconds=None, pr
               if t < loop.seconds] if not quick else [loop.seconds / 2]
     out["reset_every_s"] = RESET_EVERY_S if not quick else loop.seconds / 2
     for name, _, p in _drift_rows(quick):
+        if not drifting or (only and only not in name and p["rate"]):
+            continue
         st = loop.stream(resets=resets if p["reset"] else ())
         when = reset_times(st, resets) if p["reset"] else []
         if p["rate"]:
@@ -465,7 +504,7 @@ def bench_robustness(files=None, model=None, quick=False, drift_seconds=None, pr
         row(name, loop, st, resets=when, clip_resets=resets if p["reset"] else ())
     base = {r["name"]: r for r in out["rows"]}
     for r in out["rows"]:
-        ref = base["drift: clean, 5 min" if r["name"].startswith("drift") else "clean"]
+        ref = base.get("drift: clean, 5 min" if r["name"].startswith("drift") else "clean")
         r["cost_mm"] = r["reconstruction_mm"] - ref["reconstruction_mm"]
         r["prediction_cost_mm"] = r["prediction_mm"] - ref["prediction_mm"]
         r["bound_mm"] = _bound(r["name"])

@@ -28,6 +28,8 @@ def add_parser(sub):
     p.add_argument("--quick", action="store_true", help="robustness: a smoke run (two clips, one row per kind)")
     p.add_argument("--drift-seconds", type=positive_float(), metavar="S",
                    help="robustness: length of the heading-drift runs (default 300; --quick 30)")
+    p.add_argument("--only", metavar="TEXT",
+                   help="robustness: only the rows whose name holds TEXT (and their clean runs)")
     p.add_argument("--runs", type=int_in(1), help="timed runs for infer and bake (default 200), back-to-back "
                    "rounds for tick (default 600)")
     add_json_flag(p)
@@ -64,7 +66,8 @@ def run(args):
         from ..bench import robustness
         out["robustness"] = robustness.bench_robustness(
             [existing_file(p) for p in args.bvh] if args.bvh else None, model=args.model, quick=args.quick,
-            drift_seconds=args.drift_seconds, progress=lambda line: print(line, file=sys.stderr, flush=True))
+            drift_seconds=args.drift_seconds, only=args.only,
+            progress=lambda line: print(line, file=sys.stderr, flush=True))
         if not args.json:
             print(robustness.table(out["robustness"]))
         return out

@@ -1,5 +1,6 @@
-"""Where the pipeline's inputs come from: ONE BVH -> armature/clip path, ONE .blend armature
-lookup and ONE checkpoint loader, shared by the CLI, the operators, the demo and the benchmarks."""
+"""Where the pipeline's inputs come from: ONE mocap file (BVH, FBX, ASF/AMC) -> armature/clip path,
+ONE .blend armature lookup and ONE checkpoint loader, shared by the CLI, the operators, the demo and
+the benchmarks."""
 import pathlib
 
 import bpy
@@ -20,24 +21,43 @@ def empty_scene(fps=None):
 
 
 def armature_from_bvh(path, layout=None, asf=None):
-    """(armature, source fps) in a fresh scene running at the clip's rate, from a BVH or an AMC
-    (with ``asf``, or the skeleton beside it); ``layout`` places that many virtual IMUs."""
+    """(armature, source fps) in a fresh scene running at the clip's rate, from a BVH, an FBX (by
+    its name, as armature_from_fbx) or an AMC (with ``asf``, or the skeleton beside it); ``layout``
+    places that many virtual IMUs."""
     from . import mocap, sensors
     empty_scene()
     obj, fps = mocap.import_mocap(path, asf)
-    obj.users_scene[0].render.fps, obj.users_scene[0].render.fps_base = int(round(fps)), 1.0
+    if not mocap.is_fbx(path):   # an FBX's scene keeps the rate its importer set (29.97 too)
+        obj.users_scene[0].render.fps, obj.users_scene[0].render.fps_base = int(round(fps)), 1.0
     if layout:
         sensors.place(obj, layout)
     return obj, fps
 
 
+def armature_from_fbx(path, layout=None):
+    """(armature, source fps) from an FBX through Blender's own importer (blender/mocap.py: its
+    one animated armature, in metres), then the same bone mapping and sensor placement as a BVH's."""
+    from . import mocap
+    if not mocap.is_fbx(path):
+        raise DualPoseError(f"{pathlib.Path(path).name} is not an .fbx file: give an FBX (or use --bvh)")
+    return armature_from_bvh(path, layout)
+
+
 def clip_from_bvh(path, layout=6, progress=None, recipe=None, asf=None):
-    """A synthesized clip (docs/dataset.md) from a BVH (or AMC) file, with its source and licence."""
+    """A synthesized clip (docs/dataset.md) from a BVH, FBX or AMC file, with its source and licence;
+    ``source["root_motion"]`` is False for a file whose root never moves (motion in place)."""
     from ...model.base import dataset
-    from . import synth
+    from . import mocap, synth
     obj, fps = armature_from_bvh(path, layout, asf)
-    return synth.synthesize(obj, fps=fps, progress=progress, recipe=recipe,
-                            source={"file": str(path), "licence": dataset.licence_tag(path)})
+    source = {"file": str(path), "licence": dataset.licence_tag(path)}
+    if obj.get(mocap.ROOT_MOTION) is False:
+        source["root_motion"] = False
+    try:
+        return synth.synthesize(obj, fps=fps, progress=progress, recipe=recipe, source=source)
+    except DualPoseError as exc:   # a clip too short once its reference frames are dropped: name the file
+        if pathlib.Path(path).stem in str(exc):
+            raise
+        raise DualPoseError(f"{pathlib.Path(path).name}: {exc}") from None
 
 
 def armature_from_blend(blend, name):

@@ -10,6 +10,8 @@ def add_parser(sub):
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--blend", metavar="IN.blend", help="a .blend holding the armature")
     src.add_argument("--bvh", metavar="FILE", help="a BVH to import and bake onto")
+    src.add_argument("--fbx", metavar="FILE", dest="bvh",   # one input path: mocap.py reads by suffix
+                     help="an FBX to import (Blender's own FBX importer) and bake onto")
     p.add_argument("--armature", help="armature object name (with --blend; not needed where it holds one)")
     p.add_argument("--model", help="checkpoint (default: the bundled one)")
     p.add_argument("--frame", type=int, help="bake after this frame (needs 50 IMU frames before it)")

@@ -12,6 +12,8 @@ def add_parser(sub):
     p = sub.add_parser("synth", help="synthesize IMU datasets (.pt per clip) from mocap")
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--bvh", nargs="+", metavar="FILE", help="BVH files (or AMC files) to import and synthesize")
+    src.add_argument("--fbx", nargs="+", metavar="FILE", dest="bvh",   # one input path: mocap.py reads by suffix
+                     help="FBX files, read by Blender's own FBX importer (its one animated armature)")
     src.add_argument("--amc", nargs="+", metavar="FILE", help="ASF/AMC motions (CMU's and HDM05's format)")
     src.add_argument("--blend", metavar="FILE", help="a .blend holding the armature")
     p.add_argument("--asf", metavar="FILE", help="the ASF skeleton of the --amc motions (default: the .asf "

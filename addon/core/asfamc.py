@@ -44,6 +44,8 @@ class Skeleton:
             if words[0].startswith(":"):
                 section = words[0][1:].lower()
                 continue
+            if section == "hierarchy" and words[0].lower() not in ("begin", "end"):
+                self._undefined(words, number)
             try:
                 bone = self._read(section, words, bone)
             except (ValueError, IndexError, KeyError) as exc:
@@ -98,6 +100,34 @@ class Skeleton:
                 self.bones[child].parent = words[0]
         return bone
 
+    def _undefined(self, words, number):
+        """A :hierarchy line naming a bone :bonedata never defined (its begin ... end block lost)."""
+        missing = next((w for w in words if w not in self.bones), None)
+        if missing is not None:
+            raise DualPoseError(f"{self.path.name}, line {number}: bone '{missing}' is used in :hierarchy but never "
+                                "defined in :bonedata (its begin ... end block is missing); restore it, or use "
+                                "the original .asf")
+
+    def span(self):
+        """The skeleton's span (core/units.py) in length units: bones from their starts, and the
+        leaves' tips."""
+        names = list(self.bones)
+        index = {n: i for i, n in enumerate(names)}
+        parents, offsets = [], []
+        for n in names:
+            parent = self.bones[n].parent
+            parents.append(index[parent] if parent in index else -1)
+            offsets.append(self._tip(parent) if parent in index else (0.0, 0.0, 0.0))
+        for n in names:
+            if not self.children(n):
+                parents.append(index[n])
+                offsets.append(self._tip(n))
+        return units.span(parents, offsets)
+
+    def _tip(self, name):
+        bone = self.bones[name]
+        return tuple(d * bone.length for d in bone.direction)
+
     def children(self, name):
         return [b.name for b in self.bones.values() if b.parent == name]
 
@@ -115,7 +145,9 @@ def read_motion(path, skeleton):
     """{bone: [frames, len(dof)] float64 tensor} of an AMC file, frames in file order."""
     path = pathlib.Path(path)
     frames, current = [], None
-    for number, line in enumerate(_lines(path), 1):
+    lines = _lines(path)
+    last = max((n for n, ln in enumerate(lines, 1) if ln.split()), default=0)   # a cut file ends mid-frame
+    for number, line in enumerate(lines, 1):
         words = line.split()
         if not words or words[0].startswith(":"):
             continue
@@ -124,6 +156,9 @@ def read_motion(path, skeleton):
             frames.append(current)
             continue
         bone = skeleton.bones.get(words[0])
+        cut = (any(b.startswith(words[0]) for b in skeleton.bones) if bone is None else _short(words, bone))
+        if number == last and current is not None and cut:
+            raise _truncated(path, number, len(frames), f"its last line {line.strip()!r} is cut short")
         if current is None or bone is None:
             raise DualPoseError(f"{path.name}, line {number}: {words[0]!r} is "
                                 + ("not a bone of " + skeleton.path.name if current is not None
@@ -137,6 +172,10 @@ def read_motion(path, skeleton):
             raise DualPoseError(f"{path.name}, line {number}: bone {bone.name} needs {len(bone.dof)} finite "
                                 f"values ({' '.join(bone.dof)}), the line has {words[1:]}")
         current[bone.name] = values
+    if len(frames) > 1 and len(frames[-1]) < len(frames[0]):
+        lost = [b for b in frames[0] if b not in frames[-1]]
+        raise _truncated(path, last, len(frames), f"its last frame lacks {len(lost)} bones ({', '.join(lost[:3])}"
+                                                  f"{', ...' if len(lost) > 3 else ''}) the others have")
     if len(frames) < 3:
         raise DualPoseError(f"{path.name}: {len(frames)} frames; IMU synthesis needs at least 3 "
                             "(is it an AMC motion file?)")
@@ -146,6 +185,20 @@ def read_motion(path, skeleton):
             rows = [f.get(name, [0.0] * len(bone.dof)) for f in frames]
             motion[name] = torch.tensor(rows, dtype=torch.float64)
     return motion, len(frames)
+
+
+def _short(words, bone):
+    """A line with fewer values than its bone's dofs, or a number cut to nothing."""
+    try:
+        [float(v) for v in words[1:]]
+    except ValueError:
+        return True
+    return len(words) - 1 < len(bone.dof)
+
+
+def _truncated(path, number, frames, why):
+    return DualPoseError(f"{path.name} is truncated at line {number}, in frame {frames} ({why}): the file is cut "
+                         "short; download or export it again (or delete the broken last frame)")
 
 
 def local_rotations(skeleton, motion, frames):
@@ -226,3 +279,67 @@ def skeleton_for(amc):
         raise DualPoseError(f"{amc.name}: no .asf skeleton found beside it "
                             f"({len(candidates)} .asf files in {amc.parent}); pass --asf SKELETON.asf")
     return max(found, key=lambda p: len(p.stem))
+
+
+def _names(stem, clip):
+    """Whether a skeleton named ``stem`` is named for the clip ``clip`` (HDM_bd for HDM_bd_kick_001)."""
+    return re.match(re.escape(stem) + r"(_|$)", clip, re.IGNORECASE) is not None
+
+
+SINK = 0.05    # m: the feet through the floor (y = 0) in half the frames; the clips' own skeletons: under 0.03
+FLOAT = 0.06   # m: the feet above it even in their lowest 5 % of frames; the clips' own skeletons: under 0.045
+
+
+def mismatch(amc, skeleton, motion, named=True):
+    """Why ``skeleton`` may be another actor's than the motion's, as one warning line (None when
+    nothing says so). For an ASF not named for the clip: with ``named`` (an ASF the user gave), the
+    file names, where they follow an actor scheme (HDM05's HDM_<actor>_..., CMU's <subject>_<trial>)
+    or the clip's own ASF lies beside it; and the feet: another actor's root heights put a
+    skeleton's feet through the floor or above it (a third of HDM05's wrong pairs, none of its own)."""
+    amc, asf = pathlib.Path(amc), skeleton.path
+    if _names(asf.stem, amc.stem):
+        return None
+    low = lowest_foot(skeleton, motion) * skeleton.metres
+    sink, lift = -float(low.median()), float(low.quantile(0.05))
+    feet = (f"its feet go {sink * 100:.0f} cm through the floor in half the frames" if sink > SINK else
+            f"its feet stay {lift * 100:.0f} cm above the floor" if lift > FLOAT else None)
+    head, clip = asf.stem.lower().split("_"), amc.stem.lower().split("_")
+    scheme = len(clip) > len(head) and clip[:len(head) - 1] == head[:-1] and (
+        len(head) > 1 or (head[0].isdigit() and clip[0].isdigit()))
+    own = [p for p in sorted(amc.parent.iterdir()) if p.suffix.lower() == ".asf" and _names(p.stem, amc.stem)]
+    actor = "_".join(amc.stem.split("_")[:len(head)])
+    fix = (f"pass --asf {own[0].name if own else actor + '.asf'} (or leave --asf out to use the one beside the clip)"
+           if own or scheme else "pass the .asf this motion was captured with")
+    if named and (scheme or own):
+        return (f"{amc.name} is actor {actor}'s motion, but {asf.name} is another actor's skeleton"
+                + (f" ({feet})" if feet else "") + f": the bone lengths are not the motion's; {fix}")
+    if feet:
+        return f"{amc.name} with {asf.name}: {feet}, so the skeleton's legs do not fit the motion; {fix}"
+    return None
+
+
+def lowest_foot(skeleton, motion):
+    """[frames] the lowest foot or toe end (length units, Y up) of each frame; every leaf's tip on
+    a skeleton that names no foot."""
+    ends = bone_ends(skeleton, motion)
+    feet = [n for n in ends if "foot" in n.lower() or "toe" in n.lower()]
+    feet = feet or [n for n in ends if n != "root" and not skeleton.children(n)]
+    return torch.stack([ends[n][:, 1] for n in feet]).amin(0)
+
+
+def bone_ends(skeleton, motion):
+    """{bone: [frames, 3]} where each bone ends (length units, Y up), by the ASF formulas."""
+    frames = motion["root"].shape[0]
+    local = local_rotations(skeleton, motion, frames)
+    glob, end = {}, {}
+    order, i = ["root"], 0
+    while i < len(order):   # parents before children
+        order += skeleton.children(order[i])
+        i += 1
+    for name in order:
+        bone = skeleton.bones[name]
+        parent = bone.parent
+        glob[name] = local[name] if parent is None else glob[parent] @ local[name]
+        start = root_translation(skeleton, motion) if parent is None else end[parent]
+        end[name] = start + glob[name] @ torch.tensor(skeleton._tip(name), dtype=torch.float64)
+    return end

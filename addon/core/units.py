@@ -15,6 +15,12 @@ UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001, "inch": 0.0254, "cmu": CMU}
 SPAN = 2.2              # m: a typical adult's span (hand to hand, or hand to foot)
 HUMAN = (1.0, 4.0)      # m: the spans any human rig falls in (a child to a tall adult with fingers)
 HEIGHT_PER_SPAN = 0.75  # the height a span stands for (CMU, Daz, CC3 and Bandai rigs: 0.7-0.8)
+HEIGHT_OK = (1.2, 2.2)  # m: an adult's height; outside it the unit (or the file) is likely wrong
+NAMES = {"m": "metres", "cm": "centimetres", "mm": "millimetres", "inch": "inches",
+         "cmu": "CMU units (1/0.45 inch)", "x100": "100 times the file's unit setting",
+         "x1000": "1000 times the file's unit setting"}
+# Factors an FBX's numbers may be off by when its unit setting is wrong (Blender reads it in metres).
+FBX_FACTORS = {"m": 1.0, "cm": 0.01, "mm": 0.001, "inch": 0.0254, "cmu": CMU, "x100": 100.0, "x1000": 1000.0}
 
 
 def span(parents, offsets):
@@ -60,3 +66,33 @@ def choose(file_span, name, cgspeed=False):
                             "inch, CMU) makes human-sized: DualPose needs a humanoid skeleton; check its "
                             "OFFSETs or export it again")
     return unit, UNITS[unit]
+
+
+def height(file_span, metres):
+    """The height (m) a skeleton of ``file_span`` file units stands for at ``metres`` per unit."""
+    return file_span * metres * HEIGHT_PER_SPAN
+
+
+def report(name, unit, file_span, metres):
+    """(level, text): the unit chosen and the height it gives, one line; level "warning" when
+    that height is outside HEIGHT_OK (a child's rig, or a unit misread), else "note"."""
+    h = height(file_span, metres)
+    text = f"{name}: units read as {NAMES.get(unit, unit)}, a figure about {h:.2f} m tall"
+    if HEIGHT_OK[0] <= h <= HEIGHT_OK[1]:
+        return "note", text
+    return "warning", (text + f", outside {HEIGHT_OK[0]:g}-{HEIGHT_OK[1]:g} m: unless the rig is a child's, check "
+                       "the skeleton's size and unit in the file")
+
+
+def fbx_factor(span_m, name):
+    """(label, factor) for an FBX whose skeleton Blender read ``span_m`` metres across: 1 where
+    that is human-sized, else the factor (a wrong unit setting: cm or CMU units read as m, m read as
+    cm) that makes the span nearest a typical adult's: IsaacGym's CMU FBX files read 43 m across,
+    their numbers CMU units. Refused where no factor makes it human-sized."""
+    if HUMAN[0] <= span_m <= HUMAN[1]:
+        return "m", 1.0
+    label = min(FBX_FACTORS, key=lambda u: abs(math.log(max(span_m, 1e-9) * FBX_FACTORS[u] / SPAN)))
+    if not HUMAN[0] <= span_m * FBX_FACTORS[label] <= HUMAN[1]:
+        raise DualPoseError(f"{name}: the skeleton is about {span_m * HEIGHT_PER_SPAN:.2g} m tall as Blender reads it, "
+                            "which no unit makes human-sized: DualPose needs a humanoid skeleton; export it again")
+    return label, FBX_FACTORS[label]

@@ -117,6 +117,7 @@ def test_a_real_cmu_fbx_gives_its_bvhs_clip(scene, mocap):
     ref = sources.clip_from_bvh(folder / "49_08.bvh")
     obj, fps = sources.armature_from_fbx(folder / "49_08_cmu.fbx", 6)
     assert fps == 120 and obj["dualpose_unit"] == "fbx cmu"
+    assert [a.name for a in bpy.data.actions] == ["49_08|49_08|49_08"]   # imported again: the first one gone
     clip = synth.synthesize(obj, fps=fps)
     assert clip["imu"].shape == ref["imu"].shape
     assert (clip["joints"] - ref["joints"]).abs().max() < 1e-4   # measured 2e-6 m

@@ -282,12 +282,15 @@ def import_fbx(path):
     or small) is found from the skeleton's size, said in a note line and undone by importing again
     at the right scale."""
     path = check_fbx(path)
+    before = {kind: set(getattr(bpy.data, kind)) for kind in _IMPORTED}
     obj = _import_fbx(path, 1.0)
     span = _span_m(obj)
     label, factor = units.fbx_factor(span, path.name)
-    if factor != 1.0:
-        for o in list(bpy.data.objects):   # this import's scene is DualPose's own: import again, scaled
-            bpy.data.objects.remove(o, do_unlink=True)
+    if factor != 1.0:   # what the first import made goes (its action would name the second '.001')
+        for kind, old in before.items():
+            ids = getattr(bpy.data, kind)
+            for block in [b for b in ids if b not in old]:
+                ids.remove(block)
         obj = _import_fbx(path, factor)
     level, text = units.report(path.name, label, span, factor)
     note(text, level)
@@ -297,6 +300,9 @@ def import_fbx(path):
     synthesis.check_length(int(round(frames[1] - frames[0])) + 1, fps, path.name)
     obj["dualpose_unit"] = "m" if factor == 1.0 else f"fbx {label}"
     return obj, fps
+
+
+_IMPORTED = ("objects", "armatures", "meshes", "materials", "actions", "images", "textures", "cameras", "lights")
 
 
 def _import_fbx(path, scale):

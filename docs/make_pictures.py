@@ -1,6 +1,6 @@
 """Renders the guide's pictures: `.venv/bin/python docs/make_pictures.py` (needs ../shared/mocap).
 
-sensors.png is a Workbench render; streams.svg and the Table 1 charts are SVG from core/charts.py.
+sensors.png is a Workbench render; streams.svg and the Table 1 charts are SVG from addon/formats/charts.py.
 `--charts` skips the render and redraws only the SVGs (Table 1 from the figures recorded in docs/benchmarks.md, which
 take about 40 minutes of training to measure again: `dualpose table --png docs/img/table1.svg`).
 """
@@ -64,13 +64,13 @@ def sensors_picture():
 
 def streams_picture():
     from dualpose.addon.blender import sources
-    from dualpose.addon.core import charts
+    from dualpose.addon.formats import charts
     charts.streams(sources.clip_from_bvh(MOCAP / "cmu_cgspeed_mb" / "02_01.bvh", 6), IMG / "streams.svg")
 
 
 def table_pictures():
     """Table 1 and the scarcity chart from the table in docs/benchmarks.md (one row per model)."""
-    from dualpose.addon.core import charts
+    from dualpose.addon.formats import charts
     from dualpose.model.training import table
 
     def num(cell):

@@ -4,7 +4,7 @@ import xml.etree.ElementTree as ET
 
 import pytest
 import torch
-from dualpose.addon.core import charts
+from dualpose.addon.formats import charts
 from dualpose.model.base import rotations
 
 NS = "{http://www.w3.org/2000/svg}"
@@ -120,7 +120,7 @@ def test_streams_labelled(tmp_path):
 
 
 def test_root_plot_draws_both_paths_at_one_scale():
-    from dualpose.addon.core import rootplot
+    from dualpose.addon.formats import rootplot
     paths = {"truth": [(0.0, 0.0), (3.0, 0.0), (3.0, 4.0)], "DualPose <heads>": [(0.0, 0.0), (0.0, 1.0)]}
     root = ET.fromstring(rootplot.svg(paths, "walk & turn"))
     assert root.tag == NS + "svg" and "walk & turn" in _texts(root) and "DualPose <heads>" in _texts(root)

@@ -10,7 +10,7 @@ import torch
 from cli_helpers import cli, failed
 from dualpose.addon.blender import mocap as mocap_io
 from dualpose.addon.blender import sensors, sources, synth
-from dualpose.addon.core import asfamc, units
+from dualpose.addon.formats import asfamc, units
 from dualpose.model.base.errors import DualPoseError
 from dualpose.model.synthesis import synthesis
 

@@ -4,7 +4,7 @@ import math
 import pytest
 from dualpose.addon.blender import mocap as mocap_io
 from dualpose.addon.blender import sensors, synth
-from dualpose.addon.core import asfamc, units
+from dualpose.addon.formats import asfamc, units
 from dualpose.model.base.errors import DualPoseError
 
 pytestmark = pytest.mark.usefixtures("registered")

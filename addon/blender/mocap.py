@@ -8,7 +8,7 @@ import bpy
 
 from ...model.base.errors import DualPoseError
 from ...model.synthesis import synthesis
-from ..core import asfamc, units
+from ..formats import asfamc, units
 
 
 def note(text, level="note"):
@@ -33,7 +33,7 @@ def _command():
 
 def bvh_unit(path):
     """(unit name, metres per unit) of a BVH file, from its rest skeleton's size
-    (core/units.py): cgspeed's CMU units, cm, m (Blender's own exporter), mm or inches."""
+    (formats/units.py): cgspeed's CMU units, cm, m (Blender's own exporter), mm or inches."""
     return _bvh_unit(path)[:2]
 
 

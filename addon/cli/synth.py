@@ -87,7 +87,7 @@ def run(args):
                     frames += clip["imu"].shape[0]
                     seconds += clip["imu"].shape[0] / clip["fps"]
                     if args.plot and i == 0:
-                        from ..core import charts
+                        from ..formats import charts
                         plot = str(charts.streams(clip, args.plot))
                 progress.update(i + 1, obj.name)
     except KeyboardInterrupt as exc:

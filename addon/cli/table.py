@@ -36,7 +36,7 @@ def run(args):
     out.mkdir(parents=True, exist_ok=True)
     (out / "table.json").write_text(json.dumps(result, indent=2))
     if args.png:
-        from ..core import charts
+        from ..formats import charts
         result["png"] = [str(p) for p in charts.table_charts(result, args.png)]   # key kept: the JSON shape
         if not args.json:
             print("charts: " + ", ".join(result["png"]))

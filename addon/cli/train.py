@@ -137,7 +137,7 @@ def _root_plot(model, clip, path):
     import pathlib
 
     from ...model.root import rootmetrics
-    from ..core import rootplot
+    from ..formats import rootplot
     tr = rootmetrics.trajectories(model, clip)
     est = tr["est"] - tr["est"][0] + tr["true"][0]
     name = pathlib.Path(str(clip["source"].get("file", "clip"))).stem

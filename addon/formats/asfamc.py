@@ -109,7 +109,7 @@ class Skeleton:
                                 "the original .asf")
 
     def span(self):
-        """The skeleton's span (core/units.py) in length units: bones from their starts, and the
+        """The skeleton's span (formats/units.py) in length units: bones from their starts, and the
         leaves' tips."""
         names = list(self.bones)
         index = {n: i for i, n in enumerate(names)}

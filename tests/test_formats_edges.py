@@ -11,6 +11,7 @@ from cli_helpers import cli, failed
 from dualpose.addon.blender import mocap as mocap_io
 from dualpose.addon.blender import sensors, sources, synth
 from dualpose.addon.formats import asfamc, units
+from dualpose.model.base import dataset
 from dualpose.model.base.errors import DualPoseError
 from dualpose.model.synthesis import synthesis
 
@@ -236,6 +237,10 @@ def test_a_bvh_without_root_motion_is_said_and_recorded(capsys, mocap, tmp_path,
     assert "root_motion" not in cmu_clip["source"] and rootmetrics.has_root_motion(cmu_clip)   # the walk, rooted
     saved = dict(clip, source={k: v for k, v in clip["source"].items() if k != "root_motion"})
     assert not rootmetrics.has_root_motion(saved)   # a clip saved without the flag: its root never moves
+    rc, out, err = cli(capsys, "synth", "--bvh", still, "--out", tmp_path / "clips", "--json")   # synth keeps it too
+    assert rc == 0, err[-1500:]
+    [written] = json.loads(out.strip().splitlines()[-1])["files"]
+    assert dataset.load_clip(written)["source"]["root_motion"] is False
 
 
 @pytest.mark.slow   # the bundled model's evaluation, 12 s

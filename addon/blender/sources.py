@@ -47,11 +47,9 @@ def clip_from_bvh(path, layout=6, progress=None, recipe=None, asf=None):
     """A synthesized clip (docs/dataset.md) from a BVH, FBX or AMC file, with its source and licence;
     ``source["root_motion"]`` is False for a file whose root never moves (motion in place)."""
     from ...model.base import dataset
-    from . import mocap, synth
+    from . import synth
     obj, fps = armature_from_bvh(path, layout, asf)
     source = {"file": str(path), "licence": dataset.licence_tag(path)}
-    if obj.get(mocap.ROOT_MOTION) is False:
-        source["root_motion"] = False
     try:
         return synth.synthesize(obj, fps=fps, progress=progress, recipe=recipe, source=source)
     except DualPoseError as exc:   # a clip too short once its reference frames are dropped: name the file

@@ -2,7 +2,7 @@
 import time
 
 from ...model.synthesis import imu, synthesis
-from . import animdata, rig, sampling, sensors
+from . import animdata, mocap, rig, sampling, sensors
 from .binding import Binding
 
 
@@ -43,6 +43,8 @@ def synthesize(obj, action=None, fps=None, method="auto", progress=None, source=
                                          synthesis=dict(recipe or imu.RECIPE)))
     if "dualpose_unit" in obj:   # the file unit an import chose (blender/mocap.py)
         clip["source"]["unit"] = obj["dualpose_unit"]
+    if obj.get(mocap.ROOT_MOTION) is False:   # a file whose root never moves (motion in place)
+        clip["source"]["root_motion"] = False
     clip["sample_seconds"] = sample_s
     return clip
 

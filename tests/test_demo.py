@@ -27,7 +27,10 @@ def test_demo_end_to_end(tmp_path, scene):
     # took it is counted late by design, and on a heavily loaded 2-core machine that can be many.
     assert summary["frames"] > 100 and summary["calibrated"]
     assert summary["frames_dropped"] == summary["late"] <= 0.5 * summary["frames"], summary
-    assert 0 < summary["reconstruction_mm"] < 300 and 0 < summary["prediction_mm"] < 300
+    # The accuracy figures (eval on the take, offline, and the baked forecast): the README's 41.5 /
+    # 36.7 / 33.0 mm with a margin of about half; an untrained network scores about 177 mm.
+    for key in ("reconstruction_mm", "prediction_mm", "baked_prediction_mm"):
+        assert 0 < summary[key] < 60, (key, summary[key])
     # The walk travels and so does the avatar (root motion recorded and keyed), against the truth.
     travel = summary["root_travel"]
     assert travel["true_m"] > 2.0 and travel["estimated_m"] > 0.5 * travel["true_m"], travel

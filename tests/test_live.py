@@ -548,13 +548,25 @@ def test_live_panel_status_shows_main_thread_and_inference_times():
         lp.open()
         for _ in range(5):   # five timer calls, however long they take: no clock decides
             lp.pump()
+        assert len(lp.main_ms) == 5 and not lp.session.stats.inference   # the emulator never started
+        # Then 700 more main-thread times (the first 100 of them long) and 50 inference times, as
+        # a run would record them: the panel shows the p99 of the last 600 (10 s at 60 Hz), by
+        # nearest rank (a sample that occurred), and the inference p99.
+        main = [(0.5 + (k * 37 % 600) / 250 + (20.0 if k < 100 else 0.0)) / 1e3 for k in range(700)]   # ms, distinct
+        inference = [(2.0 + (k * 13 % 50) / 10) / 1e3 for k in range(50)]
+        lp.main_ms.extend(main)
+        lp.session.stats.inference.extend(inference)
         lines = Lines()
         DUALPOSE_PT_live._status(None, lines, lp)
     finally:
         lp.stop()
         emu.stop()
+
+    def p99_ms(xs):
+        p99 = torch.quantile(torch.tensor(xs, dtype=torch.float64), 0.99, interpolation="higher")
+        return round(float(p99) * 1e3, 3)
     line = next(t for t in lines.text if t.startswith("main thread p99 "))
-    assert "inference p99" in line and float(line.split()[3]) >= 0, lines.text   # a figure, not None
+    assert line == f"main thread p99 {p99_ms(main[-600:])} ms, inference p99 {p99_ms(inference)} ms", lines.text
 
 
 # --- the whole path over ptys -------------------------------------------------------------------

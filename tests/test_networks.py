@@ -12,7 +12,7 @@ from dualpose.model.network.networks import (
     model_config,
 )
 from dualpose.model.network.streaming import StreamingPredictor
-from dualpose.model.training.bench import benchmark_inference
+from dualpose.model.network.timing import benchmark_inference
 
 
 def _randomise_norms(block):
@@ -191,21 +191,32 @@ def test_small_net_learns():
     assert losses[-1] < 0.3 * losses[0], (losses[0], losses[-1])
 
 
+def _by_hand(arch, layers):
+    """(params, FLOPs) of model_config(arch, layers) at the defaults, from the paper's shapes: S = 50
+    frames, N = 6 IMUs, F = 15 features, d = N·F = 90 (the IMU branch's width S·F = 750), FFN x2, the
+    head on the last 4 frames (hidden 256) to 1 + 10 basis rows x 22 joints x 6."""
+    s, n, f = 50, 6, 15
+    d, d_imu, out = n * f, s * f, (1 + 10) * 22 * 6
+    block = 3 * d * d + 2 * d + (d * 2 * d + 2 * d) + (2 * d * d + d) + 2 * d   # QKV, LN, up, down, LN
+    block_macs = 3 * s * d * d + 2 * s * s * d + 2 * s * d * 2 * d   # QKV, QKᵀ and AV, FFN
+    if arch == "dual":   # the IMU branch: its QKV, its QKᵀ and AV over 6 tokens
+        block += 3 * d_imu * d_imu
+        block_macs += 3 * n * d_imu * d_imu + 2 * n * n * d_imu
+    head = (4 * d * 256 + 256) + (256 * out + out)
+    head_macs = 4 * d * 256 + 256 * out + 31 * 11 * 22 * 6           # fc1, fc2, the basis expansion
+    return layers * block + head, 2 * (layers * block_macs + head_macs)
+
+
 def test_config_and_costs():
     config = model_config(arch="seq", layers=6)
     assert all(v is None or isinstance(v, (int, float, str)) for v in config.values())   # primitives: a checkpoint
     net = build_model(config)
     assert len(net.blocks) == 6
     cost = count_flops(net, 6)
-    # By hand, from the paper's shapes: S = 50 frames, d = N·F = 90, FFN x2, head on the last 4
-    # frames (hidden 256) to 1 + 10 basis rows x 22 joints x 6.
-    s, d, out = 50, 6 * 15, (1 + 10) * 22 * 6
-    block = 3 * d * d + 2 * d + (d * 2 * d + 2 * d) + (2 * d * d + d) + 2 * d   # QKV, LN, up, down, LN
-    head = (4 * d * 256 + 256) + (256 * out + out)
-    assert cost["params"] == 6 * block + head == 809560
-    block_macs = 3 * s * d * d + 2 * s * s * d + 2 * s * d * 2 * d   # QKV, QKᵀ and AV, FFN
-    head_macs = 4 * d * 256 + 256 * out + 31 * 11 * 22 * 6           # fc1, fc2, the basis expansion
-    assert cost["macs"] == 6 * block_macs + head_macs and cost["flops"] == 2 * cost["macs"]
+    assert (cost["params"], cost["flops"]) == _by_hand("seq", 6) and cost["params"] == 809560
+    assert cost["flops"] == 2 * cost["macs"]
+    dual = count_flops(build_model(model_config(arch="dual", layers=3)), 6)
+    assert (dual["params"], dual["flops"]) == _by_hand("dual", 3)
     with pytest.raises(ValueError):
         model_config(arch="lstm")
     with pytest.raises(ValueError):
@@ -214,39 +225,94 @@ def test_config_and_costs():
         count_flops(net, 8)
 
 
-def test_benchmark_reports_times():
-    net = build_model(model_config(arch="seq", layers=1, frames=10))
-    result = benchmark_inference(net, 6, runs=5, threads=1)
+class _Scripted:
+    """A model whose forwards take scripted times on the bench's clock (``perf_counter``): the
+    bench's figures can then be checked against the samples themselves."""
+
+    frames, features = 10, 15
+
+    def __init__(self, ms):
+        self.ms, self.calls, self.now, self.training = list(ms), 0, 0.0, True
+
+    def perf_counter(self):
+        return self.now
+
+    def eval(self):
+        self.training = False
+        return self
+
+    def train(self, mode=True):
+        self.training = mode
+        return self
+
+    def __call__(self, x):
+        # What the bench promises: one random window at batch 1, inference mode, its threads.
+        assert x.shape == (1, 10, 6, 15) and not self.training and torch.is_inference_mode_enabled()
+        assert torch.get_num_threads() == 1
+        self.now += self.ms[self.calls] / 1e3
+        self.calls += 1
+
+
+def test_benchmark_reports_times(monkeypatch):
+    import types
+
+    from dualpose.model.network import timing as bench
+    g = torch.Generator().manual_seed(0)
+    timed = (0.5 + 4.5 * torch.rand(200, generator=g, dtype=torch.float64)).tolist()
+    model = _Scripted([1000.0] * 30 + timed)   # the warm-up takes a second a call: it must not count
+    monkeypatch.setattr(bench, "time", types.SimpleNamespace(perf_counter=model.perf_counter))
+    threads = torch.get_num_threads()
+    result = benchmark_inference(model, 6, threads=1)   # the defaults: 200 runs after 30 warm-up
     assert set(result) == {"median_ms", "p90_ms", "threads"} and result["threads"] == 1
-    assert 0 < result["median_ms"] <= result["p90_ms"]   # holds on any machine, however loaded
+    assert model.calls == 230 and model.training and torch.get_num_threads() == threads   # restored
+    t = torch.tensor(timed, dtype=torch.float64)
+    # The median of the 200 timed forwards; the 90th percentile by nearest rank (the higher sample).
+    assert result["median_ms"] == pytest.approx(float(torch.quantile(t, 0.5)), rel=1e-9)
+    assert result["p90_ms"] == pytest.approx(float(torch.quantile(t, 0.9, interpolation="higher")), rel=1e-9)
 
 
-def test_bench_infer_smoke(capsys):
+def test_bench_infer_smoke(capsys, monkeypatch):
+    """Every row of `bench infer` runs its network through the bench, and its figures follow from
+    its cost and its time: the clocks are explicit (each timed forward 2 ms on the bench's clock,
+    the 10 peak matmuls 0.1 s on the peak's), the costs counted by hand from the layer shapes."""
+    import types
+
     import bpy  # noqa: F401  (the CLI package loads Blender modules)
+    from dualpose.addon.bench import infer
     from dualpose.addon.bench.infer import bench_infer
     from dualpose.addon.cli.bench import _print
+    from dualpose.model.network import timing as bench
+
+    def stepping(step, calls):
+        clock = [0.0]
+
+        def perf_counter():   # every reading `step` s after the one before
+            calls.append(step)
+            clock[0] += step
+            return clock[0]
+        return types.SimpleNamespace(perf_counter=perf_counter)
+    timed, peaks = [], []
+    monkeypatch.setattr(bench, "time", stepping(0.002, timed))
+    monkeypatch.setattr(infer, "time", stepping(0.1, peaks))
     out = bench_infer(2)
     _print({"infer": out})   # the CLI's own printer, as `dualpose bench infer` runs it
     assert "matmul_peak_before_after: [" in capsys.readouterr().out
-    archs = {(m["arch"], m["layers"], m.get("variant", "plain")) for m in out["models"]}
-    assert ("dual", 3, "plain") in archs and ("birnn", 2, "plain") in archs and ("dual", 1, "fast-fp32") in archs
-    assert ("dual", 1, "bundled-fast-fp32") in archs   # the shipped network itself
-    assert ("dual", 1, "bundled-live-tick") in archs   # and its live tick
-    # Relations that hold on any machine, not figures: each row's percentiles are ordered and its
-    # rates follow from its FLOPs and time; a fold or a live tick keeps its network's nominal cost;
-    # a block's cost is the same in every layer.
-    peak = sum(out["matmul_peak_before_after"]) / 2
-    assert out["matmul_peak_gflops"] == pytest.approx(peak, abs=0.051) and peak > 0
-    for m in out["models"]:
-        assert 0 < m["median_ms"] <= m["p90_ms"], m
-        # GFLOP/s = MFLOP / ms; both figures are rounded to 0.1, hence the margins
-        assert m["gflops_per_s"] == pytest.approx(m["mflops"] / m["median_ms"], rel=0.02, abs=0.1), m
-        assert m["peak_pct"] == pytest.approx(100 * m["gflops_per_s"] / peak, rel=5e-3, abs=0.1), m
     rows = {(m["arch"], m["layers"], m["variant"]): m for m in out["models"]}
-    for layers in (1, 3):
-        plain = rows[("dual", layers, "plain")]
-        for variant in ("fast-fp32", "fast-int8", "live-tick"):
-            assert (rows[("dual", layers, variant)]["mflops"], rows[("dual", layers, variant)]["params"]) == \
-                (plain["mflops"], plain["params"]), variant
-    mf = {n: rows[("dual", n, "plain")]["mflops"] for n in (1, 3, 6)}
-    assert mf[6] - mf[3] == pytest.approx(1.5 * (mf[3] - mf[1]), abs=0.2) and mf[3] > mf[1]
+    want = {("birnn", 2, "plain")} | {(a, n, "plain") for a, n in (("seq", 1), ("seq", 3), ("seq", 6), ("dual", 1),
+                                                                  ("dual", 3), ("dual", 6))}
+    want |= {("dual", n, v) for n in (1, 3) for v in ("fast-fp32", "fast-int8", "live-tick")}
+    want |= {("dual", 1, "bundled-fast-fp32"), ("dual", 1, "bundled-live-tick")}   # the shipped network, its tick
+    assert set(rows) == want and len(out["models"]) == len(want) and out["threads"] == 2
+    # Each row timed 2 runs (two clock readings each), the peak once before and once after.
+    assert len(timed) == 2 * 2 * len(want) and len(peaks) == 2 * 2
+    peak = 2 * 1024 ** 3 * 10 / 0.1 / 1e9   # 10 matmuls of 1024x1024 in 0.1 s, GFLOP/s
+    assert out["matmul_peak_before_after"] == [round(peak, 1)] * 2 and out["matmul_peak_gflops"] == round(peak, 1)
+    for key, m in rows.items():
+        assert m["median_ms"] == m["p90_ms"] == 2.0, m
+        if key[0] in ("seq", "dual") and "bundled" not in key[2]:
+            # A fold, int8 or the live tick keeps its network's nominal cost: the plain one's, by hand.
+            params, flops = _by_hand(key[0], key[1])
+            assert (m["params"], m["mflops"]) == (params, round(flops / 1e6, 1)), m
+            # FLOPs per second, in GFLOP/s (the bench rounds its rate to 0.1 before the share)
+            assert m["gflops_per_s"] == pytest.approx(flops / 0.002 / 1e9, abs=0.051), m
+            assert m["peak_pct"] == pytest.approx(100 * flops / 0.002 / 1e9 / peak, abs=0.06), m

@@ -5,6 +5,7 @@ import time
 import bpy
 import pytest
 import torch
+from dualpose.addon.blender import animdata
 from dualpose.addon.blender import mocap as mocap_io
 from dualpose.model.base import skeleton
 from dualpose.model.network import checkpoint, networks
@@ -47,8 +48,36 @@ def test_bake_and_show_prediction_operators(scene, mocap, tmp_path):
     curve = bpy.data.objects[f"{obj.name} prediction"]
     assert len(curve.data.splines) == 5 and len(curve.data.splines[0].points) == 31
     user_action = obj.animation_data.action
+
+    def keys(action):
+        return {(fc.data_path, fc.array_index): [tuple(k.co) for k in fc.keyframe_points]
+                for fc in animdata.fcurves(obj, action)}
+    before = keys(user_action)
     assert bpy.ops.dualpose.bake() == {"FINISHED"}
-    assert obj.animation_data.action != user_action
+    baked = obj.animation_data.action
+    assert baked != user_action and baked.name == f"{user_action.name} predicted"
+    assert keys(user_action) == before   # the user's action untouched
+    # The new action: the history up to frame 200, then the 30 predicted 60 Hz frames (every
+    # second frame of this 120 fps scene) on every bone a joint maps to, none of them the recorded
+    # future.
+    from dualpose.addon.blender.binding import Binding
+    step = round(scene.render.fps / 60)
+    assert step == 2 and scene.dualpose.frames == 30
+    predicted = [200 + step * (i + 1) for i in range(30)]
+    after = keys(baked)
+    assert after.keys() == before.keys()
+    mapped = {b for b in Binding(obj).bones if b}
+    keyed = set()
+    for channel, points in after.items():
+        history = [p for p in before[channel] if p[0] <= 200]
+        assert points[:len(history)] == history, channel
+        assert [p[0] for p in points[len(history):]] in ([], predicted), channel
+        if len(points) > len(history):
+            keyed.add(channel[0].split('"')[1])
+    assert mapped <= keyed and len(mapped) >= 15, (mapped, keyed)
+    recorded = dict(before[('pose.bones["LeftLeg"].rotation_euler', 0)])
+    shown = dict(after[('pose.bones["LeftLeg"].rotation_euler', 0)])
+    assert all(abs(shown[f] - recorded[f]) > 1e-6 for f in predicted)
 
 
 @pytest.mark.slow

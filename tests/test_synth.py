@@ -242,15 +242,37 @@ def test_bundled_model_matches_the_current_synthesis(scene, mocap):
                 f"{clip}: synthesis changed since the bundled model was trained ({key}): retrain it"
 
 
-def test_bench_synth_smoke(scene, mocap):
-    from dualpose.addon.bench.synth import bench_synth
+def test_bench_synth_smoke(scene, mocap, monkeypatch):
+    """`bench synth` on a clip, its clock explicit: each sampling path runs for real and then takes
+    a scripted time on the bench's clock, so its rates are checked against those times."""
+    import types
+
+    from dualpose.addon.bench import synth as bench
+    from dualpose.addon.blender import sampling
+    clock = [0.0]
+    fast_s = [9.0, 0.4, 0.2, 0.9, 0.3, 0.1]   # the warm-up (not timed), then five runs: median 0.3, mean 0.38
+    calls = []
+
+    def taking(fn, seconds):
+        def run(*args, **kwargs):
+            out = fn(*args, **kwargs)
+            clock[0] += seconds[len(calls)] if fn is sample_fast else seconds
+            calls.append(fn.__name__)
+            return out
+        return run
+    sample_fast = sampling.sample_fast
+    monkeypatch.setattr(bench, "time", types.SimpleNamespace(perf_counter=lambda: clock[0]))
+    monkeypatch.setattr(sampling, "sample_fast", taking(sample_fast, fast_s))
+    monkeypatch.setattr(sampling, "sample_blender", taking(sampling.sample_blender, 2.0))
     path = mocap / "cmu_cgspeed_mb" / "02_01.bvh"
-    r = bench_synth(path)
+    r = bench.bench_synth(path)
+    assert calls == ["sample_fast"] * 6 + ["sample_blender"]
     # Against the file itself: its joints and its "Frames:" line.
     text = path.read_text().splitlines()
     frames = next(int(ln.split()[1]) for ln in text if ln.startswith("Frames:"))
     assert r["bones"] == sum(ln.split()[0] in ("ROOT", "JOINT") for ln in text if ln.strip()) and r["frames"] == frames
-    # Relations that hold however loaded the machine (the speeds themselves are the bench's job):
-    # the ratio is the two rates' quotient, and the two sampling paths agree.
-    assert r["ratio"] == pytest.approx(r["torch_frames_per_s"] / r["blender_frames_per_s"], rel=0.02, abs=0.1)
+    # The torch path's rate is over the median of its five timed runs (0.3 s), Blender's over its
+    # one run (2 s); the two sampling paths agree.
+    assert r["torch_frames_per_s"] == round(frames / 0.3, 1) and r["blender_frames_per_s"] == round(frames / 2.0, 1)
+    assert r["ratio"] == round(2.0 / 0.3, 1)
     assert r["max_position_diff_m"] < 1e-4

@@ -1,5 +1,5 @@
 """The live tick's cheaper forms (issue 24): the same poses as eval's offline path, the live
-output steps equal to PoseModel's, and `bench tick`'s figures consistent with themselves.
+output steps equal to PoseModel's, and `bench tick`'s figures against an explicit clock.
 
 Independent of the bundled checkpoint's exact weights: every comparison is live against
 offline on whatever checkpoint is there.
@@ -79,8 +79,8 @@ def test_live_sensed_step_equals_impose_sixd(mode, spread):
 
 
 def test_bench_tick_smoke(capsys):
-    """`bench tick --json`: its stages are the round's parts (their means add up to the step's),
-    the worker's share of a core at 60 Hz is a share, and the headline keys are top level."""
+    """`bench tick --json` on the real worker: its stages are the round's parts (their means add up
+    to the step's), both phases are timed, and the headline keys are top level."""
     from dualpose.addon.cli import main
     capsys.readouterr()
     assert main(["bench", "tick", "--runs", "40", "--seconds", "0.5", "--json"]) == 0
@@ -88,11 +88,78 @@ def test_bench_tick_smoke(capsys):
     tick = out["tick"]
     names = [s["stage"] for s in out["stages"]]
     assert names[:2] == ["hand-over", "network"] and "foot lock" in names and names[-1] == "hand-off"
+    assert [s["stage"] for s in tick["paced"]["stages"]] == names   # the paced rounds run the same stages
     total = sum(s["mean_us"] for s in out["stages"])
     assert 0 < total <= out["step_ms"]["mean"] * 1e3 * 1.001 + 1.0
-    assert 0 < out["step_ms"]["median"] <= out["step_ms"]["p99"]
-    assert 0 < out["core_share"] <= 1
-    assert tick["paced"]["ticks"] == 30 and tick["matmul_peak_gflops"] > 0 and tick["traced"]
+    assert out["step_ms"]["median"] > 0 and tick["paced"]["step_ms"]["median"] > 0
+    assert tick["matmul_peak_gflops"] > 0 and tick["traced"]
+
+
+# A round of the fake rig below: each stage's (wall, CPU) seconds in round k. The network's
+# wall time varies from round to round and part of it is not the thread's CPU (a wait).
+def _scripted(k):
+    return [("hand-over", 20e-6, 20e-6), ("network", (400 + 37 * (k % 11)) * 1e-6, 300e-6),
+            ("foot lock", 15e-6, 15e-6), ("hand-off", 5e-6 * (1 + k % 3), 5e-6 * (1 + k % 3))]
+
+
+def test_bench_tick_figures_on_an_explicit_clock(monkeypatch):
+    """bench_tick's arithmetic on a fake clock (its perf_counter, thread_time and sleep) and a
+    fake rig whose rounds take scripted times: the step and stage statistics are those of the
+    scripted samples, the 60 Hz part paces n = seconds x 60 rounds into n / 60 s, and the core
+    share is the rounds' CPU time over that wall time."""
+    import types
+
+    from dualpose.addon.bench import infer, tick
+    clock = {"wall": 0.0, "cpu": 0.0}
+
+    def sleep(s):
+        assert s > 0
+        clock["wall"] += s
+    monkeypatch.setattr(tick, "time", types.SimpleNamespace(
+        perf_counter=lambda: clock["wall"], thread_time=lambda: clock["cpu"], sleep=sleep))
+    monkeypatch.setattr(infer, "_peak", lambda threads: 100.0)
+    monkeypatch.setattr(torch, "set_num_threads", lambda n: None)   # the suite's threads stay as they are
+
+    class Rig:
+        rounds = 0
+
+        def __init__(self, model, pose):
+            self.probe, self.model, self.traced, self.applier = tick.Stages(), "fake", True, None
+
+        def round(self, keep=True):
+            self.probe.start()
+            for name, wall, cpu in _scripted(Rig.rounds):
+                clock["wall"] += wall
+                clock["cpu"] += cpu
+                self.probe.mark(name)
+            Rig.rounds += 1
+            return self.probe.stop(keep)
+    monkeypatch.setattr(tick, "Rig", Rig)
+    runs, seconds = 41, 0.5
+    out = tick.bench_tick(runs=runs, seconds=seconds)
+    warm, n = 120, int(seconds * 60)
+    assert Rig.rounds == warm + runs + n and out["paced"]["ticks"] == n
+    back = range(warm, warm + runs)   # the rounds timed back to back, after the warm-up
+
+    def stats(xs):   # median, nearest-rank p99 (the higher sample), mean
+        t = torch.tensor(xs, dtype=torch.float64)
+        return float(torch.quantile(t, 0.5)), float(torch.quantile(t, 0.99, interpolation="higher")), float(t.mean())
+    step = stats([sum(w for _, w, _ in _scripted(k)) for k in back])
+    assert [out["step_ms"][key] for key in ("median", "p99", "mean")] == pytest.approx(
+        [v * 1e3 for v in step], abs=1e-4)
+    assert [s["stage"] for s in out["stages"]] == ["hand-over", "network", "foot lock", "hand-off"]
+    for i, s in enumerate(out["stages"]):
+        want = stats([_scripted(k)[i][1] for k in back])
+        assert [s["median_us"], s["p99_us"], s["mean_us"]] == pytest.approx([v * 1e6 for v in want], abs=0.06), s
+    # The 60 Hz part: every round starts on its period, so n rounds take n / 60 s, and the
+    # worker's share of a core is the rounds' CPU seconds over them.
+    paced = range(warm + runs, warm + runs + n)
+    cpu = sum(c for k in paced for _, _, c in _scripted(k))
+    assert out["paced"]["seconds"] == round(n / 60, 2)
+    assert out["core_share"] == pytest.approx(cpu / (n / 60), abs=1e-4)
+    assert out["step_frame_share"] == pytest.approx(step[0] * 60, abs=1e-4)
+    assert out["matmul_peak_gflops"] == 100.0
+    assert out["step_as_peak_mflop"] == pytest.approx(step[0] * 1e3 * 100, abs=0.01)   # ms x GFLOP/s = MFLOP
 
 
 def test_bench_tick_text(capsys):

@@ -172,7 +172,9 @@ def test_ddp_two_gloo_processes_stay_in_sync(clips_dir, tmp_path):
     result = json.loads([ln for ln in proc.stdout.splitlines() if ln.startswith("{")][-1])
     assert result["world"] == 2 and result["same"]
     assert result["history"][-1]["train"] < result["history"][0]["train"] * 1.05
-    assert result["history"][-1]["val"] < result["history"][0]["val"] or result["history"][0]["val"] < 0.05
+    # Deterministic (seeded, gloo): the second epoch's validation loss is about half the first's
+    # (0.0107 against 0.0208); one that learned nothing would stay near the first.
+    assert result["history"][-1]["val"] < 0.9 * result["history"][0]["val"], result["history"]
 
 
 @pytest.mark.slow
@@ -229,14 +231,12 @@ def test_root_branch_from_another_run(clips_dir, tmp_path):
         assert torch.allclose(a.forward_root(x)[1], b.forward_root(x)[1], atol=1e-5)
 
 
-def test_eval_lists_every_horizon_where_holding_its_reconstruction_wins(clips_dir):
+def test_eval_an_anchor_that_never_lets_go_ties_holding_its_reconstruction(clips_dir):
     from dualpose.addon.core import paths
     from dualpose.model.training import evaluate
     model, _ = checkpoint.load(paths.bundled("dualpose.pt"))
     clips = [dataset.load_clip(f) for f in data.clip_files([clips_dir])]
     r = evaluate.evaluate(model, clips, runs=1, groups=False)
-    for h, v in r["horizons_mm"].items():
-        assert (int(h[1:]) in r["horizons_not_beating_hold"]) == (v >= r["hold_horizons_mm"][h])
     # An anchor that never lets go: every forecast frame is the current one (the aligned filter
     # shifts frames that are all equal), so the forecast ties the hold at every horizon (to
     # float rounding), where the network's own forecast differs from it.
@@ -245,6 +245,23 @@ def test_eval_lists_every_horizon_where_holding_its_reconstruction_wins(clips_di
     assert abs(tied["prediction_mm"] - tied["hold_reconstruction_mm"]) < 1e-3
     assert all(abs(v - tied["hold_horizons_mm"][h]) < 1e-3 for h, v in tied["horizons_mm"].items())
     assert abs(r["prediction_mm"] - r["hold_reconstruction_mm"]) > 1.0
+
+
+def test_eval_summary_lists_the_horizons_where_holding_wins():
+    """Four windows whose forecast error at horizon h is 9 + h mm (give or take, by window) against
+    24 mm for holding the reconstruction: holding wins from +15 on, a tie (+15) counting as a win."""
+    from dualpose.model.training import evaluate
+    spread = torch.tensor([-1.0, 1.0, -2.0, 2.0])[:, None]
+    pred = 10.0 + torch.arange(30.0)[None] + spread   # [4 windows, 30 horizons]
+    zeros = torch.zeros(4)
+    rows = {"pred": pred, "hold": torch.full((4, 30), 24.0) - spread, "rec": torch.tensor([1.0, 2.0, 3.0, 6.0]),
+            "angle": zeros, "zero": zeros, "const": zeros, "turn": zeros, "clip": torch.zeros(4, dtype=torch.long)}
+    frames = {0: [torch.zeros(22, 3)] * 4}
+    r = evaluate._summary(rows, frames, frames, torch.ones(4, dtype=torch.bool))
+    assert r["horizons_not_beating_hold"] == list(range(15, 31))
+    assert r["horizons_mm"] == {"+5": 14.0, "+10": 19.0, "+20": 29.0, "+30": 39.0}
+    assert r["hold_horizons_mm"] == {f"+{h}": 24.0 for h in (5, 10, 20, 30)}
+    assert r["prediction_mm"] == pytest.approx(24.5) and r["reconstruction_mm"] == 3.0 and r["windows"] == 4
 
 
 @pytest.mark.slow

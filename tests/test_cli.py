@@ -1,6 +1,7 @@
 """The venv's `dualpose` program: exit codes, --json, and import without bpy."""
 import json
 import pathlib
+import shutil
 import subprocess
 import sys
 
@@ -36,12 +37,46 @@ def test_help_exits_0():
     assert run("build", "--help").returncode == 0
 
 
-def test_build_writes_zip(extension_zip):
-    assert pathlib.Path(extension_zip["zip"]).is_file() and extension_zip["bytes"] > 10_000
+def test_build_writes_zip_and_its_repository(extension_zip):
+    """The zip is this checkout's extension (its manifest, named by its version), and the
+    repository's index describes that very file: its size and its SHA-256."""
+    import hashlib
+    import tomllib
+    import zipfile
+    zip_path = pathlib.Path(extension_zip["zip"])
+    manifest = tomllib.loads((ROOT / "blender_manifest.toml").read_text())
+    assert zip_path.name == f"{manifest['id']}-{manifest['version']}.zip"
+    assert extension_zip["bytes"] == zip_path.stat().st_size
+    with zipfile.ZipFile(zip_path) as z:
+        assert z.testzip() is None
+        assert tomllib.loads(z.read("blender_manifest.toml").decode()) == manifest
+        assert z.read("addon/data/dualpose.pt") == (ROOT / "addon" / "data" / "dualpose.pt").read_bytes()
+    index = json.loads(pathlib.Path(extension_zip["index"]).read_text())
+    (entry,) = [e for e in index["data"] if e["id"] == manifest["id"]]
+    assert entry["version"] == manifest["version"] and entry["archive_url"].endswith(zip_path.name)
+    assert entry["archive_size"] == zip_path.stat().st_size
+    assert entry["archive_hash"] == "sha256:" + hashlib.sha256(zip_path.read_bytes()).hexdigest()
 
 
-def test_validate():
-    assert run("validate").returncode == 0
+def test_validate_passes_this_checkout_and_fails_a_broken_manifest(tmp_path):
+    proc = run("validate")
+    assert proc.returncode == 0 and f'Success parsing TOML in "{ROOT}"' in proc.stdout, proc.stdout + proc.stderr
+    # The same command on a copy whose version is no semantic version: exit 1, one line naming it.
+    lines = (ROOT / "blender_manifest.toml").read_text().splitlines()
+    assert sum(ln.startswith("version = ") for ln in lines) == 1
+    broken = ['version = "zero"' if ln.startswith("version = ") else ln for ln in lines]
+    (tmp_path / "blender_manifest.toml").write_text("\n".join(broken) + "\n")
+    shutil.copytree(ROOT / "wheels", tmp_path / "wheels")
+    code = ("import pathlib, sys\n"
+            "from dualpose.addon.core import paths\n"
+            f"paths.extension_root = lambda: pathlib.Path({str(tmp_path)!r})\n"
+            "sys.argv = ['dualpose', 'validate']\n"
+            "from dualpose.addon.cli.entry import main\n"
+            "main()\n")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 1 and len(lines) == 1, proc.stdout + proc.stderr
+    assert "error" in lines[0] and '"version"' in lines[0] and "'zero'" in lines[0], lines[0]
 
 
 
@@ -109,11 +144,12 @@ def test_help_usage_errors_and_info_load_neither_bpy_nor_torch(argv, rc):
     assert "loaded " not in proc.stderr and "Traceback" not in proc.stderr, proc.stderr[-2000:]
 
 
+@pytest.mark.slow   # wall-clock budgets: the fast tier decides nothing by the clock
 def test_help_and_info_answer_fast():
     """The budget: --help and usage errors <= 0.5 s, info <= 2 s (a loaded machine gets 2x)."""
     import time
     for argv, budget in ((("--help",), 0.5), (("bake", "--bvh", "x", "--out", "o.blend"), 0.5),
-                         (("info", "--json"), 2.0)):
+                         (("live",), 0.5), (("info", "--json"), 2.0)):
         best = float("inf")
         for _ in range(3):   # the best of three: the host's other work is not ours
             t0 = time.perf_counter()
@@ -143,10 +179,9 @@ def test_info_devices_match_torch():
     (("live", "--port", "a", "--ids", "x"), ["--ids"]),
 ])
 def test_usage_rules_exit_2_at_once(argv, words):
-    import time
-    t0 = time.perf_counter()
-    proc = _light(*argv)   # no Blender, no torch: the rule is checked before any work
+    # No Blender, no torch: loading either fails the command (so the rule is checked before any
+    # work); how fast that is, is test_help_and_info_answer_fast's budget (slow tier).
+    proc = _light(*argv)
     lines = proc.stderr.strip().splitlines()
     assert proc.returncode == 2 and len(lines) == 1, proc.stderr[-2000:]
-    assert all(w in lines[0] for w in words), lines[0]
-    assert time.perf_counter() - t0 < 5
+    assert all(w in lines[0] for w in words) and "loaded " not in proc.stderr, lines[0]

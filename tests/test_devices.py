@@ -98,6 +98,7 @@ def test_witmotion_golden_frames():
     assert p.frames == 4 and p.bad_frames == 0 and p.bad_bytes == 0
 
 
+@pytest.mark.slow   # the emulator streams in real time over a pty: the reader keeps up or loses bytes
 def test_witmotion_yaw_zero_command():
     """What the command does, on the emulator as on a WT901: the heading it had becomes zero, roll
     and pitch stay. Sent before the stream starts, so every sample is after it (no timing)."""
@@ -367,6 +368,7 @@ PARSERS = {"hub-binary": hub.HubBinaryParser, "hub-csv": hub.HubCsvParser,
            "witmotion": witmotion.WitMotionParser, "rvc": bno08x_rvc.RvcParser}
 
 
+@pytest.mark.slow   # real-time streaming over ptys, read against a deadline: decided by the clock
 @pytest.mark.parametrize("protocol,per_sensor", [("hub-binary", False), ("hub-csv", False),
                                                  ("hub-binary", True), ("witmotion", True), ("rvc", True)])
 def test_emulator_end_to_end(protocol, per_sensor):
@@ -409,6 +411,7 @@ def test_emulator_end_to_end(protocol, per_sensor):
         emu.stop()
 
 
+@pytest.mark.slow   # as above: real-time streaming over a pty
 @pytest.mark.parametrize("protocol", ["hub-binary", "hub-csv", "witmotion", "rvc"])
 def test_emulator_faults(protocol):
     frames = take(60, 1, gyro=protocol != "rvc")

@@ -257,6 +257,7 @@ def _block_once_recording(take):
     return t
 
 
+@pytest.mark.slow   # a live run and a thread racing it for the take's place: decided by the clock
 def test_a_take_that_cannot_be_saved_names_its_journal(capsys, tmp_path):
     """Found: with the folder made unwritable during the run, live said "nothing was written" while
     the take's journal (1 MB) was there. The take's place becomes a folder mid-run (root ignores
@@ -323,15 +324,27 @@ def _journal_only(path):
 
 
 def test_bake_and_replay_read_a_journal_given_directly(capsys, mocap, tmp_path):
-    """Found: `bake --take T.take.jsonl` and `replay --take T.take.jsonl` said "not a DualPose take"."""
+    """Found: `bake --take T.take.jsonl` and `replay --take T.take.jsonl` said "not a DualPose take".
+    Both read the whole journal: every frame of the take it holds, its sensors."""
+    import json
+
+    import torch
     journal = _journal_only(tmp_path / "t.take")
     assert journal.is_file() and not (tmp_path / "t.take").exists()
+    clip = torch.load(BUNDLED / "demo_take.pt", weights_only=True)
+    frames, window = clip["imu"].shape[0], 50
     rc, out, err = cli(capsys, "bake", "--bvh", mocap / CMU, "--range", "--take", journal,
                        "--out", tmp_path / "o.blend", "--json")
     assert rc == 0, err[-1500:]
-    assert (tmp_path / "o.blend").is_file()
+    baked = json.loads(out.strip().splitlines()[-1])
+    # One pose per full window of the take: its frames 50..T, keyed on those frames.
+    assert (baked["first_frame"], baked["last_frame"], baked["frames_baked"]) == (window, frames, frames - window + 1)
+    with bpy.data.libraries.load(str(tmp_path / "o.blend")) as (saved, _):
+        assert baked["action"] in saved.actions, saved.actions
     rc, out, err = cli(capsys, "replay", "--take", journal, "--seconds", 0.3, "--json")
     assert rc == 0, err[-1500:]
+    replayed = json.loads(out.strip().splitlines()[-1])
+    assert replayed["frames"] == frames and replayed["sites"] == list(clip["sites"]), replayed
 
 
 @pytest.mark.slow   # subprocesses and signals, 6-17 s: the fast tier stays under 3 minutes

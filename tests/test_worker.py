@@ -30,11 +30,9 @@ def raw():
     return RawSample((1.0, 0.0, 0.0, 0.0), (0.0, 0.0, G), (0.0, 0.0, 0.0))
 
 
-def tick_items(k, now=False):
-    """Six samples of tick k, arriving at k/60 (now=True: at the host's clock, for a running worker)."""
-    import time
-    t = time.monotonic() if now else k / 60
-    return [Packet(i, raw(), t) for i in range(6)]
+def tick_items(k):
+    """Six samples of tick k, arriving at k/60."""
+    return [Packet(i, raw(), k / 60) for i in range(6)]
 
 
 class Counting:
@@ -229,12 +227,32 @@ def test_headless_run_ends_after_the_take_it_waits_for(monkeypatch):
     assert loop.DRAIN_S <= now[0] - t0 < loop.DRAIN_S + 0.05 and not lp.running
 
 
-def test_stop_while_an_inference_is_in_flight_then_start_again(tmp_path):
+@pytest.fixture
+def clock(monkeypatch):
+    """The loop's and its worker's clock, explicit: [seconds], set by the test. A tick's packets
+    arrive at k/60 and are stepped a millisecond later, however long the threads take to answer
+    (WAIT only bounds a hang), so no sensor goes stale and no tick realigns by the host's clock."""
+    import functools
+    import time
+    import types
+    now = [0.0]
+    monkeypatch.setattr(loop, "time", types.SimpleNamespace(monotonic=lambda: now[0], perf_counter=time.perf_counter,
+                                                            sleep=time.sleep))
+    monkeypatch.setattr(loop, "InferenceWorker", functools.partial(InferenceWorker, clock=lambda: now[0]))
+    return now
+
+
+def _queue_tick(lp, clock, k):
+    clock[0] = k / 60 + 0.001
+    for it in tick_items(k):
+        lp.queue.put(it)
+
+
+def test_stop_while_an_inference_is_in_flight_then_start_again(tmp_path, clock):
     gate = threading.Event()
     pred = Counting(gate)
     lp = _loop(pred, tmp_path)
-    for it in tick_items(0, now=True):  # queued before the worker starts: its first round has the whole tick
-        lp.queue.put(it)
+    _queue_tick(lp, clock, 0)   # queued before the worker starts: its first round has the whole tick
     lp.open()
     try:
         assert pred.entered.wait(WAIT)          # the worker is inside the network now
@@ -244,54 +262,48 @@ def test_stop_while_an_inference_is_in_flight_then_start_again(tmp_path):
         stopper.join(WAIT)
         assert not stopper.is_alive() and not lp.running and not lp.worker.alive()
         assert lp.take is not None and int(lp.take["posed"].sum()) == 1  # recorded before the close
-        # Start again: a fresh worker thread on the same session.
+        # Start again: a fresh worker thread on the same session, the next tick its next pose.
         pred.gate = None
         lp.open()
-        for k in range(1, 4):   # sensors silent across the stop come back stale: a tick may go to realigning
-            for it in tick_items(k, now=True):
-                lp.queue.put(it)
-            if lp.worker.wait(WAIT / 3):
-                break
+        _queue_tick(lp, clock, 1)
+        assert lp.worker.wait(WAIT)
         pose = lp.pump()
-        assert pose is not None and angle(pose) >= 2.0   # the same predictor, counting on
+        assert pose is not None and angle(pose) == 2.0 and pred.pushes == 2   # the same predictor, counting on
     finally:
         gate.set()
         lp.stop()
     assert pred.threads == {"dualpose-infer"}
 
 
-def test_unplug_while_an_inference_is_in_flight():
+def test_unplug_while_an_inference_is_in_flight(clock):
     gate = threading.Event()
     pred = Counting(gate)
     lp = _loop(pred)
-    for it in tick_items(0, now=True):  # as above: one whole tick in the first round
-        lp.queue.put(it)
+    _queue_tick(lp, clock, 0)   # as above: one whole tick in the first round
     lp.open()
     try:
         assert pred.entered.wait(WAIT)
         lp.queue.put(PortEvent("/dev/imu2", "lost", "unplugged", 0.01, (2,)))
         gate.set()
         assert lp.worker.wait(WAIT)
-        assert lp.pump() is not None
+        assert angle(lp.pump()) == 1.0
         # The loss reaches the session on the worker's next round; the loop keeps running.
         lp.queue.put(PortEvent("/dev/imu2", "reconnected", "back", 0.02, (2,)))
-        for it in tick_items(1, now=True):
-            lp.queue.put(it)
+        _queue_tick(lp, clock, 1)
         assert lp.worker.wait(WAIT)
-        assert lp.pump() is not None and lp.running and lp.fatal is None and lp.worker.error is None
+        assert angle(lp.pump()) == 2.0 and lp.running and lp.fatal is None and lp.worker.error is None
         assert lp.session.stats.port_losses == 1 and lp.session.stats.reconnects == 1
     finally:
         gate.set()
         lp.stop()
 
 
-def test_a_worker_error_reaches_the_main_thread():
+def test_a_worker_error_reaches_the_main_thread(clock):
     class Broken(Counting):
         def push(self, frame):
             raise RuntimeError("boom")
     lp = _loop(Broken())
-    for it in tick_items(0, now=True):  # as above: one whole tick in the first round
-        lp.queue.put(it)
+    _queue_tick(lp, clock, 0)   # as above: one whole tick in the first round
     lp.open()
     try:
         assert lp.worker.wait(WAIT)

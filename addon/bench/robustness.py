@@ -201,15 +201,17 @@ def five_drive_session():
     return FiveDrive
 
 
-def run_session(stream, predictor, sites, resets=(), session_cls=None):
+def run_session(stream, predictor, sites, resets=(), session_cls=None, root_mode="world"):
     """Feed ``stream`` through a LiveSession (the calibration at the start, a yaw reset at each
-    stream time in ``resets``) -> (poses [(clip time, local [J, 3, 3], forecast [30, J, 3, 3])], session)."""
+    stream time in ``resets``; root motion ``root_mode``: "world", live's default, locks the planted
+    feet of the shown pose) -> (poses [(clip time, local [J, 3, 3], forecast [30, J, 3, 3])], session)."""
     import torch
 
     from ..core.protocols import Packet, RawSample
     from ..core.session import LiveSession
     predictor.reset()
     session = (session_cls or LiveSession)(predictor, sites, ghost=True)
+    session.root_motion.set_mode(root_mode)
     session.calibrate(now=None, pose="tpose", hold=CAL_HOLD_S, countdown=0.0, heading="mean")
     t, s = stream.time, stream.present
     rows, cols = torch.nonzero(s, as_tuple=True)

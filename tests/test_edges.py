@@ -6,6 +6,7 @@ import shutil
 import bpy
 import pytest
 from cli_helpers import cli, digest, failed
+from mocap_edits import still_bvh
 
 CMU = "cmu_cgspeed_mb/02_01.bvh"
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -437,22 +438,13 @@ def test_bake_range_lines_up_in_time(capsys, mocap, tmp_path, case):
 
 # --- item 2: a still pose stays put ------------------------------------------------------------------
 
-def _still_bvh(mocap, path, seconds):
-    """A real standing pose (the first frame of CC3 002_01, 60 fps) held for ``seconds``."""
-    head, motion = (mocap / "cmu_iclone_cc3" / "002_01.bvh").read_text().split("MOTION", 1)
-    row = motion.strip().split("\n")[2]
-    frames = int(seconds * 60)
-    path.write_text(f"{head}MOTION\nFrames: {frames}\nFrame Time: 0.016667\n" + "\n".join([row] * frames) + "\n")
-    return path
-
-
 def test_a_still_pose_stays_put_baked(capsys, mocap, tmp_path):
     """Found: the velocity head walked a held standing pose 1.07 m in 10 s (bake --range)."""
     import json
 
     from dualpose.addon.blender import sampling
     out = tmp_path / "still.blend"
-    rc, stdout, err = cli(capsys, "bake", "--bvh", _still_bvh(mocap, tmp_path / "still.bvh", 11), "--range",
+    rc, stdout, err = cli(capsys, "bake", "--bvh", still_bvh(mocap, tmp_path / "still.bvh", 11), "--range",
                           "--out", out, "--json")
     assert rc == 0, err[-1500:]
     summary = json.loads(stdout.strip().splitlines()[-1])
@@ -483,7 +475,7 @@ def test_a_still_pose_stays_put_live(mocap, tmp_path):
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     # 10 s of T-pose (live calibrates in its first 2 s, however late a loaded machine starts it),
     # then 30 s of the pose, played once (a loop would put the T-pose frame back in)
-    replay = subprocess.Popen([str(dualpose), "replay", "--bvh", str(_still_bvh(mocap, tmp_path / "still.bvh", 30)),
+    replay = subprocess.Popen([str(dualpose), "replay", "--bvh", str(still_bvh(mocap, tmp_path / "still.bvh", 30)),
                                "--protocol", "hub-bin", "--hold", "10", "--link", str(prefix)],
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:

@@ -6,23 +6,15 @@ import torch
 from dualpose.model.base import fk, skeleton, stillness
 from dualpose.model.base.rotations import matrix_from_sixd
 from dualpose.model.training import data
+from mocap_edits import still_bvh
 
 pytestmark = pytest.mark.usefixtures("registered")
-
-
-def _still_bvh(mocap, path, seconds):
-    """A real standing pose (the first frame of CC3 002_01, 60 fps) held for ``seconds``."""
-    head, motion = (mocap / "cmu_iclone_cc3" / "002_01.bvh").read_text().split("MOTION", 1)
-    row = motion.strip().split("\n")[2]
-    frames = int(seconds * 60)
-    path.write_text(f"{head}MOTION\nFrames: {frames}\nFrame Time: 0.016667\n" + "\n".join([row] * frames) + "\n")
-    return path
 
 
 @pytest.fixture(scope="module")
 def still(mocap, tmp_path_factory, registered):
     from dualpose.addon.blender import sources
-    clip = sources.clip_from_bvh(_still_bvh(mocap, tmp_path_factory.mktemp("still") / "still.bvh", 10), 6)
+    clip = sources.clip_from_bvh(still_bvh(mocap, tmp_path_factory.mktemp("still") / "still.bvh", 10), 6)
     model, _ = sources.load_checkpoint(None)
     return model.eval(), clip
 

@@ -294,15 +294,25 @@ def test_live_path_yaw_reset_takes_the_drift_out(short):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("rate, per_s", ((100, 60), (50, 50)))
-def test_live_path_tick_rate_from_jittered_sensors(record, rate, per_s):
-    """100 Hz with jitter is decimated to 60 ticks a second by the live ticks; 50 Hz stays 50 (the live path
-    does not upsample: `to_rate` does, for comparison)."""
+@pytest.mark.parametrize("rate, host, per_s", ((100, False, None), (50, False, 50), (50, True, 60), (100, True, 60)))
+def test_live_path_tick_rate_from_jittered_sensors(record, rate, host, per_s):
+    """50 Hz sensors through the live ticks give 50 ticks a second (the live path does not upsample);
+    100 Hz ones are decimated 2 samples in 5 (and, six sensors at their own phases, the ticks come
+    faster than 60 a second with held samples: docs/benchmarks.md, robustness); the host resampler
+    (`to_rate`) gives 60 from either."""
     prog = _program(record)
     st = perturb.at_rate(prog.stream(), rate, jitter_ms=2.0, seed=1)
+    if host:
+        st = perturb.to_rate(st)
     poses, session = rb.run_session(st, DirectPredictor(SITES), SITES)
     span = float(st.time[-1].max() - st.time[0].min())
-    assert session.ticks.index / span == pytest.approx(per_s, rel=0.03)
+    d = session.details()
+    if per_s is None:
+        assert d["resampled"] / st.present.sum().item() == pytest.approx(0.4, abs=0.03)
+        assert 60 < session.ticks.index / span < 75
+    else:
+        assert session.ticks.index / span == pytest.approx(per_s, rel=0.03)
+        assert d["resampled"] == 0
     rep, _ = rb.score(prog, poses)
     assert rep["finite"] and rep["joints_mm"]["left_wrist"] < 20.0
 

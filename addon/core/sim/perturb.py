@@ -270,7 +270,8 @@ def at_rate(stream, rate, jitter_ms=2.0, seed=0):
 def to_rate(stream, rate=RATE):
     """A host-side resampler, for comparison with the ticks' own rate handling: each sensor's
     samples (at any rate, jittered arrivals) interpolated at ``rate`` Hz on its device clock, each
-    row delivered when the sample after it has arrived."""
+    row delivered on the host's own 60 Hz clock once the sample after it is surely in (the grid time
+    plus the source's longest sample interval and its largest arrival delay)."""
     first, last = float(stream.device[0].max()), float(stream.device[-1].min())   # every sensor has begun
     count = int(math.floor((last - first) * rate)) + 1
     n = stream.quat.shape[1]
@@ -284,7 +285,8 @@ def to_rate(stream, rate=RATE):
         out_q.append(slerp(stream.quat[i0, s], stream.quat[i1, s], w))
         out_a.append(stream.acc[i0, s] * (1 - w) + stream.acc[i1, s] * w)
         out_w.append(stream.gyro[i0, s] * (1 - w) + stream.gyro[i1, s] * w)
-        out_t.append(stream.time[i1, s])
+        delay = float((dev[1:] - dev[:-1]).max()) + float((stream.time[:, s] - dev).max())
+        out_t.append(grid + delay)
         out_p.append(stream.present[i0, s] & stream.present[i1, s])
         c0, c1 = stream.clip_time[i0, s], stream.clip_time[i1, s]
         out_c.append(torch.where((c0 < 0) | (c1 < 0), torch.full_like(c0, -1.0), c0 + (c1 - c0) * w[:, 0]))

@@ -272,7 +272,6 @@ def test_five_drive_prototype_keeps_the_others_driving(short):
     assert rep["finite"] and rep["max_turn_deg"] < 45.0
 
 
-@pytest.mark.slow
 def test_live_path_yaw_reset_takes_the_drift_out(short):
     """Heading drift fast enough to see in a short clip (5 deg/s, alternating signs): the forearms' error grows
     with it; a yaw reset (a T-pose hold, the session's yaw-only calibration) in the middle brings the
@@ -293,7 +292,6 @@ def test_live_path_yaw_reset_takes_the_drift_out(short):
     assert drifting > 40.0 and reset < drifting / 3
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize("rate, host, per_s", ((100, False, None), (50, False, 50), (50, True, 60), (100, True, 60)))
 def test_live_path_tick_rate_from_jittered_sensors(record, rate, host, per_s):
     """50 Hz sensors through the live ticks give 50 ticks a second (the live path does not upsample);

@@ -1,4 +1,4 @@
-"""`dualpose bench synth|infer|tick|live|bake|fidelity|all`: figures measured side by side in one run."""
+"""`dualpose bench synth|infer|tick|live|bake|fidelity|train|all`: figures measured side by side in one run."""
 import sys
 
 from ..core import torch_env
@@ -7,8 +7,10 @@ from .common import add_json_flag, existing_file
 
 
 def add_parser(sub):
-    p = sub.add_parser("bench", help="benchmarks: synth, infer, tick, live, bake, fidelity, robustness (or all)")
-    p.add_argument("what", choices=("synth", "infer", "tick", "live", "bake", "fidelity", "robustness", "all"))
+    p = sub.add_parser("bench", help="benchmarks: synth, infer, tick, live, bake, fidelity, robustness, train "
+                       "(or all)")
+    p.add_argument("what", choices=("synth", "infer", "tick", "live", "bake", "fidelity", "train", "robustness",
+                                    "all"))
     p.add_argument("--bvh", nargs="+", help="clips for the synth and fidelity benchmarks "
                    "(default: a 100-bone CC3 and a 43-bone Daz clip; three CMU walks for fidelity)")
     p.add_argument("--model", help="checkpoint for tick, bake and live (default: the bundled one)")
@@ -31,7 +33,14 @@ def add_parser(sub):
     p.add_argument("--only", metavar="TEXT",
                    help="robustness: only the rows whose name holds TEXT (and their clean runs)")
     p.add_argument("--runs", type=int_in(1), help="timed runs for infer and bake (default 200), back-to-back "
-                   "rounds for tick (default 600)")
+                   "rounds for tick (default 600), timed training steps per thread count for train (default 20)")
+    p.add_argument("--data", nargs="+", metavar="DIR", help="train: training clips (.pt files or folders; default: "
+                   "the bundled synthetic take)")
+    p.add_argument("--batch", type=int_in(1), default=64, help="train: windows per step (default 64, the recipe's)")
+    p.add_argument("--threads", type=int_in(1), nargs="+", default=[1, 2],
+                   help="train: torch thread counts, taking turns (default 1 2)")
+    p.add_argument("--baseline", metavar="COMMIT", help="train: also time this commit's training step, side by "
+                   "side (its model/ by git archive; needs this git checkout)")
     add_json_flag(p)
     p.set_defaults(run=run)
 
@@ -62,6 +71,12 @@ def run(args):
         from ..bench import fidelity
         out["fidelity"] = fidelity.bench_fidelity([existing_file(p) for p in args.bvh] if args.bvh else None,
                                                   acc_lowpass=args.acc_lowpass)
+    if args.what in ("train", "all"):
+        from ..bench import train
+        out["train"] = train.bench_train(steps=args.runs or 20, threads=tuple(args.threads), data=args.data,
+                                         batch=args.batch, baseline=args.baseline)
+        if args.what == "train" and args.json:   # the headline figures at the top level too, as tick's
+            out.update({k: out["train"][k] for k in ("windows_per_s", "threads", "fixed_batch")})
     if args.what == "robustness":   # not part of `all`: a quarter of an hour of CPU
         from ..bench import robustness
         out["robustness"] = robustness.bench_robustness(

@@ -92,6 +92,23 @@ class SelfAttention(nn.Module):
         # beat an explicit matmul-softmax-matmul ~2x at these sizes on CPU.
         return x + fn.dropout(fn.scaled_dot_product_attention(q, k, v), self.dropout, self.training)
 
+    def last_tokens(self, x, t):
+        """The outputs of the last ``t`` tokens only ([B, t, d]): their queries against every
+        token's keys and values. The same values as ``forward(x)[:, -t:]`` (training path)."""
+        d = self.width
+        last = x[:, -t:]
+        q, kv = column_matmuls(self.qkv, ((0, d), (d, 3 * d)), last, x)
+        k, v = kv.chunk(2, dim=-1)
+        return last + fn.dropout(fn.scaled_dot_product_attention(q, k, v), self.dropout, self.training)
+
+    def last_columns(self, x, c):
+        """The output's columns from ``c`` on only ([B, T, d - c]): every token's queries and keys,
+        V's last columns. The same values as ``forward(x)[..., c:]`` (training path)."""
+        d = self.width
+        qk, v = column_matmuls(self.qkv, ((0, 2 * d), (2 * d + c, 3 * d)), x, x)
+        q, k = qk.chunk(2, dim=-1)
+        return x[..., c:] + fn.dropout(fn.scaled_dot_product_attention(q, k, v), self.dropout, self.training)
+
     def folded(self):
         """[W_Q W_Kᵀ | W_V], cached per parameter version."""
         w = self.qkv
@@ -108,6 +125,42 @@ class SelfAttention(nn.Module):
 
     def macs(self, tokens):
         return 3 * tokens * self.width ** 2 + 2 * tokens ** 2 * self.width
+
+
+class _ColumnMatmuls(torch.autograd.Function):
+    """``x_i @ w[:, lo_i:hi_i]`` for disjoint column ranges of one weight. Its backward writes every
+    range's weight gradient straight into one buffer (and zeros the columns no range reads),
+    where slicing the parameter would give each slice a zero-filled gradient of the whole weight
+    to add up: at the IMU branch's 750 x 2250 that was 4 passes over 6.75 MB a step."""
+
+    @staticmethod
+    def forward(ctx, w, ranges, *xs):
+        ctx.ranges = ranges
+        ctx.save_for_backward(w, *xs)
+        return tuple(torch.matmul(x, w[:, lo:hi]) for x, (lo, hi) in zip(xs, ranges, strict=True))
+
+    @staticmethod
+    def backward(ctx, *grads):
+        w, *xs = ctx.saved_tensors
+        gw = None
+        if ctx.needs_input_grad[0]:
+            gw = torch.empty_like(w)
+            edges = 0
+            for x, g, (lo, hi) in sorted(zip(xs, grads, ctx.ranges, strict=True), key=lambda t: t[2]):
+                gw[:, edges:lo].zero_()
+                torch.mm(x.reshape(-1, x.shape[-1]).T, g.reshape(-1, g.shape[-1]), out=gw[:, lo:hi])
+                edges = hi
+            gw[:, edges:].zero_()
+        gxs = [g @ w[:, lo:hi].T if ctx.needs_input_grad[2 + k] else None
+               for k, (g, (lo, hi)) in enumerate(zip(grads, ctx.ranges, strict=True))]
+        return (gw, None, *gxs)
+
+
+def column_matmuls(w, ranges, *xs):
+    """(x_0 @ w[:, r_0], x_1 @ w[:, r_1], ...) for disjoint, increasing column ranges r_i = (lo, hi)."""
+    if any(hi <= lo for lo, hi in ranges) or any(a[1] > b[0] for a, b in zip(ranges[:-1], ranges[1:], strict=True)):
+        raise ValueError(f"column ranges must be non-empty, disjoint and increasing: {ranges}")
+    return _ColumnMatmuls.apply(w, tuple(ranges), *xs)
 
 
 def forget_folds(model):
@@ -162,13 +215,23 @@ class DualAttentionBlock(nn.Module):
         self.norm = nn.LayerNorm(sensors * features)   # over each frame's N·F values
         self.ffn = FeedForward(sensors * features, ffn)
 
-    def forward(self, x_seq, x_imu=None):
+    def forward(self, x_seq, x_imu=None, tail=None):
+        """tail: only the last ``tail`` frames of the output (what the heads read after the last
+        block): everything after the attention is per frame, so those frames' sequential queries,
+        the IMU branch's V columns of those frames, the norms and the feed-forward are all they
+        need; keys and attention weights still see the whole window (fastnet.py does the same
+        for inference). The same values as ``forward(...)[:, -tail:]``."""
         x_imu = x_seq if x_imu is None else x_imu
         b, s, n, f = x_seq.shape
-        a = self.seq(x_seq.reshape(b, s, n * f))                      # Eqs. 4, 6-8, 14, 16, 18, 20
-        i = self.imu(x_imu.transpose(1, 2).reshape(b, n, s * f))       # Eqs. 5, 9-11, 15, 17, 19, 21
+        if tail is not None and tail < s:
+            a = self.seq.last_tokens(x_seq.reshape(b, s, n * f), tail)
+            i = self.imu.last_columns(x_imu.transpose(1, 2).reshape(b, n, s * f), (s - tail) * f)
+            s = tail
+        else:
+            a = self.seq(x_seq.reshape(b, s, n * f))                      # Eqs. 4, 6-8, 14, 16, 18, 20
+            i = self.imu(x_imu.transpose(1, 2).reshape(b, n, s * f))       # Eqs. 5, 9-11, 15, 17, 19, 21
         # Eqs. 22-24: both to S x N x F and summed (the add reads the transposed view, no copy).
-        h = a.view(b, s, n, f) + i.view(b, n, s, f).transpose(1, 2)
+        h = a.reshape(b, s, n, f) + i.reshape(b, n, s, f).transpose(1, 2)
         h = self.norm(h.reshape(b, s, n * f))                         # Fig. 3's first LN
         return self.ffn(h).view(b, s, n, f)
 
@@ -187,9 +250,12 @@ class SequentialAttentionBlock(nn.Module):
         self.norm = nn.LayerNorm(sensors * features)
         self.ffn = FeedForward(sensors * features, ffn)
 
-    def forward(self, x_seq, x_imu=None):  # x_imu: unused, for a common signature
+    def forward(self, x_seq, x_imu=None, tail=None):  # x_imu: unused, for a common signature; tail: as the dual block's
         b, s, n, f = x_seq.shape
-        h = self.norm(self.seq(x_seq.reshape(b, s, n * f)))
+        if tail is not None and tail < s:
+            h, s = self.norm(self.seq.last_tokens(x_seq.reshape(b, s, n * f), tail)), tail
+        else:
+            h = self.norm(self.seq(x_seq.reshape(b, s, n * f)))
         return self.ffn(h).view(b, s, n, f)
 
     def macs(self):
@@ -332,6 +398,11 @@ class _Heads(nn.Module):
         h = self.trunk(x)
         return self.head(h), self.root_head(x if self.root_from_input else h)
 
+    def heads_tail(self):
+        """With autograd on (training), the frames of the trunk's output the heads read; None:
+        all of them. Without it (eval, bake, live) the trunk computes every frame, as it always did."""
+        return self.head.tail if torch.is_grad_enabled() else None
+
 
 class PoseNet(_Heads):
     """Positional encoding, `layers` stacked attention blocks, fully connected head
@@ -349,10 +420,11 @@ class PoseNet(_Heads):
                                      root_hidden or hidden, tail)
         self.root_from_input = root == "imu"
 
-    def trunk(self, x):  # [B, S, N, F] -> [B, S, N·F]
-        h = self.blocks[0](self.pe(x), x)  # PE on the sequential input only (§4.4)
-        for blk in self.blocks[1:]:
-            h = blk(h)
+    def trunk(self, x):  # [B, S, N, F] -> [B, S, N·F] ([B, tail, N·F] in training: heads_tail)
+        tail, last = self.heads_tail(), len(self.blocks) - 1
+        h = self.blocks[0](self.pe(x), x, tail=tail if last == 0 else None)  # PE on the sequential input only (§4.4)
+        for k, blk in enumerate(self.blocks[1:], 1):
+            h = blk(h, tail=tail if k == last else None)
         return h.flatten(2)
 
     def macs(self):

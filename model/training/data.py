@@ -5,9 +5,10 @@ import re
 
 import torch
 
-from ..base import accfilter, fk
+from ..base import accfilter, fk, skeleton
 from ..base.constants import FUTURE, WINDOW
 from ..base.errors import DualPoseError
+from . import mirror
 
 # The project's validation subjects, never trained on by the bundled model or Table 1: whole
 # performers over six motion kinds (docs/benchmarks.md): CMU 8 (walks), 9 (runs, a navigation
@@ -141,44 +142,129 @@ def split_by_subject(clips, val_fraction=0.1, seed=0, val_subjects=None):
 
 
 class Windows:
-    """All (clip, frame) windows of a set of clips: 50 frames in, 1 + 30 frames of targets."""
+    """All (clip, frame) windows of a set of clips: 50 frames in, 1 + 30 frames of targets.
 
-    def __init__(self, clips, sites, stride=1, pad_short=False, acc_lowpass=0.0):
+    Every clip's frames are stored in one tensor per kind (IMU, local rotations, positions, root
+    labels), so a batch of windows is one gather each: the frame numbers of every window at once
+    (``batch``, ``training_batch``), no Python loop over windows."""
+
+    def __init__(self, clips, sites, stride=1, pad_short=False, acc_lowpass=0.0, globals_of=()):
         """pad_short: a clip too short for a full window (but with MIN_HISTORY frames of history)
         still gives windows, its history padded with its first frame (training only).
-        acc_lowpass: the model's input filter (model/base/accfilter.py), over each whole clip."""
-        self.imu, self.rot, self.pos, self.labels = [], [], [], []
-        self.index = []
+        acc_lowpass: the model's input filter (model/base/accfilter.py), over each whole clip.
+        globals_of: joints whose true global rotations (canonical FK) are kept for
+        ``training_batch`` (the sensed segments; their mirror twins are kept too)."""
+        imu, rot, pos, labels, glob = [], [], [], [], []
+        self.index, last, first, start = [], [], [], 0
+        keep = sorted(set(globals_of) | {skeleton.INDEX[mirror.twin(skeleton.JOINTS[j])] for j in globals_of})
+        self._glob_column = {j: k for k, j in enumerate(keep)}
         for ci, c in enumerate(clips):
             order = [c["sites"].index(s) for s in sites]
-            self.imu.append(accfilter.inputs(c["imu"][:, order].float(), acc_lowpass))
-            self.rot.append(c["rotations"].float())
-            self.pos.append(fk.canonical_fk(c["rotations"].float())[0])
-            self.labels.append(_root_labels(c))
+            imu.append(accfilter.inputs(c["imu"][:, order].float(), acc_lowpass))
+            rot.append(c["rotations"].float())
+            p, g = fk.canonical_fk(rot[-1])
+            pos.append(p)
+            glob.append(g[:, keep])
+            labels.append(_root_labels(c))
             t = c["imu"].shape[0]
-            first = MIN_HISTORY - 1 if pad_short and t < WINDOW + FUTURE else WINDOW - 1
-            self.index.extend((ci, f) for f in range(first, t - FUTURE, stride))
+            frames = range(MIN_HISTORY - 1 if pad_short and t < WINDOW + FUTURE else WINDOW - 1, t - FUTURE, stride)
+            self.index.extend((ci, f) for f in frames)
+            last.extend(start + f for f in frames)
+            first.extend(start for _ in frames)
+            start += t
+        lengths = [x.shape[0] for x in imu]
+        n, j = len(sites), len(skeleton.JOINTS)
+        self._imu = torch.cat(imu) if imu else torch.zeros(0, n, 15)
+        self._rot = torch.cat(rot) if rot else torch.zeros(0, j, 3, 3)
+        self._pos = torch.cat(pos) if pos else torch.zeros(0, j, 3)
+        self._glob = torch.cat(glob) if glob else torch.zeros(0, len(keep), 3, 3)
+        self._labels = torch.cat(labels) if labels else torch.zeros(0, 5)
+        del imu, rot, pos, glob, labels
+        # the per-clip tensors, as before: views of the one tensor
+        self.imu, self.rot, self.pos, self.labels = (list(t.split(lengths)) for t in
+                                                     (self._imu, self._rot, self._pos, self._labels))
+        self._last = torch.tensor(last, dtype=torch.long)
+        self._first = torch.tensor(first, dtype=torch.long)
+        self._back = torch.arange(1 - WINDOW, 1)
+        self._ahead = torch.arange(FUTURE + 1)
+        self._mirror = _MirrorSigns(sites, keep)
 
     def __len__(self):
         return len(self.index)
 
+    def _frames(self, ids):
+        """(history frames [B, 50], future frames [B, 31], last frames [B]) of windows ``ids``,
+        as rows of the stored tensors: a short clip's history repeats its first frame."""
+        ids = torch.as_tensor(ids, dtype=torch.long)
+        last = self._last[ids]
+        history = torch.maximum(last[:, None] + self._back, self._first[ids][:, None])
+        return history, last[:, None] + self._ahead, last
+
     def batch(self, ids):
         """(imu [B, 50, N, 15], rot [B, 31, J, 3, 3], pos [B, 31, J, 3], prev pos [B, J, 3])."""
-        x, r, p, prev = [], [], [], []
-        for i in ids:
-            ci, f = self.index[i]
-            w = self.imu[ci][max(f - WINDOW + 1, 0):f + 1]
-            x.append(torch.cat((w[:1].expand(WINDOW - w.shape[0], *w.shape[1:]), w)) if w.shape[0] < WINDOW else w)
-            r.append(self.rot[ci][f:f + FUTURE + 1])
-            p.append(self.pos[ci][f:f + FUTURE + 1])
-            prev.append(self.pos[ci][f - 1])
-        return torch.stack(x), torch.stack(r), torch.stack(p), torch.stack(prev)
-
+        history, future, last = self._frames(ids)
+        return self._imu[history], self._rot[future], self._pos[future], self._pos[last - 1]
 
     def root_batch(self, ids):
         """Root-motion targets of the same windows: (contact [B, 31, 2], velocity [B, 31, 3])."""
-        y = torch.stack([self.labels[ci][f:f + FUTURE + 1] for ci, f in (self.index[i] for i in ids)])
+        y = self._labels[self._frames(ids)[1]]
         return y[..., :2], y[..., 2:]
+
+    def training_batch(self, ids, flip=None, joints=()):
+        """What a training step reads of windows ``ids``: (imu, rot, pos, contact, velocity, the
+        true global rotations [B, 31, len(joints), 3, 3] of ``joints`` or None), the windows where
+        ``flip`` [B] is True mirrored left/right. The mirror is mirror.mirror's reflection (and
+        translation.mirror_labels') done inside the gather, by index and sign, which gives exactly
+        its values; the canonical skeleton is symmetric, so the mirrored positions and global
+        rotations are the twins' reflected, the FK of the mirrored rotations."""
+        history, future, _ = self._frames(ids)
+        m = self._mirror
+        kept = bool(joints) and all(j in self._glob_column for j in joints)
+        cols = torch.tensor([self._glob_column[j] for j in joints] if kept else [], dtype=torch.long)
+        if flip is None or not bool(flip.any()):
+            x, rot, pos, labels = self._imu[history], self._rot[future], self._pos[future], self._labels[future]
+            truth = self._glob[future][:, :, cols] if kept else None
+        else:
+            f = flip[:, None]
+            hist, fut = history[:, :, None], future[:, :, None]
+
+            def gather(table, frames, straight, mirrored, sign):   # each window's own row order and signs
+                order = torch.where(f, mirrored, straight)[:, None, :]
+                scale = torch.where(flip.reshape(-1, *[1] * sign.dim()), sign, 1.0)[:, None, None]
+                return table[frames, order] * scale
+
+            x = gather(self._imu, hist, m.site_ids, m.sites, m.imu)
+            rot = gather(self._rot, fut, m.joint_ids, m.joints, m.rot)
+            pos = gather(self._pos, fut, m.joint_ids, m.joints, m.pos)
+            labels = self._labels[future][..., m.label_ids] * torch.where(f, m.label_signs, 1.0)[:, None]
+            labels = torch.where(f[:, :, None], labels, self._labels[future])
+            truth = None
+            if kept:
+                twins = torch.tensor([self._glob_column[m.twin_joint[j]] for j in joints], dtype=torch.long)
+                truth = gather(self._glob, fut, cols, twins, m.rot)
+        if joints and not kept:   # not kept at construction: the FK of the (mirrored) windows
+            truth = fk.canonical_fk(rot)[1][:, :, list(joints)]
+        return x, rot, pos, labels[..., :2], labels[..., 2:], truth
+
+
+class _MirrorSigns:
+    """mirror.mirror's reflection (M = diag(-1, 1, 1)) as index permutations and sign patterns:
+    M R M flips the signs of R's entries (0, 1), (0, 2), (1, 0), (2, 0); M a flips a's x; -M w
+    flips w's y and z; the twin sites and joints trade places."""
+
+    def __init__(self, sites, kept):
+        m = torch.tensor([-1.0, 1.0, 1.0])
+        rot = m[:, None] * m[None, :]
+        self.sites = torch.tensor(mirror.permutation(list(sites)))
+        self.site_ids = torch.arange(len(sites))
+        self.joints = torch.tensor(mirror.permutation(skeleton.JOINTS))
+        self.joint_ids = torch.arange(len(skeleton.JOINTS))
+        self.twin_joint = dict(enumerate(self.joints.tolist()))
+        self.imu = torch.cat((rot.flatten(), m, -m))
+        self.rot = rot
+        self.pos = m
+        self.label_ids = [1, 0, 2, 3, 4]               # the feet's contacts swap, the velocity's x flips
+        self.label_signs = torch.tensor([1.0, 1.0, -1.0, 1.0, 1.0])
 
 
 def _root_labels(clip):

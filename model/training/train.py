@@ -13,17 +13,17 @@ import time
 
 import torch
 
-from ..base import dataset, files, fk, skeleton
+from ..base import dataset, files, skeleton
 from ..base.config import ANCHOR_FRAMES, MAX_STEP, SMOOTH
 from ..base.constants import FUTURE, WINDOW
 from ..base.errors import DualPoseError
-from ..base.rotations import matrix_from_sixd
 from ..network import checkpoint, networks
 from ..network.posemodel import PoseModel, feature_stats
 from ..output.sensed import sensed_joints
 from ..root import translation
 from ..synthesis import imu
-from . import augment, data, mirror
+from . import augment, data
+from . import loss as loss_terms
 
 ROT_WEIGHT = 0.1   # a small 6D term on top of Eq. 25 steadies the root and twist (docs/model.md)
 SENSED_WEIGHT = 0.3   # the sensed segments' global rotations: -6 mm at DA-1 and DA-3 (docs/benchmarks.md)
@@ -32,14 +32,76 @@ SENSED_WEIGHT = 0.3   # the sensed segments' global rotations: -6 mm at DA-1 and
 def pose_loss(out, rot, pos, rot_weight=ROT_WEIGHT, sensed=None):
     """out [B, 31, J, 6]; targets: local rotations [B, 31, J, 3, 3], root-relative positions [B, 31, J, 3].
     sensed: (weight, joints, their true global rotations [B, 31, N, 3, 3]) adds a loss on the
-    sensed segments' global rotations, which the sensors measure."""
-    mats = matrix_from_sixd(out)
-    pred, glob = fk.canonical_fk(mats)
-    pos_loss = ((pred - pos) ** 2).sum(-1).mean()
-    loss = pos_loss + rot_weight * ((mats - rot) ** 2).sum((-1, -2)).mean()
+    sensed segments' global rotations, which the sensors measure. The maths of
+    ``fk.canonical_fk(matrix_from_sixd(out))`` and mean squared errors, in one autograd node
+    (model/training/loss.py)."""
+    weight, joints, truth = sensed if sensed is not None else (0.0, None, None)
+    terms = loss_terms.pose_terms(out, rot, pos, truth, joints)
+    per_joint = out.shape[0] * out.shape[1] * out.shape[2]
+    pos_loss = terms[0] / per_joint
+    total = pos_loss + rot_weight * (terms[1] / per_joint)
     if sensed is not None:
-        weight, joints, truth = sensed
-        loss = loss + weight * ((glob[..., joints, :, :] - truth) ** 2).sum((-1, -2)).mean()
+        total = total + weight * (terms[2] / (out.shape[0] * out.shape[1] * truth.shape[2]))
+    return total, pos_loss
+
+
+STAGES = ("assembly", "forward", "loss", "backward", "optimizer")   # a training step's, in order
+
+
+def optimizer(params, r):
+    """AdamW (weight decay 0: Adam) in torch's fused form where the device has it: one kernel for
+    every parameter instead of a dozen ops per tensor, the same update up to rounding."""
+    try:
+        return torch.optim.AdamW(params, lr=r.lr, weight_decay=r.weight_decay, fused=True)
+    except (RuntimeError, TypeError, ValueError):
+        return torch.optim.AdamW(params, lr=r.lr, weight_decay=r.weight_decay)
+
+
+def train_step(r, net, opt, train_set, ids, g, joints, device, mark=None):
+    """One training step on windows ``ids``: assemble the augmented batch, forward, the loss,
+    backward, the optimiser's step. Returns (loss, its Eq. 25 part) as floats; a loss that is not
+    finite is returned before backward, the weights untouched. ``mark(stage)``, when given, is
+    called at the end of each of STAGES (``dualpose bench train`` times them)."""
+    mark = mark or (lambda stage: None)
+    batch = assemble(r, train_set, ids, g, joints)
+    mark("assembly")
+    x, rot, pos, contact, vel, truth = (t if t is None else t.to(device) for t in batch)
+    out = net(x, root=True) if r.root else net(x)
+    mark("forward")
+    loss, pos_loss = batch_loss(r, out, rot, pos, contact, vel, truth, joints)
+    value, pos_value = loss.item(), pos_loss.item()
+    mark("loss")
+    if not math.isfinite(value):
+        return value, pos_value
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    mark("backward")
+    opt.step()
+    mark("optimizer")
+    return value, pos_value
+
+
+def assemble(r, train_set, ids, g, joints):
+    """Window assembly: (imu, rot, pos, contact, velocity, sensed truth or None) of windows ``ids``,
+    augmented: half mirrored left/right, bodies scaled, sensor noise; ``g`` draws every random
+    choice, in the same order as always (mirror, scale, noise)."""
+    flip = torch.rand(len(ids), generator=g) < 0.5 if r.mirrored else None   # twice the motion variety
+    x, rot, pos, contact, vel, truth = train_set.training_batch(ids, flip, joints if r.sensed_weight else ())
+    if r.body_scale:
+        x, scaled = augment.scale_bodies(x, vel if r.root else None, g, r.body_scale)
+        vel = scaled if r.root else vel
+    if r.noise:   # real sensors are noisy and never strapped on exactly
+        x = augment.corrupt_windows(x, g)
+    return x, rot, pos, contact, vel, truth
+
+
+def batch_loss(r, out, rot, pos, contact, vel, truth, joints):
+    """(loss, its Eq. 25 part) of a forward's output ``out`` (PoseModel's, with root=r.root)."""
+    pred = out[0] if r.root else out
+    measured = (r.sensed_weight, joints, truth) if r.sensed_weight else None
+    loss, pos_loss = pose_loss(pred, rot, pos, r.rot_weight, measured)
+    if r.root:   # root-motion heads (issue 12), trained with the pose loss
+        loss = loss + translation.root_loss(out[1], out[2], contact, vel)[0]
     return loss, pos_loss
 
 
@@ -132,14 +194,16 @@ def train(data_dirs, out, recipe=None, *, device="cpu", resume=None, progress=No
     train_ids, val_ids = data.split_by_subject(clips, seed=r.seed, val_subjects=r.val_subjects)
     train_clips = [clips[i] for i in train_ids]
     train_clips += [augment.time_warp(c, f) for f in r.time_warp for c in train_clips]
-    train_set = data.Windows(train_clips, sites, stride=1, pad_short=True, acc_lowpass=r.acc_lowpass)
+    joints = sensed_joints(sites)
+    train_set = data.Windows(train_clips, sites, stride=1, pad_short=True, acc_lowpass=r.acc_lowpass,
+                             globals_of=joints if r.sensed_weight else ())
     val_set = data.Windows([clips[i] for i in val_ids], sites, stride=5, acc_lowpass=r.acc_lowpass)
     if len(train_set) == 0 or len(val_set) == 0:
         raise DualPoseError("too little data: training and validation each need clips of at least "
                             f"{WINDOW + FUTURE} frames at 60 Hz")
     model, branch = _model(r, sites, train_set, device)
     root = model.config["root"]
-    opt = torch.optim.AdamW(model.parameters(), lr=r.lr, weight_decay=r.weight_decay)  # 0: Adam
+    opt = optimizer(model.parameters(), r)  # weight decay 0: Adam
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda e: 0.98 ** e)
     start, best, history = 0, math.inf, []
     # The IMU root branch shares no weight with the pose network, so each keeps its own best
@@ -153,7 +217,14 @@ def train(data_dirs, out, recipe=None, *, device="cpu", resume=None, progress=No
         ckpt = checkpoint.read(resume)
         model.load_state_dict(ckpt["state_dict"])
         if "optimizer" in ckpt:
+            fused = [group.get("fused") for group in opt.param_groups]
             opt.load_state_dict(ckpt["optimizer"])
+            for group, was in zip(opt.param_groups, fused, strict=True):   # the saved groups carry their own form
+                group["fused"] = was
+                for p in group["params"] if was else ():
+                    state = opt.state.get(p, {})
+                    if "step" in state:   # a fused step reads its count where the weights are
+                        state["step"] = state["step"].to(p.device, torch.float32)
         start = int(ckpt.get("epoch", -1)) + 1
         best = ckpt["meta"].get("best_val", math.inf)
         best_root = ckpt["meta"].get("best_root_val", math.inf)
@@ -167,33 +238,27 @@ def train(data_dirs, out, recipe=None, *, device="cpu", resume=None, progress=No
     if world > 1:
         net = torch.nn.parallel.DistributedDataParallel(model)
     meta = _meta(r, data_dirs, files, clips, train_ids, val_ids, train_set, val_set, synthesis, skipped)
-    joints = sensed_joints(sites)
     bad, t0 = 0, time.perf_counter()
     per_epoch = min(r.epoch_windows, len(train_set)) // (r.batch * world)
     for epoch in range(start, r.epochs):
         g = torch.Generator().manual_seed(r.seed * 1000 + epoch)
-        order = torch.randperm(len(train_set), generator=g)[: per_epoch * r.batch * world].tolist()
+        order = torch.randperm(len(train_set), generator=g)[: per_epoch * r.batch * world]
         model.train()
         total = 0.0
         for step in range(per_epoch):
             lo = (step * world + rank) * r.batch
-            loss, pos_loss = _batch_loss(r, net, train_set, order[lo:lo + r.batch], g, sites, joints, device)
-            value = loss.item()
+            value, pos_value = train_step(r, net, opt, train_set, order[lo:lo + r.batch], g, joints, device)
             if not math.isfinite(value):   # a diverged run is never saved as a model
                 raise DualPoseError(f"training diverged: the loss is {value} at epoch {epoch + 1}, step "
                                     f"{step + 1} (check --rot-weight and the data for NaN/inf); nothing saved "
                                     "from this epoch")
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
-            total += pos_loss.item()
+            total += pos_value
             if progress and rank == 0:
                 progress(epoch, step + 1, per_epoch, total / (step + 1), None)
         sched.step()
-        val = validate(model, val_set, device, r.batch)
+        val, root_val = validate_both(model, val_set, device, r.batch, root=bool(root))
         row = {"epoch": epoch, "train": total / max(per_epoch, 1), "val": val,
                "seconds": round(time.perf_counter() - t0, 1)}
-        root_val = validate_root(model, val_set, device, r.batch) if root else None
         if root_val is not None:
             row["val_root"] = root_val
         history.append(row)
@@ -288,31 +353,6 @@ def _meta(r, data_dirs, files, clips, train_ids, val_ids, train_set, val_set, sy
     }
 
 
-def _batch_loss(r, net, train_set, ids, g, sites, joints, device):
-    """(loss, its Eq. 25 part) of one augmented training batch."""
-    root = bool(r.root)
-    x, rot, pos, _ = train_set.batch(ids)
-    if root:
-        contact, vel = train_set.root_batch(ids)
-    if r.mirrored:   # half of each batch reflected left/right: twice the motion variety
-        flip = torch.rand(x.shape[0], generator=g) < 0.5
-        x[flip], rot[flip] = mirror.mirror(x[flip], rot[flip], sites)
-        pos[flip] = fk.canonical_fk(rot[flip])[0]
-        if root:
-            contact[flip], vel[flip] = translation.mirror_labels(contact[flip], vel[flip])
-    if r.body_scale:
-        x, vel = augment.scale_bodies(x, vel if root else None, g, r.body_scale)
-    if r.noise:   # real sensors are noisy and never strapped on exactly
-        x = augment.corrupt_windows(x, g)
-    measured = (r.sensed_weight, joints, fk.canonical_fk(rot)[1][..., joints, :, :].to(device)) \
-        if r.sensed_weight else None
-    if root:   # root-motion heads (issue 12), trained with the pose loss
-        pred, p_contact, p_vel = net(x.to(device), root=True)   # not `out`: that is the path
-        loss, pos_loss = pose_loss(pred, rot.to(device), pos.to(device), r.rot_weight, measured)
-        return loss + translation.root_loss(p_contact, p_vel, contact.to(device), vel.to(device))[0], pos_loss
-    return pose_loss(net(x.to(device)), rot.to(device), pos.to(device), r.rot_weight, measured)
-
-
 def _one_recipe(clips):
     """The IMU synthesis recipe every clip was made with (clips from before it was recorded
     used Eq. 1 as printed); mixed recipes are an error, since the model would learn both."""
@@ -390,14 +430,30 @@ def validate_root(model, windows, device, batch=256):
 @torch.no_grad()
 def validate(model, windows, device, batch=256):
     """Mean squared joint-position error (m^2) over validation windows (Eq. 25)."""
+    return validate_both(model, windows, device, batch)[0]
+
+
+@torch.no_grad()
+def validate_both(model, windows, device, batch=256, root=False):
+    """(validate, validate_root or None without ``root``) from one forward per batch: the pose is
+    the same with the root heads or without (one trunk pass feeds both), so the figures are the
+    two functions' and validation runs the network once instead of twice."""
     model.eval()
-    total, n = 0.0, 0
+    total, total_root, n = 0.0, 0.0, 0
     for lo in range(0, len(windows), batch):
-        x, rot, pos, _ = windows.batch(range(lo, min(lo + batch, len(windows))))
-        _, pos_loss = pose_loss(model(x.to(device)), rot.to(device), pos.to(device))
+        ids = range(lo, min(lo + batch, len(windows)))
+        x, rot, pos, _ = windows.batch(ids)
+        if root:
+            pred, p_contact, p_vel = model(x.to(device), root=True)
+            contact, vel = windows.root_batch(ids)
+            total_root += float(translation.root_loss(p_contact, p_vel, contact.to(device), vel.to(device))[0]) \
+                * len(ids)
+        else:
+            pred = model(x.to(device))
+        _, pos_loss = pose_loss(pred, rot.to(device), pos.to(device))
         total += float(pos_loss) * x.shape[0]
         n += x.shape[0]
-    return total / max(n, 1)
+    return total / max(n, 1), (total_root / max(n, 1) if root else None)
 
 
 def run(args, progress=None):

@@ -241,7 +241,8 @@ def test_live_path_clean_is_exact_and_the_arms_error_lands_on_the_wrists(short):
 
 def test_live_path_lost_sensor_is_held_for_the_duration(short):
     """The lost site's samples stop for 1 s: the tick assembler holds it (gaps: 60 sensor-ticks), it goes
-    stale once, and the session fills from the forecast, then holds the pose; the others keep arriving."""
+    stale once, and the session fills from the forecast, then runs the network on the other five (its
+    own estimate standing in for the lost one; tests/test_lost_sensor.py); the others keep arriving."""
     prog = _program(short)
     st = perturb.lose(prog.stream(), SITES.index("left_ankle"), 0.5, 1.0)
     _, session = rb.run_session(st, DirectPredictor(SITES), SITES)
@@ -250,26 +251,7 @@ def test_live_path_lost_sensor_is_held_for_the_duration(short):
     end = float(st.time.max())
     stale = [m for m in session.messages if m[1] == "stale" and m[0] < end]   # at the end every sensor goes quiet
     assert len(stale) == 1 and "left_ankle" in stale[0][2]
-    assert d["unfilled"] > 0 and d["filled"] > 0
-
-
-def test_five_drive_prototype_keeps_the_others_driving(short):
-    """The lost-sensor fix's prototype: while the left shank's sensor is lost the session shows a pose on
-    every tick (none held), the other sites' segments exact (DirectPredictor), the lost one's last
-    orientation held; after its return the shank is exact again."""
-    prog = _program(short)
-    st = perturb.lose(prog.stream(), SITES.index("left_ankle"), 0.5, 1.0)
-    poses, session = rb.run_session(st, DirectPredictor(SITES), SITES, session_cls=rb.five_drive_session())
-    d = session.details()
-    assert d["unfilled"] == 0 and d["filled"] == 0 and abs(d["gaps"] - 60) <= 2
-    rep, per = rb.score(prog, poses)
-    during = (per["time"] >= 0.7) & (per["time"] < 1.5)
-    after = per["time"] >= 1.7
-    err = per["error"]
-    for j in ("left_wrist", "right_wrist", "head"):
-        assert float(err[during, skeleton.INDEX[j]].max()) < 1.0, j
-    assert float(err[after, skeleton.INDEX["left_ankle"]].max()) < 1.0
-    assert rep["finite"] and rep["max_turn_deg"] < 45.0
+    assert d["unfilled"] > 0 and d["filled"] > 0 and d["driven"] == d["unfilled"]
 
 
 def test_live_path_yaw_reset_takes_the_drift_out(short):

@@ -171,36 +171,6 @@ def reset_times(stream, resets):
 # --- the live session ----------------------------------------------------------------------------
 
 
-def five_drive_session():
-    """A prototype of the lost-sensor fix, for measuring it before it goes into session.py: a LiveSession
-    that, while a sensor is stale, keeps running the network on every tick instead of showing the last
-    forecast and then holding the pose. The stale sensor's last orientation is held (the tick repeats its
-    last sample), its free acceleration and rate read zero; the other five drive the body."""
-    from ...model.base import mat9
-    from ...model.base.constants import G
-    from ..core.protocols import RawSample
-    from ..core.session import LiveSession
-
-    class FiveDrive(LiveSession):
-        def _process(self, tick, skip=False):
-            stale = list(self.ticks.stale)
-            if not any(stale) or any(x is None for x in tick.samples):
-                return super()._process(tick, skip)
-            samples = list(tick.samples)
-            for k, st in enumerate(stale):
-                if st:   # at rest: the specific force is gravity in its frame, R_ISᵀ g ẑ
-                    q = samples[k].quat
-                    r = mat9.from_quat(q)
-                    samples[k] = RawSample(q, mat9.vec(mat9.t(r), (0.0, 0.0, G)), (0.0, 0.0, 0.0))
-            tick.samples = samples
-            self.ticks.stale = [False] * self.n
-            try:
-                return super()._process(tick, skip)
-            finally:
-                self.ticks.stale = stale
-    return FiveDrive
-
-
 def run_session(stream, predictor, sites, resets=(), session_cls=None, root_mode="world"):
     """Feed ``stream`` through a LiveSession (the calibration at the start, a yaw reset at each
     stream time in ``resets``; root motion ``root_mode``: "world", live's default, locks the planted
@@ -339,9 +309,6 @@ def _rows(quick):
     for site in sites:
         for sec in ((0.5, 3.0) if not quick else (3.0,)):
             rows.append((f"lost {site} for {sec:g} s", "lose", {"site": site, "seconds": sec}))
-    for site in sites:   # the fix's prototype (five_drive_session), measured beside today's behaviour
-        rows.append((f"lost {site} for 3 s, the five driving (prototype)", "lose",
-                     {"site": site, "seconds": 3.0, "five": True}))
     for hz in (50, 100):
         rows.append((f"sensors at {hz} Hz, jitter 2 ms (live ticks)", "rate", {"rate": hz}))
         if not quick:
@@ -382,17 +349,18 @@ def _lost_figures(program, base, run, site, sites, starts, seconds):
     tm = run["time"][ri]
     during = torch.zeros(len(ri), dtype=torch.bool)
     after = torch.zeros(len(ri), dtype=torch.bool)
+    turning = torch.zeros(len(ri), dtype=torch.bool)   # the loss, the return and 1.5 s after it
     for s in starts:
         during |= (tm >= s) & (tm < s + seconds)
         after |= (tm >= s + seconds + 0.5) & (tm < s + seconds + 1.5)
+        turning |= (tm >= s) & (tm < s + seconds + 1.5)
     d_err = run["error"][ri] - base["error"][bi]      # [n, J] mm
 
     def mean(mask, js):
         return float(d_err[mask][:, js].mean()) if mask.any() and js else float("nan")
-    return {"loss_frames": int(during.sum()), "max_turn_deg_during": float(run["turn"][ri][during | after].max())
-            if (during | after).any() else 0.0,
-            "clean_max_turn_deg_during": float(base["turn"][bi][during | after].max())
-            if (during | after).any() else 0.0,
+    return {"loss_frames": int(during.sum()), "max_turn_deg_during": float(run["turn"][ri][turning].max())
+            if turning.any() else 0.0,
+            "clean_max_turn_deg_during": float(base["turn"][bi][turning].max()) if turning.any() else 0.0,
             "limb_growth_mm": mean(during, cols), "other_growth_mm": mean(during, other),
             "after_return_growth_mm": mean(after, list(range(len(skeleton.JOINTS))))}
 
@@ -435,7 +403,8 @@ def bench_robustness(files=None, model=None, quick=False, drift_seconds=None, pr
              "all_prediction_mm": rep["prediction_mm"], "kinds": rep["kinds"], "finite": rep["finite"],
              "scored_frames": rep["scored_frames"], "held_frames": rep["held_frames"],
              "max_turn_deg": rep["max_turn_deg"], "joints_mm": rep["joints_mm"],
-             "ticks": d["ticks"], "filled": d["filled"], "unfilled": d["unfilled"], "gaps": d["gaps"],
+             "ticks": d["ticks"], "filled": d["filled"], "unfilled": d["unfilled"], "driven": d["driven"],
+             "gaps": d["gaps"],
              "resampled": d["resampled"], "calibrated": session.calibrated, "failure": session.failure,
              "seconds": round(time.perf_counter() - t0, 1), **(extra or {})}
         out["rows"].append(r)
@@ -477,7 +446,7 @@ def bench_robustness(files=None, model=None, quick=False, drift_seconds=None, pr
             starts = [s for s in LOSS_AT if s + p["seconds"] + 1.5 < program.seconds] or [1.0]
             for s0 in starts:
                 st = perturb.lose(st, k, s0, p["seconds"])
-            r, per = row(name, program, st, session_cls=five_drive_session() if p.get("five") else None)
+            r, per = row(name, program, st)
             r.update(_lost_figures(program, base_per, per, p["site"], sites, starts, p["seconds"]), loss_at=starts)
             continue
         elif kind == "rate":

@@ -13,8 +13,9 @@ from dataclasses import dataclass, field
 
 import torch
 
+from ...model.base import skeleton
 from ...model.base.constants import FUTURE, RATE
-from ...model.base.rotations import matrix_from_sixd
+from ...model.base.rotations import axis_angle_from_matrix, matrix_from_axis_angle, matrix_from_sixd
 from ...model.base.stats import nearest_rank
 from . import frames
 from .calibration import Calibration, CalibrationError
@@ -23,6 +24,10 @@ from .rootmotion import RootMotion
 from .ticks import TickAssembler
 
 LATENCY_WINDOW = 100_000  # latencies kept for the percentiles (bounded: memory stays flat)
+# A lost sensor (issue 32): the shown pose turns each joint at most this far a tick while a sensor is
+# stale and for SETTLE_TICKS after it is back, so neither the stand-in input's start nor the return pops.
+STEP_CAP_DEG = 30.0
+SETTLE_TICKS = 30
 
 
 @dataclass
@@ -58,6 +63,7 @@ class Stats:
         self.gaps = 0  # sensor-ticks filled with the previous sample
         self.filled = 0  # ticks shown from the prediction while a sensor was stale
         self.unfilled = 0  # ticks of a stale gap longer than the prediction reaches
+        self.driven = 0  # of those, ticks shown from the network run on the live sensors (a stand-in for the stale)
         self.waiting = 0  # ticks before every sensor had sent once (nothing to hold for the others)
         self.late = 0  # ticks whose pose was never shown: skipped in a backlog or superseded
         self.latency = collections.deque(maxlen=LATENCY_WINDOW)
@@ -90,6 +96,11 @@ class LiveSession:
         self._pending = []  # completion times of ticks not yet applied
         self._last_out = None  # the model's last output, to bridge a sensor gap
         self._gap = 0  # ticks into the current gap
+        self._age = 0  # ticks since _last_out was made (its frame `_age` is the forecast of now)
+        self._stand_prev = {}  # stale sensor -> its stand-in orientation last tick (for its rate)
+        self._shown = None  # the last shown local rotations [J, 3, 3] (the capped step starts there)
+        self._settle = 0  # ticks left of the capped step after a gap
+        self._segment = [skeleton.INDEX[skeleton.SITE_SEGMENT[s]] for s in self.sites]
         self._skipped = 0  # backlog ticks not fused since the last pose (root motion spans them)
         self.probe = None  # a stage clock (addon/bench/tick.py) or None
 
@@ -248,12 +259,23 @@ class LiveSession:
             return None
         self.stats.gaps += tick.fresh.count(False)
         frame, _ = self.builder.build(tick.samples)
-        if any(self.ticks.stale):
-            return self._fill(tick, frame)
-        if self._gap:
-            self._say(tick.time, "gap", f"sensor gap over: {min(self._gap, self.future)} frames filled by prediction"
-                      + (f", {self._gap - self.future} not filled" if self._gap > self.future else ""))
-            self._gap = 0
+        self._age += 1
+        stale = self.ticks.stale
+        if any(stale):
+            if all(stale) or self._last_out is None:
+                return self._fill(tick, frame)   # nothing live to drive the body: hold
+            frame = self._stand_in(frame, stale)
+            if self._gap + 1 + self.ahead <= self.future:
+                return self._fill(tick, frame)   # the forecast reaches: show it
+            self._fill(tick, frame, drive=True)  # beyond it: the live sensors drive the network
+        else:
+            self._stand_prev.clear()
+            if self._gap:
+                self._say(tick.time, "gap", f"sensor gap over: {min(self._gap, self.future)} frames filled by "
+                          "prediction" + (f", {self._gap - self.future} driven by the other sensors"
+                             if self._gap > self.future else ""))
+                self._gap = 0
+                self._settle = SETTLE_TICKS
         self.root_motion.observe(frame)   # at rest or not (skipped frames count too)
         if skip:  # a backlog: the frame enters the window, the network runs on a newer tick
             self.predictor.append(frame)
@@ -269,6 +291,7 @@ class LiveSession:
         if out is not None:
             self.stats.inference.append(time.perf_counter() - t0)
         self._last_out = out
+        self._age = 0
         if out is None:
             self.stats.warmup += 1
             if self.recorder is not None:
@@ -280,27 +303,73 @@ class LiveSession:
         self._pending.append(tick.complete)
         root, local = self.root_motion.step(local, self.predictor, frames=1 + self._skipped)
         self._skipped = 0
+        driven = bool(self._gap)
+        if driven:
+            self.stats.driven += 1
+        if driven or self._settle:
+            local = self._capped(local)
+            self._settle = max(0, self._settle - (not driven))
+        self._shown = local
         if self.recorder is not None:
             self.recorder.frame(tick.index, tick.time, frame, tick.fresh, local, root=root)
         return Pose(tick.index, tick.time, tick.complete, local, ghost, root=root)
 
-    def _fill(self, tick, frame):
-        """A stale sensor: show the last prediction's next frame instead of inventing input,
-        for up to `future` frames; a longer gap is reported and not filled."""
+    def _stand_in(self, frame, stale):
+        """The frame with each stale sensor's row made from the network's own estimate: its segment's
+        global rotation in the last output's forecast of now (frame `_age`, the last one past its
+        reach), its rate from the change since the last tick, its free acceleration zero. A held
+        sample would read as a limb frozen in place, which the network believes."""
+        frame = frame.clone()
+        out = matrix_from_sixd(self._last_out[min(self._age, self.future)].float())   # [J, 3, 3] local
+        for s, gone in enumerate(stale):
+            if not gone:
+                continue
+            j, r = self._segment[s], None
+            while j >= 0:   # the global rotation: the product of the locals from the root down
+                r = out[j] if r is None else out[j] @ r
+                j = skeleton.PARENTS[j]
+            prev = self._stand_prev.get(s)
+            frame[s, :9] = r.reshape(9)
+            frame[s, 9:12] = 0.0
+            frame[s, 12:] = 0.0 if prev is None else axis_angle_from_matrix(prev.T @ r) * (1.0 / self.builder.dt)
+            self._stand_prev[s] = r
+        return frame
+
+    def _capped(self, local):
+        """local with each joint turned at most STEP_CAP_DEG from the last shown pose (toward it)."""
+        if self._shown is None:
+            return local
+        prev = self._shown.to(local.dtype)
+        rel = axis_angle_from_matrix(prev.transpose(-1, -2) @ local)
+        angle = rel.norm(dim=-1, keepdim=True)
+        cap = STEP_CAP_DEG * 3.141592653589793 / 180.0
+        if float(angle.max()) <= cap:
+            return local
+        return prev @ matrix_from_axis_angle(rel * (cap / angle.clamp(min=cap)))
+
+    def _fill(self, tick, frame, drive=False):
+        """A stale sensor: show the last prediction's next frame instead of inventing input, for up
+        to `future` frames (the frame, its stale rows a stand-in, enters the model's window); past
+        that (drive=True) count the tick and let the network run on it (_process); with no live
+        sensor, or no prediction yet, the gap is reported and the pose held."""
         self._gap += 1
         filled = self._last_out is not None and self._gap + self.ahead <= self.future
         if self._gap == self.future + 1:
-            self._say(tick.time, "gap", f"sensor gap longer than {self.future} frames: not filled")
+            self._say(tick.time, "gap", f"sensor gap longer than {self.future} frames: not filled by prediction"
+                      + ("; the other sensors drive the body" if drive else ""))
         if not filled:
             self.stats.unfilled += 1
-            if self.recorder is not None:
+            if not drive and self.recorder is not None:
                 self.recorder.frame(tick.index, tick.time, frame, tick.fresh, None)
             return None
+        if hasattr(self.predictor, "append"):   # the window stays continuous for when the network runs again
+            self.predictor.append(frame)
         local = matrix_from_sixd(self._last_out[self._gap + self.ahead].float())
         self.stats.filled += 1
         self.stats.applied += 1
         self._pending.append(tick.complete)
         root, local = self.root_motion.step(local)
+        self._shown = local
         if self.recorder is not None:
             self.recorder.frame(tick.index, tick.time, frame, tick.fresh, local, filled=True,
                                 root=root)
@@ -332,7 +401,7 @@ class LiveSession:
         s, t = self.stats, self.ticks
         return {"invalid": s.invalid, "overflow": sum(t.overflow), "realigned": sum(t.realigned),
                 "resampled": sum(t.resampled), "lost_by_device": sum(t.lost), "gaps": s.gaps,
-                "filled": s.filled, "unfilled": s.unfilled,
+                "filled": s.filled, "unfilled": s.unfilled, "driven": s.driven,
                 "warmup": s.warmup, "calibrating": s.calibrating, "waiting": s.waiting,
                 "port_losses": s.port_losses,
                 "reconnects": s.reconnects, "ticks": t.index}

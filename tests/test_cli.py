@@ -185,3 +185,18 @@ def test_usage_rules_exit_2_at_once(argv, words):
     lines = proc.stderr.strip().splitlines()
     assert proc.returncode == 2 and len(lines) == 1, proc.stderr[-2000:]
     assert all(w in lines[0] for w in words) and "loaded " not in proc.stderr, lines[0]
+
+
+def test_training_defaults_have_one_source():
+    """The CLI's and the UI's training defaults are the Recipe's own (issue 33, item 21)."""
+    import bpy  # noqa: F401  (the UI's property groups)
+    from dualpose.addon.cli import parse
+    from dualpose.addon.ui import props
+    from dualpose.model.training.recipe import Recipe
+    args = parse(["train", "--data", "clips", "--out", "m.pt"])
+    assert Recipe.from_args(args) == Recipe()
+    settings = props.DualPoseSettings.__annotations__
+    assert settings["epochs"].keywords["default"] == Recipe.epochs
+    assert settings["layers"].keywords["default"] == str(Recipe.layers)
+    assert settings["arch"].keywords["default"] == Recipe.arch
+    assert Recipe().root == "imu"   # the model config's own value for the IMU root branch

@@ -4,6 +4,7 @@ draw, and say what is missing, on a Blender without PyTorch."""
 import bpy
 
 from ...model.base import skeleton
+from ...model.training.recipe import Recipe
 from ..blender.animdata import BAKE_MODES
 
 _SITES = [(s, s.replace("_", " ").title(), "") for s in skeleton.SITE_SEGMENT]
@@ -43,15 +44,18 @@ class DualPoseRig(bpy.types.PropertyGroup):
                                            description="Heading alignment from calibration")
     calibrated: bpy.props.BoolProperty(name="Calibrated", default=False)
 
+RECIPE = Recipe()   # the training fields' defaults are the recipe's own
+
+
 class DualPoseSettings(bpy.types.PropertyGroup):
     data_dir: bpy.props.StringProperty(name="Data", subtype="DIR_PATH", description="Folder of synthesized clips")
     model_out: bpy.props.StringProperty(name="Save as", subtype="FILE_PATH", default="//dualpose_model.pt")
     arch: bpy.props.EnumProperty(name="Network", items=[("dual", "Dual attention", ""),
                                                           ("seq", "Sequential attention", ""),
-                                                          ("birnn", "BiRNN", "")])
+                                                          ("birnn", "BiRNN", "")], default=RECIPE.arch)
     layers: bpy.props.EnumProperty(name="Layers", items=[("1", "1", ""), ("3", "3", ""), ("6", "6", "")],
-                                   default="3")
-    epochs: bpy.props.IntProperty(name="Epochs", default=30, min=1)
+                                   default=str(RECIPE.layers))
+    epochs: bpy.props.IntProperty(name="Epochs", default=RECIPE.epochs, min=1)
     model: bpy.props.StringProperty(name="Model", subtype="FILE_PATH",
                                     description="Checkpoint for baking (empty: the bundled one)")
     frames: bpy.props.IntProperty(name="Frames", default=30, min=1, max=30)

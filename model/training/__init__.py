@@ -1,2 +1,2 @@
 """Windows, the subject split and motion kinds (data), augmentation and mirroring, training,
-evaluation, Table 1 and the inference timing. Entry point: ``train.train``."""
+evaluation and Table 1 (the recipe of a run: recipe). Entry point: ``train.train``."""

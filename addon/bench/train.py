@@ -90,10 +90,12 @@ class _Current:
     """Today's step: train.train_step."""
 
     def __init__(self, r, model, train_set, joints):
+        import torch
+
         from ...model.training import train
         self.train, self.r, self.model, self.set, self.joints = train, r, model, train_set, joints
         self.opt = train.optimizer(model.parameters(), r)
-        self.g = __import__("torch").Generator().manual_seed(r.seed)
+        self.g = torch.Generator().manual_seed(r.seed)
 
     def step(self, ids, mark):
         return self.train.train_step(self.r, self.model, self.opt, self.set, ids, self.g, self.joints, "cpu",
@@ -115,16 +117,21 @@ class _Baseline:
         self.r = train.Recipe(**RECIPE, batch=batch)
         self.sites = list(skeleton.layout(self.r.sensors))
         self.joints = sensed.sensed_joints(self.sites)
-        self.set = data.Windows(clips, self.sites, stride=1, pad_short=True)
+        try:   # what that commit's train() builds
+            self.set = data.Windows(clips, self.sites, stride=1, pad_short=True, globals_of=self.joints)
+        except TypeError:
+            self.set = data.Windows(clips, self.sites, stride=1, pad_short=True)
         self.model, _ = train._model(self.r, self.sites, self.set, "cpu")
         self.model.load_state_dict(model.state_dict())
-        self.opt = torch.optim.AdamW(self.model.parameters(), lr=self.r.lr, weight_decay=self.r.weight_decay)
+        self.opt = train.optimizer(self.model.parameters(), self.r) if hasattr(train, "optimizer") else \
+            torch.optim.AdamW(self.model.parameters(), lr=self.r.lr, weight_decay=self.r.weight_decay)
         self.g = torch.Generator().manual_seed(self.r.seed)
         self.train = train
 
     def step(self, ids, mark):
         if hasattr(self.train, "train_step"):
-            return self.train.train_step(self.r, self.model, self.opt, self.set, ids, self.g, self.joints, "cpu")[0]
+            return self.train.train_step(self.r, self.model, self.opt, self.set, ids, self.g, self.joints, "cpu",
+                                         mark=mark)[0]
         loss, _ = self.train._batch_loss(self.r, self.model, self.set, ids.tolist(), self.g, self.sites, self.joints,
                                          "cpu")
         value = loss.item()

@@ -37,9 +37,9 @@ def random_mounts(n, seed, max_tilt_deg=30.0, pose_rot=None):
     return torch.stack(mounts), yaw_matrix(rng.uniform(-math.pi, math.pi))
 
 
-def sensor_readings(rot, acc, gyro, mount=None, heading=None, with_gyro=True):
-    """rot [T, N, 3, 3] R_MB, acc [T, N, 3] a_M, gyro [T, N, 3] ω_B -> frames for
-    devices.emulator.Emulator: per frame, per sensor (quat S->I, specific force a_S, ω_S or None)."""
+def reading_tensors(rot, acc, gyro, mount=None, heading=None):
+    """rot [T, N, 3, 3] R_MB, acc [T, N, 3] a_M, gyro [T, N, 3] ω_B -> what each sensor reports:
+    (quat S->I [T, N, 4], specific force a_S [T, N, 3], ω_S [T, N, 3]), float64."""
     rot, acc, gyro = rot.to(torch.float64), acc.to(torch.float64), gyro.to(torch.float64)
     n = rot.shape[1]
     mount = torch.eye(3, dtype=torch.float64).expand(n, 3, 3) if mount is None else mount.to(torch.float64)
@@ -48,7 +48,14 @@ def sensor_readings(rot, acc, gyro, mount=None, heading=None, with_gyro=True):
     a_i = (heading @ acc.unsqueeze(-1)).squeeze(-1) + G * UP
     a_s = (r_is.transpose(-1, -2) @ a_i.unsqueeze(-1)).squeeze(-1)
     w_s = (mount.transpose(-1, -2) @ gyro.unsqueeze(-1)).squeeze(-1)
-    q = matrix_to_quat(r_is)
+    return matrix_to_quat(r_is), a_s, w_s
+
+
+def sensor_readings(rot, acc, gyro, mount=None, heading=None, with_gyro=True):
+    """reading_tensors as frames for devices.emulator.Emulator: per frame, per sensor
+    (quat S->I, specific force a_S, ω_S or None)."""
+    q, a_s, w_s = reading_tensors(rot, acc, gyro, mount, heading)
+    n = rot.shape[1]
     frames = []
     for t in range(rot.shape[0]):
         qs, accs, ws = q[t].tolist(), a_s[t].tolist(), w_s[t].tolist()

@@ -21,9 +21,10 @@ from dataclasses import dataclass, replace
 import torch
 
 from ....model.base import retarget, skeleton
-from ....model.base.constants import RATE, G
+from ....model.base.constants import RATE
 from ....model.base.rotations import matrix_from_axis_angle, matrix_to_quat, quat_to_matrix, slerp
-from ..calibration import UP, pose_locals, yaw_matrix
+from ..calibration import pose_locals, yaw_matrix
+from . import emulate
 
 # --- the body and the straps: synthesis again, at the moved point ------------------------------
 
@@ -143,25 +144,11 @@ class Stream:
                       torch.cat((self.device, other.device + dev)))
 
 
-def readings(rot, acc, gyro, mount=None, heading=None):
-    """emulate.sensor_readings as tensors: rot [T, N, 3, 3] R_MB, acc [T, N, 3] a_M, gyro [T, N, 3] ω_B
-    -> (quat [T, N, 4], a_S [T, N, 3], ω_S [T, N, 3]), float64."""
-    rot, acc, gyro = rot.to(torch.float64), acc.to(torch.float64), gyro.to(torch.float64)
-    n = rot.shape[1]
-    mount = torch.eye(3, dtype=torch.float64).expand(n, 3, 3) if mount is None else mount.to(torch.float64)
-    heading = torch.eye(3, dtype=torch.float64) if heading is None else heading.to(torch.float64)
-    r_is = heading @ rot @ mount
-    a_i = (heading @ acc.unsqueeze(-1)).squeeze(-1) + G * UP
-    a_s = (r_is.transpose(-1, -2) @ a_i.unsqueeze(-1)).squeeze(-1)
-    w_s = (mount.transpose(-1, -2) @ gyro.unsqueeze(-1)).squeeze(-1)
-    return matrix_to_quat(r_is), a_s, w_s
-
-
 def clip_stream(imu, mount=None, heading=None, rate=RATE, clip_time=None):
     """A Stream of a clip's IMU tensor [T, N, 15] (R_MB, a_M, ω_B), one row per frame at ``rate``."""
     imu = imu.to(torch.float64)
     t, n = imu.shape[:2]
-    q, a, w = readings(imu[..., :9].reshape(t, n, 3, 3), imu[..., 9:12], imu[..., 12:15], mount, heading)
+    q, a, w = emulate.reading_tensors(imu[..., :9].reshape(t, n, 3, 3), imu[..., 9:12], imu[..., 12:15], mount, heading)
     times = (torch.arange(t, dtype=torch.float64) / rate)[:, None].expand(t, n).clone()
     ct = times[:, 0] if clip_time is None else clip_time.to(torch.float64)
     return Stream(times, q, a, w, torch.ones(t, n, dtype=torch.bool), ct[:, None].expand(t, n).clone(), times.clone())
@@ -200,7 +187,7 @@ def hold_stream(sites, seconds, local=None, mount=None, heading=None, rate=RATE)
     rows, n = max(1, int(round(seconds * rate))), len(sites)
     rot = pose_targets(sites, local).expand(rows, n, 3, 3)
     zero = torch.zeros(rows, n, 3, dtype=torch.float64)
-    q, a, w = readings(rot, zero, zero, mount, heading)
+    q, a, w = emulate.reading_tensors(rot, zero, zero, mount, heading)
     times = (torch.arange(rows, dtype=torch.float64) / rate)[:, None].expand(rows, n).clone()
     return Stream(times, q, a, w, torch.ones(rows, n, dtype=torch.bool),
                   torch.full((rows, n), -1.0, dtype=torch.float64), times.clone())

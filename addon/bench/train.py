@@ -23,10 +23,12 @@ straightforward maths and requires the two to agree to 1e-5.
 ``git archive``, imported under another package name), the same data, weights and windows, the
 two taking turns within each thread count: ``speedup`` is its mean step over today's.
 """
+import atexit
 import importlib
 import io
 import os
 import pathlib
+import shutil
 import statistics
 import subprocess
 import sys
@@ -154,6 +156,7 @@ def _import_commit(commit):
                             f"({getattr(e, 'stderr', b'') or e}): give a commit of this checkout") from None
     name = "dualpose_baseline_" + "".join(c for c in commit if c.isalnum())
     folder = pathlib.Path(tempfile.mkdtemp(prefix="dualpose-bench-train-"))
+    atexit.register(shutil.rmtree, folder, True)   # the imported copy lives until the process ends
     with tarfile.open(fileobj=io.BytesIO(tar)) as t:
         t.extractall(folder / name, filter="data")
     sys.path.insert(0, str(folder))

@@ -36,6 +36,7 @@ import tarfile
 import tempfile
 import time
 
+from ...model.base.stats import nearest_rank
 from .tick import Stages
 
 RECIPE = {"arch": "dual", "layers": 1, "hidden": 512, "sensed_weight": 0.3, "epoch_windows": 16000, "seed": 0}
@@ -164,9 +165,8 @@ def _import_commit(commit):
 
 
 def _stats(xs):
-    xs = sorted(xs)
     return {"median": round(statistics.median(xs) * 1e3, 2), "mean": round(statistics.fmean(xs) * 1e3, 2),
-            "p90": round(xs[min(len(xs) - 1, int(0.9 * len(xs)))] * 1e3, 2)}
+            "p90": round(nearest_rank(xs, 90) * 1e3, 2)}
 
 
 def _rate(steps, batch):

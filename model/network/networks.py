@@ -14,6 +14,7 @@ from torch import nn
 
 from ..base.config import model_config
 from ..base.constants import FEATURES, FUTURE, WINDOW
+from ..base.skeleton import JOINTS
 
 IDENTITY_6D = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0)
 
@@ -408,7 +409,7 @@ class PoseNet(_Heads):
     """Positional encoding, `layers` stacked attention blocks, fully connected head
     (and, with a config ``root``, the root-motion module beside it: ``forward_root``)."""
 
-    def __init__(self, arch="dual", layers=3, sensors=6, frames=WINDOW, features=FEATURES, joints=22,
+    def __init__(self, arch="dual", layers=3, sensors=6, frames=WINDOW, features=FEATURES, joints=len(JOINTS),
                  future=FUTURE, hidden=256, ffn=2, tail=4, basis=10, root=False, root_hidden=None):
         super().__init__()
         block = {"dual": DualAttentionBlock, "seq": SequentialAttentionBlock}[arch]
@@ -440,7 +441,7 @@ class BiRNN(_Heads):
     few frames ahead; here every model is causal so they compare fairly).
     """
 
-    def __init__(self, sensors=6, frames=WINDOW, features=FEATURES, joints=22, future=FUTURE, hidden=256,
+    def __init__(self, sensors=6, frames=WINDOW, features=FEATURES, joints=len(JOINTS), future=FUTURE, hidden=256,
                  tail=4, basis=10, rnn=512, root=False, root_hidden=None):
         super().__init__()
         self.sensors, self.frames, self.features = sensors, frames, features

@@ -5,7 +5,7 @@ Both predictors pass their outputs through the model's causal output filter
 """
 import torch
 
-from ..base import accfilter, stillness
+from ..base import accfilter, skeleton, stillness
 from ..base.constants import WINDOW
 from ..base.dataset import ACC
 from ..output.smoothing import OutputFilter
@@ -171,7 +171,8 @@ class LiveSteps:
         self.anchor = anchor_weights(1 + future, model.anchor) if model.anchor else None
         self.hinge = None
         if model.knee_hinge:
-            x = torch.randn(1 + future, model.config.get("joints", 22), 6, generator=torch.Generator().manual_seed(0))
+            joints = model.config.get("joints", len(skeleton.JOINTS))
+            x = torch.randn(1 + future, joints, 6, generator=torch.Generator().manual_seed(0))
             self.hinge = traced(lambda y: (hinge.knees_sixd(y),), [(x,)])[0]
 
     @classmethod

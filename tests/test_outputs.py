@@ -142,7 +142,10 @@ def test_sigterm_during_synth_keeps_the_finished_clips(mocap, tmp_path):
 
     import torch
     dualpose = pathlib.Path(sys.executable).parent / "dualpose"
-    clips = sorted((mocap / "cmu_cgspeed_mb").glob("*.bvh"))[:12]
+    clips = []   # twelve copies of one real walk: more clips than the run can finish before the signal
+    for k in range(12):
+        clips.append(tmp_path / f"walk{k:02d}.bvh")
+        shutil.copy(mocap / CMU, clips[-1])
     out = tmp_path / "clips"
     proc = subprocess.Popen([str(dualpose), "synth", "--bvh", *map(str, clips), "--out", str(out)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)

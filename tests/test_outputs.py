@@ -96,7 +96,10 @@ def test_a_second_bake_keeps_the_first(capsys, mocap, tmp_path):
     bpy.ops.wm.open_mainfile(filepath=str(second))
     baked = sorted(a.name for a in bpy.data.actions if "predicted" in a.name)
     assert len(baked) == 2, baked
-    frames = sorted(max(k.co.x for fc in bpy.data.actions[n].fcurves for k in fc.keyframe_points) for n in baked)
+    from dualpose.addon.blender import animdata  # the slotted-action module (Blender 4.5 and 5.0)
+    arm = next(o for o in bpy.data.objects if o.type == "ARMATURE")
+    frames = sorted(max(k.co.x for fc in animdata.fcurves(arm, bpy.data.actions[n]) for k in fc.keyframe_points)
+                    for n in baked)
     assert frames == [160, 210], frames   # each bake's last key: its frame + 5 at 60 Hz (10 at 120 fps)
 
 

@@ -337,6 +337,7 @@ def test_training_stops_on_a_non_finite_loss(tmp_path, two_subjects):
     assert not out.exists() and not pathlib.Path(str(out) + ".last").exists()
 
 
+@pytest.mark.slow   # 6-15 s: the fast tier stays under 3 minutes
 def test_checkpoint_records_the_split_it_used(tmp_path, two_subjects):
     """Found: clips_val named skipped clips and omitted used ones (filtered ids, unfiltered list)."""
     from dualpose.model.training import train

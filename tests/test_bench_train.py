@@ -108,6 +108,7 @@ def test_the_fixed_batch_gradient_is_unchanged(bench_setup):
     model.zero_grad(set_to_none=True)
 
 
+@pytest.mark.slow   # 6-15 s: the fast tier stays under 3 minutes
 def test_pose_terms_match_canonical_fk_and_their_gradient_checks():
     torch.manual_seed(0)
     out = torch.randn(2, 3, 22, 6, dtype=torch.float64, requires_grad=True)
@@ -210,6 +211,7 @@ def test_sensed_truth_of_a_turned_pelvis():
     assert abs(float(total - plain) - 4 * (1 - 3 ** 0.5 / 2)) < 1e-5
 
 
+@pytest.mark.slow   # 6-15 s: the fast tier stays under 3 minutes
 @pytest.mark.usefixtures("registered")   # the CLI looks for a user-folder torch, as in Blender
 def test_bench_train_smoke(capsys):
     """`bench train --json`: the stages are the step's parts (their means add up to its mean), the
@@ -240,6 +242,7 @@ def test_bench_train_smoke(capsys):
     assert abs(out["fixed_batch"]["loss"] - want.item()) <= 1e-5
 
 
+@pytest.mark.slow   # 6-15 s: the fast tier stays under 3 minutes
 @pytest.mark.usefixtures("registered")
 def test_bench_train_text_and_baseline(capsys):
     """Without --json: a [train] section; --baseline times a commit's step beside today's."""

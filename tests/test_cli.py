@@ -58,6 +58,7 @@ def test_build_writes_zip_and_its_repository(extension_zip):
     assert entry["archive_hash"] == "sha256:" + hashlib.sha256(zip_path.read_bytes()).hexdigest()
 
 
+@pytest.mark.slow   # 6-15 s: the fast tier stays under 3 minutes
 def test_validate_passes_this_checkout_and_fails_a_broken_manifest(tmp_path):
     proc = run("validate")
     assert proc.returncode == 0 and f'Success parsing TOML in "{ROOT}"' in proc.stdout, proc.stdout + proc.stderr
@@ -158,6 +159,7 @@ def test_help_and_info_answer_fast():
         assert best <= 2 * budget, (argv, best)
 
 
+@pytest.mark.slow   # 6-15 s: the fast tier stays under 3 minutes
 def test_info_devices_match_torch():
     """info's devices, found without importing torch, are the ones torch itself reports."""
     proc = run("info", "--json")

@@ -271,6 +271,7 @@ def test_benchmark_reports_times(monkeypatch):
     assert result["p90_ms"] == pytest.approx(float(torch.quantile(t, 0.9, interpolation="higher")), rel=1e-9)
 
 
+@pytest.mark.slow   # 6-15 s: the fast tier stays under 3 minutes
 def test_bench_infer_smoke(capsys, monkeypatch):
     """Every row of `bench infer` runs its network through the bench, and its figures follow from
     its cost and its time: the clocks are explicit (each timed forward 2 ms on the bench's clock,

@@ -231,6 +231,7 @@ def test_root_branch_from_another_run(clips_dir, tmp_path):
         assert torch.allclose(a.forward_root(x)[1], b.forward_root(x)[1], atol=1e-5)
 
 
+@pytest.mark.slow   # 6-15 s: the fast tier stays under 3 minutes
 def test_eval_an_anchor_that_never_lets_go_ties_holding_its_reconstruction(clips_dir):
     from dualpose.addon.core import paths
     from dualpose.model.training import evaluate
@@ -295,6 +296,7 @@ def test_eval_counts_a_pop_where_a_joint_turns_too_far_in_one_frame():
     assert (torch.cat((first, second)) > evaluate.POP_DEG).sum() == 1
 
 
+@pytest.mark.slow   # 6-15 s: the fast tier stays under 3 minutes
 def test_eval_reports_each_motion_kind_and_their_macro_mean(clips_dir):
     from dualpose.addon.core import paths
     from dualpose.model.training import evaluate

@@ -438,6 +438,7 @@ def test_bake_range_lines_up_in_time(capsys, mocap, tmp_path, case):
 
 # --- item 2: a still pose stays put ------------------------------------------------------------------
 
+@pytest.mark.slow   # 3-6 s: the fast tier stays under 3 minutes
 def test_a_still_pose_stays_put_baked(capsys, mocap, tmp_path):
     """Found: the velocity head walked a held standing pose 1.07 m in 10 s (bake --range)."""
     import json

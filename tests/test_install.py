@@ -82,6 +82,7 @@ print("ENABLED", flush=True)
 """
 
 
+@pytest.mark.slow   # 3-6 s: the fast tier stays under 3 minutes
 def test_quitting_blender_after_enabling_is_clean(zip_path, tmp_path):
     """Found: quitting imported torch in unregister() and raised `can't register atexit after
     shutdown`. A fresh Blender (its own user folders) installs, enables and quits."""
@@ -115,6 +116,7 @@ print("INSTALLED FROM", sys.argv[1], flush=True)
 """
 
 
+@pytest.mark.slow   # 3-6 s: the fast tier stays under 3 minutes
 def test_build_writes_a_repository_a_fresh_blender_installs_from(extension_zip, tmp_path):
     """`dualpose build` writes the zip and Blender's own index.json in one folder; a fresh
     Blender adds it as a remote repository (file://), syncs, installs and enables DualPose."""

@@ -175,6 +175,7 @@ def test_dropout_trains_only():
     assert {m.dropout for m in net.modules() if hasattr(m, "dropout")} == {0.3}
 
 
+@pytest.mark.slow   # 3-6 s: the fast tier stays under 3 minutes
 def test_small_net_learns():
     torch.manual_seed(6)
     net = build_model(model_config(layers=1, frames=10, future=4, hidden=64))

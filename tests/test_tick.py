@@ -78,6 +78,7 @@ def test_live_sensed_step_equals_impose_sixd(mode, spread):
         assert (got - want).abs().max() < 1e-4, (mode, spread, seed)   # every 6D value, raw ones included
 
 
+@pytest.mark.slow   # 3-6 s: the fast tier stays under 3 minutes
 def test_bench_tick_smoke(capsys):
     """`bench tick --json` on the real worker: its stages are the round's parts (their means add up
     to the step's), both phases are timed, and the headline keys are top level."""
@@ -162,6 +163,7 @@ def test_bench_tick_figures_on_an_explicit_clock(monkeypatch):
     assert out["step_as_peak_mflop"] == pytest.approx(step[0] * 1e3 * 100, abs=0.01)   # ms x GFLOP/s = MFLOP
 
 
+@pytest.mark.slow   # 3-6 s: the fast tier stays under 3 minutes
 def test_bench_tick_text(capsys):
     """Without --json the report prints as text: one [tick] section with a line per stage."""
     from dualpose.addon.cli import main

@@ -53,6 +53,7 @@ def at_120fps(request, scene, mocap):
     return obj
 
 
+@pytest.mark.slow   # 2-9 s: the fast tier stays under 3 minutes
 def test_bake_keys_equal_the_model_through_blender(at_120fps, model_path):
     cmu = at_120fps
     model, _ = checkpoint.load(model_path)

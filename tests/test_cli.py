@@ -37,6 +37,7 @@ def test_help_exits_0():
     assert run("build", "--help").returncode == 0
 
 
+@pytest.mark.slow   # 2-9 s: the fast tier stays under 3 minutes
 def test_build_writes_zip_and_its_repository(extension_zip):
     """The zip is this checkout's extension (its manifest, named by its version), and the
     repository's index describes that very file: its size and its SHA-256."""
@@ -92,6 +93,7 @@ BLOCK_TORCH = (
 )
 
 
+@pytest.mark.slow   # 2-9 s: the fast tier stays under 3 minutes
 def test_without_torch_the_extension_registers_and_commands_name_the_fix(tmp_path):
     code = BLOCK_TORCH + (
         "import os, bpy, dualpose\n"

@@ -90,6 +90,7 @@ def _export_fbx(bvh, path, **options):
     return pathlib.Path(path)
 
 
+@pytest.mark.slow   # 2-9 s: the fast tier stays under 3 minutes
 def test_synth_fbx_gives_the_bvhs_clip(capsys, mocap, tmp_path):
     """An FBX Blender's exporter wrote from a real BVH, with other bone axes (the bones' rolls
     change) and a wrong unit setting (Blender reads it 100 times too small), synthesizes the clip
@@ -112,6 +113,7 @@ def test_synth_fbx_gives_the_bvhs_clip(capsys, mocap, tmp_path):
     assert (clip["imu"] - ref["imu"]).abs().max() < 2e-3
 
 
+@pytest.mark.slow   # 2-9 s: the fast tier stays under 3 minutes
 def test_a_real_cmu_fbx_gives_its_bvhs_clip(scene, mocap):
     """IsaacGym's CMU 49_08 FBX (its numbers CMU units, read 43 m across) and the BVH made from it."""
     folder = mocap / "cmu_fbx2bvh_isaacgym"

@@ -60,6 +60,7 @@ def test_the_other_sites_keep_following_their_sensors_while_one_is_lost(program)
     assert d["driven"] > 130 and d["filled"] == 30   # 3 s: 6 ticks held, 30 from the forecast, 144 driven
 
 
+@pytest.mark.slow   # 2-9 s: the fast tier stays under 3 minutes
 def test_no_joint_turns_more_than_45_deg_a_frame_at_the_loss_during_or_the_return(program):
     """The right shank swings 0.5 rad while its stand-in holds: on its return the shown pose turns toward
     the sensor at most 30 deg a tick; the left forearm's sensor lost 3 s while it turns at 3 rad/s: no

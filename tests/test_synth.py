@@ -43,6 +43,7 @@ def test_sensor_pose_equals_the_empty(scene, mocap):
         assert torch.allclose(computed, rig.to_tensor(s.empty.matrix_world), atol=1e-5), s.site
 
 
+@pytest.mark.slow   # 2-9 s: the fast tier stays under 3 minutes
 def test_placement_sits_on_the_surface_with_canonical_orientation(scene, mocap):
     obj, _ = load(mocap, "cmu_iclone_cc3/001_08.bvh")
     placed = sensors.place(obj, 6)
@@ -225,6 +226,7 @@ def test_bench_fidelity_smoke(scene, mocap):
     assert all(abs(sum(r["acc_bands"]) - 1.0) < 0.01 for r in out["rows"])
 
 
+@pytest.mark.slow   # 2-9 s: the fast tier stays under 3 minutes
 def test_bundled_model_matches_the_current_synthesis(scene, mocap):
     """A synthesis change (equations, stencil, a rig family's binding) must retrain the bundled model."""
     from dualpose.addon.blender import sources

@@ -54,6 +54,7 @@ BANDAI = sided(dict(hip="UpperLeg_L", knee="LowerLeg_L", ankle="Foot_L", foot="T
                pelvis="Hips", spine1="Spine", spine2="Chest", spine3="Chest", neck="Neck", head="Head")
 
 
+@pytest.mark.slow   # about 2 s a rig: the fast tier stays under 3 minutes
 @pytest.mark.parametrize("rel, want", [
     ("cmu_cgspeed_mb/02_01.bvh", CMU),                       # S1
     ("cmu_cgspeed_mb/01_01.bvh", CMU),                       # S0

@@ -4,6 +4,8 @@ import pathlib
 import subprocess
 import sys
 
+import pytest
+
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 BLENDER_MODULES = ("bpy", "bpy_extras", "mathutils", "bmesh", "gpu", "blf")
 BLENDER_LAYERS = ("addon/blender", "addon/ui", "addon/cli")
@@ -27,6 +29,7 @@ def pure_modules():
     return names
 
 
+@pytest.mark.slow   # 9 s: the fast tier stays under 3 minutes
 def test_pure_modules_import_with_blender_blocked():
     names = pure_modules()
     assert "dualpose.addon.core.session" in names and "dualpose.model.network.networks" in names

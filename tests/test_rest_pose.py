@@ -172,7 +172,7 @@ def synthesized(path):
 
 
 @pytest.mark.parametrize("rel, lead_with_rest", [
-    ("cmu_cgspeed_mb/02_01.bvh", True),
+    pytest.param("cmu_cgspeed_mb/02_01.bvh", True, marks=pytest.mark.slow),
     pytest.param("cmu_daz_przestr/09_03.bvh", True, marks=pytest.mark.slow),   # 3-6 s each: the fast tier
     pytest.param("cmu_iclone_cc3_extra/006_09.bvh", False, marks=pytest.mark.slow)])
 def test_random_rest_rotations_synthesize_as_the_original(scene, mocap, tmp_path, rel, lead_with_rest):
